@@ -1,0 +1,149 @@
+"""The authoring API: `sync` statements, `@bthread` specs, `BProgram`, `assert_that`."""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import InvalidArgument
+from .events import Event, EventSet, _item_str
+
+__all__ = ["Sync", "sync", "bthread", "BThreadSpec", "BProgram", "assert_that"]
+
+
+def _events(value: Any, arg: str) -> frozenset[Event]:
+    if value is None:
+        return frozenset()
+    if isinstance(value, Event):
+        return frozenset((value,))
+    if isinstance(value, EventSet):
+        raise InvalidArgument(
+            f"sync({arg}=...) got an EventSet ({value!r}); a request must name its events: "
+            "pass an Event or a list of Events (EventSets are for wait_for and block)"
+        )
+    if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+        raise InvalidArgument(f"sync({arg}=...) expects an Event or an iterable of Events, got {value!r}")
+    out = frozenset(value)
+    for e in out:
+        if not isinstance(e, Event):
+            raise InvalidArgument(
+                f"sync({arg}=...) expects Events, got {e!r} (type={type(e).__name__}); wrap it as Event(...)"
+            )
+    return out
+
+
+def _event_set(value: Any, arg: str) -> frozenset[Event] | EventSet:
+    if isinstance(value, EventSet):
+        return value
+    return _events(value, arg)
+
+
+@dataclass(frozen=True)
+class Sync:
+    """What a b-thread yields: its requested, waited-for and blocked events, hotness and event costs."""
+
+    request: frozenset[Event]
+    wait_for: frozenset[Event] | EventSet
+    block: frozenset[Event] | EventSet
+    hot: bool = False
+    cost: Mapping[Event, float] = field(default_factory=dict)
+
+
+def sync(request: Any = None, wait_for: Any = None, block: Any = None, hot: bool = False,
+         cost: Mapping[Event, float] | None = None) -> Sync:
+    """A synchronisation point: ``yield sync(...)`` suspends the b-thread and returns the selected event.
+
+    >>> s = sync(request=Event("A"), block=[Event("B")], hot=True)
+    >>> sorted(map(str, s.request)), s.hot
+    (['A'], True)
+    """
+    if not isinstance(hot, bool):
+        raise InvalidArgument(f"sync(hot=...) expects a bool, got hot={hot!r}")
+    costs: dict[Event, float] = {}
+    if cost is not None:
+        if not isinstance(cost, Mapping):
+            raise InvalidArgument(f"sync(cost=...) expects a mapping from Event to number, got {cost!r}")
+        for e, c in cost.items():
+            if not isinstance(e, Event) or isinstance(c, bool) or not isinstance(c, (int, float)):
+                raise InvalidArgument(f"sync(cost=...) maps Events to numbers, got {e!r}: {c!r}")
+            costs[e] = float(c)
+    return Sync(_events(request, "request"), _event_set(wait_for, "wait_for"), _event_set(block, "block"),
+                hot, costs)
+
+
+@dataclass(frozen=True)
+class BThreadSpec:
+    """A b-thread to instantiate: its generator function, arguments, name and environment flag."""
+
+    func: Callable[..., Any]
+    args: tuple
+    kwargs: tuple[tuple[str, Any], ...]
+    name: str
+    env: bool = False
+
+    def instantiate(self):
+        """A fresh generator of this b-thread."""
+        return self.func(*self.args, **dict(self.kwargs))
+
+
+def bthread(func: Callable | None = None, *, name: str | None = None, env: bool = False):
+    """Mark a generator function as a b-thread; calling it gives a `BThreadSpec`.
+
+    Use as ``@bthread``, ``@bthread(env=True)`` or ``@bthread(name="...")``.
+    """
+
+    def wrap(f: Callable) -> Callable[..., BThreadSpec]:
+        if not inspect.isgeneratorfunction(f):
+            raise InvalidArgument(
+                f"@bthread expects a generator function, but {f.__qualname__} has no yield; "
+                "write `yield sync(...)` at each synchronisation point"
+            )
+
+        def make(*args: Any, **kwargs: Any) -> BThreadSpec:
+            try:
+                inspect.signature(f).bind(*args, **kwargs)
+            except TypeError as exc:
+                raise InvalidArgument(f"b-thread {f.__qualname__}: {exc}") from None
+            items = list(args) + list(kwargs.values())
+            label = name or (f.__name__ if not items else f"{f.__name__}({','.join(map(_item_str, items))})")
+            return BThreadSpec(f, tuple(args), tuple(kwargs.items()), label, env)
+
+        make.__wrapped__ = f
+        make.__name__ = f.__name__
+        make.__qualname__ = f.__qualname__
+        make.__doc__ = f.__doc__
+        return make
+
+    if func is not None:
+        return wrap(func)
+    return wrap
+
+
+class BProgram:
+    """A set of b-thread specs run in lock-step."""
+
+    def __init__(self, bthreads: Iterable[BThreadSpec], name: str = "bprogram"):
+        self.bthreads = list(bthreads)
+        self.name = name
+        seen: set[str] = set()
+        for b in self.bthreads:
+            if not isinstance(b, BThreadSpec):
+                raise InvalidArgument(
+                    f"BProgram expects b-thread specs (call the @bthread function), got {b!r}"
+                )
+            if b.name in seen:
+                raise InvalidArgument(
+                    f"BProgram {name!r}: two b-threads are named {b.name!r}; give one @bthread(name=...)"
+                )
+            seen.add(b.name)
+
+    def __repr__(self) -> str:
+        return f"BProgram({self.name!r}, {len(self.bthreads)} b-threads)"
+
+
+def assert_that(condition: Any, message: str = "assertion failed") -> None:
+    """Fail the calling b-thread (a safety violation) with `message` unless `condition` holds."""
+    if not condition:
+        raise AssertionError(message)

@@ -1,0 +1,160 @@
+"""One model, checked: load, compile, explore (one pass per strategy), re-check the evidence, judge."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import BPError, KernelError
+from .explorer import ENGINES, PROPERTIES, Exploration, Settings
+from .kernel import Kernel
+from .models import load_model
+from .program import CompiledProgram
+
+__all__ = ["CheckOptions", "CheckResult", "check_model", "check_program", "passes_for"]
+
+
+@dataclass(frozen=True)
+class CheckOptions:
+    """Everything `bpverify check` can be told, in one settings object."""
+
+    strategy: str | None = None  # None: the model's declared STRATEGY decides
+    properties: frozenset[str] = frozenset(PROPERTIES)
+    max_states: int | None = None
+    max_seconds: float | None = None
+    max_memory: int | None = None
+    fail_fast: bool = False
+    engine: str = "reference"
+    max_bthread_states: int | None = None
+    progress: Any = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The frozen result of checking one model (the JSON result object of DESIGN.md, plus details)."""
+
+    model: str
+    name: str | None
+    params: dict
+    verdict: str
+    complete: bool
+    states: int | None
+    transitions: int | None
+    seconds: float
+    expected: bool | None
+    message: str
+    violations: tuple[dict, ...] = ()
+    compile_seconds: float = 0.0
+    passes: tuple[dict, ...] = ()
+    program: CompiledProgram | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def passed(self) -> bool:
+        if self.verdict in ("error", "incomplete"):
+            return False
+        return self.expected if self.expected is not None else self.verdict == "verified"
+
+    def to_json(self) -> dict:
+        return {"model": self.model, "name": self.name, "params": self.params, "verdict": self.verdict,
+                "complete": self.complete, "states": self.states, "transitions": self.transitions,
+                "seconds": round(self.seconds, 6), "expected": self.expected, "message": self.message,
+                "violations": list(self.violations), "compile_seconds": round(self.compile_seconds, 6),
+                "passes": list(self.passes)}
+
+
+def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[str, frozenset[str]]]:
+    """(strategy, properties) per exploration: a declared priority strategy checks liveness apart."""
+    props = options.properties
+    strategy = options.strategy
+    if strategy is None and program.strategy == "priority":
+        out = []
+        if props - {"liveness"}:
+            out.append(("all", props - {"liveness"}))
+        if "liveness" in props:
+            out.append(("priority", frozenset({"liveness"})))
+        return out
+    return [(strategy or "all", props)]
+
+
+def check_program(program: CompiledProgram, options: CheckOptions) -> tuple[list[Exploration], list[dict]]:
+    """Explore `program` pass by pass; every counterexample is re-checked by the kernel before it is returned."""
+    engine = ENGINES[options.engine]
+    kernel = Kernel(program)
+    t0 = time.perf_counter()
+    explorations, violations = [], []
+    for strategy, props in passes_for(program, options):
+        left = None if options.max_seconds is None else max(0.0, options.max_seconds - (time.perf_counter() - t0))
+        settings = Settings(strategy, props, options.max_states, left, options.max_memory, options.fail_fast,
+                            options.progress)
+        ex = engine(program, settings)
+        explorations.append(ex)
+        for v in ex.violations:
+            kernel.recheck(v, strategy)
+            violations.append({"kind": v.kind, "trace": [program.events[e] for e in v.trace],
+                               "message": v.message, "bthread": v.bthread, "cycle_start": v.cycle_start,
+                               "strategy": strategy})
+        if (options.fail_fast and ex.violations) or not ex.complete:
+            break
+    return explorations, violations
+
+
+def _judge(expect: Any, verdict: str, kinds: set[str], options: CheckOptions) -> bool | None:
+    if expect is None:
+        return None
+    if verdict in ("error", "incomplete"):
+        return False
+    if expect == "verified":
+        return verdict == "verified"
+    checked = {k for p in options.properties for k in PROPERTIES[p]}
+    wanted = set(expect) & checked
+    if options.fail_fast:
+        return kinds <= wanted and bool(kinds) == bool(wanted)
+    return kinds == wanted
+
+
+def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
+    """Check one model file; every problem becomes a result with a message, never an exception."""
+    t0 = time.perf_counter()
+    model = str(path)
+    try:
+        extra = {} if options.max_bthread_states is None else {"max_bthread_states": options.max_bthread_states}
+        program, decl, used = load_model(path, params, **extra)
+    except BPError as exc:
+        return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0, None,
+                           str(exc))
+    try:
+        explorations, violations = check_program(program, options)
+    except KernelError as exc:
+        return CheckResult(model, program.name, used, "error", False, None, None, time.perf_counter() - t0,
+                           None, f"internal error: the kernel rejected a counterexample: {exc}",
+                           program=program)
+    except BPError as exc:
+        return CheckResult(model, program.name, used, "error", False, None, None, time.perf_counter() - t0,
+                           None, str(exc), program=program)
+    complete = all(ex.complete for ex in explorations) and bool(explorations)
+    if violations:
+        verdict = "violation"
+    elif not complete:
+        verdict = "incomplete"
+    else:
+        verdict = "verified"
+    stops = [ex.stop for ex in explorations if not ex.complete]
+    if stops:
+        message = stops[0].value
+    elif violations:
+        message = ", ".join(sorted({v["kind"] for v in violations}))
+    else:
+        message = "no deadlock, assertion or liveness violation" if options.properties == set(PROPERTIES) \
+            else "no violation of " + ", ".join(sorted(options.properties))
+    kinds = {v["kind"] for v in violations}
+    first = explorations[0] if explorations else None
+    passes = tuple({"strategy": ex.strategy, "properties": sorted(ex.properties), "states": ex.states,
+                    "transitions": ex.transitions, "depth": ex.depth, "seconds": round(ex.seconds, 6),
+                    "engine": ex.engine, "stop": ex.stop.name.lower(), "peak_bytes": ex.peak_bytes}
+                   for ex in explorations)
+    return CheckResult(model, program.name, used, verdict, complete,
+                       first.states if first else 0, first.transitions if first else 0,
+                       time.perf_counter() - t0, _judge(decl.expect, verdict, kinds, options), message,
+                       tuple(violations), program.compile_seconds, passes, program)

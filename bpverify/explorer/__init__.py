@@ -1,0 +1,8 @@
+"""Product exploration engines; each is a function ``explore(program, settings) -> Exploration``."""
+
+from . import reference
+from .result import KINDS, PROPERTIES, Exploration, Settings, StopReason, Violation
+
+ENGINES = {"reference": reference.explore}
+
+__all__ = ["ENGINES", "KINDS", "PROPERTIES", "Exploration", "Settings", "StopReason", "Violation"]

@@ -1,0 +1,110 @@
+"""Freezing b-thread state into hashable values, and reading a suspended generator's hidden stack.
+
+DESIGN.md's state identity compares locals *by value* after freezing (list → tuple, dict → sorted items,
+set → frozenset, events by value). A value that can only be compared by identity cannot be frozen:
+`Unfreezable` says which, and the compiler turns that into a refusal naming the variable.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import enum
+import sys
+import types
+from typing import Any
+
+import numpy as np
+
+from .events import Event
+
+__all__ = ["Unfreezable", "freeze", "frame_stack", "STACK_SUPPORTED"]
+
+_SCALARS = (type(None), bool, int, float, complex, str, bytes, Event, range, type(Ellipsis))
+_ITERATORS = {
+    "list_iterator", "tuple_iterator", "range_iterator", "longrange_iterator", "str_ascii_iterator",
+    "str_iterator", "dict_keyiterator", "dict_valueiterator", "dict_itemiterator", "set_iterator",
+    "list_reverseiterator", "enumerate", "zip", "reversed", "bytes_iterator", "count", "repeat",
+}
+STACK_SUPPORTED = sys.implementation.name == "cpython" and (3, 11) <= sys.version_info[:2] <= (3, 13)
+
+
+class Unfreezable(Exception):
+    """A value that can only be compared by identity (``what`` describes it)."""
+
+    def __init__(self, what: str):
+        super().__init__(what)
+        self.what = what
+
+
+def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) -> Any:
+    """A hashable value equal for equal inputs; objects listed in `external` (by id) freeze to their name.
+
+    >>> freeze([1, {"b": 2, "a": {3}}])
+    (1, (('a', frozenset({3})), ('b', 2)))
+    """
+    if _depth > 50:
+        raise Unfreezable("a value nested more than 50 levels deep")
+    d = _depth + 1
+    if isinstance(value, _SCALARS):
+        return value
+    if isinstance(value, (tuple, list)):
+        return tuple(freeze(x, external, d) for x in value)
+    if isinstance(value, (set, frozenset)):
+        return frozenset(freeze(x, external, d) for x in value)
+    if isinstance(value, dict):
+        items = [(freeze(k, external, d), freeze(v, external, d)) for k, v in value.items()]
+        try:
+            return ("dict", tuple(sorted(items)))
+        except TypeError:
+            return ("dict", frozenset(items))
+    if isinstance(value, enum.Enum):
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    if external and id(value) in external:
+        return ("external", external[id(value)])
+    if isinstance(value, np.ndarray):
+        return ("ndarray", value.dtype.str, value.shape, value.tobytes())
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value), tuple(freeze(getattr(value, f.name), external, d)
+                                   for f in dataclasses.fields(value)))
+    if isinstance(value, types.FunctionType):
+        cells = tuple(freeze(c.cell_contents, external, d) for c in value.__closure__ or ())
+        return ("function", value.__code__, freeze(value.__defaults__, external, d), cells)
+    if isinstance(value, (types.BuiltinFunctionType, type, types.ModuleType)):
+        return value
+    if isinstance(value, BaseException):
+        return (type(value), freeze(value.args, external, d))
+    if type(value).__name__ in _ITERATORS and hasattr(value, "__reduce__"):
+        return (type(value).__name__, freeze(value.__reduce__()[1:], external, d))
+    if type(value).__eq__ is not object.__eq__ and type(value).__hash__ is not None:
+        return value
+    raise Unfreezable(f"a {type(value).__name__} object")
+
+
+class _Frame(ctypes.Structure):
+    _fields_ = [("ob_refcnt", ctypes.c_ssize_t), ("ob_type", ctypes.c_void_p),
+                ("f_back", ctypes.c_void_p), ("f_frame", ctypes.c_void_p)]
+
+
+_NULL = ("<null>",)
+
+
+def frame_stack(frame: types.FrameType) -> list[Any]:
+    """The values on a suspended frame's evaluation stack (hidden state: loop iterators and the like).
+
+    CPython 3.11–3.13 keep them after the frame's locals in ``_PyInterpreterFrame.localsplus``; the
+    stack depth is ``stacktop``, which both versions place after eight pointers.
+    """
+    code = frame.f_code
+    names = list(code.co_varnames)
+    names += [c for c in code.co_cellvars if c not in names] + list(code.co_freevars)
+    iframe = _Frame.from_address(id(frame)).f_frame
+    top = ctypes.c_int.from_address(iframe + 8 * ctypes.sizeof(ctypes.c_void_p)).value
+    base = iframe + 9 * ctypes.sizeof(ctypes.c_void_p)
+    out = []
+    for k in range(len(names), top):
+        p = ctypes.c_void_p.from_address(base + k * ctypes.sizeof(ctypes.c_void_p)).value
+        out.append(ctypes.cast(p, ctypes.py_object).value if p else _NULL)
+    return out

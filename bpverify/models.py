@@ -1,0 +1,183 @@
+"""Finding and loading model files: Python modules exposing ``model(**params)``, and JSON LTS files."""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib.util
+import inspect
+import json
+import sys
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .bthreads import BProgram
+from .compiler import DEFAULT_MAX_BTHREAD_STATES, compile_program
+from .errors import BPError, ModelError
+from .explorer.result import KINDS
+from .lts_json import load_json_model
+from .program import CompiledProgram
+
+__all__ = ["ModelFile", "find_models", "parse_params", "load_model"]
+
+
+@dataclass(frozen=True)
+class ModelFile:
+    """A model on disk and what it declares."""
+
+    path: Path
+    expect: Any = None  # None, "verified" or a list of kinds
+    strategy: str | None = None
+
+
+def find_models(paths: list[str]) -> list[Path]:
+    """The model files in `paths`: files as given; in directories, ``*.json`` and ``*.py`` defining ``model``."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            for f in sorted(p.iterdir()):
+                if f.suffix == ".json" or f.suffix == ".py" and _defines_model(f):
+                    out.append(f)
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise ModelError(f"{p}: no such file or directory")
+    return out
+
+
+def _defines_model(path: Path) -> bool:
+    try:
+        tree = ast.parse(path.read_text(), str(path))
+    except (SyntaxError, OSError, UnicodeDecodeError):
+        return True  # let loading report the error
+    return any(isinstance(n, ast.FunctionDef) and n.name == "model" for n in tree.body)
+
+
+def _import(path: Path):
+    digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:10]
+    name = f"_bpverify_model_{path.stem}_{digest}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ModelError(f"{path}: not a Python module")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    parent = str(path.resolve().parent)
+    sys.path.insert(0, parent)
+    try:
+        spec.loader.exec_module(module)
+    except BPError as exc:
+        del sys.modules[name]
+        raise ModelError(f"{path}: {exc}") from None
+    except SyntaxError as exc:
+        del sys.modules[name]
+        raise ModelError(f"{path}:{exc.lineno}: syntax error: {exc.msg}") from None
+    except Exception as exc:  # noqa: BLE001 - the user's module failed to import
+        del sys.modules[name]
+        line = _user_line(exc, path)
+        raise ModelError(f"{path}:{line}: importing the model raised {type(exc).__name__}: {exc}") from None
+    finally:
+        sys.path.remove(parent)
+    return module
+
+
+def _user_line(exc: BaseException, path: Path) -> str:
+    import traceback
+
+    lines = [fs.lineno for fs in traceback.extract_tb(exc.__traceback__) if Path(fs.filename) == path]
+    return str(lines[-1]) if lines else "?"
+
+
+def parse_params(items: list[str]) -> dict[str, Any]:
+    """``name=value`` pairs; values are JSON literals (Python's True/False/None are accepted too)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ModelError(f"-p {item!r}: expected name=value, for example -p n=5")
+        name, raw = item.split("=", 1)
+        alias = {"True": "true", "False": "false", "None": "null"}
+        try:
+            value = json.loads(alias.get(raw, raw))
+        except json.JSONDecodeError:
+            raise ModelError(f"-p {name}={raw}: the value is not a JSON literal (strings need quotes: "
+                             f"-p {name}='\"{raw}\"')") from None
+        out[name.strip()] = value
+    return out
+
+
+def _check_expect(expect: Any, where: str) -> Any:
+    if expect is None or expect == "verified":
+        return expect
+    if isinstance(expect, str) and expect in KINDS:
+        return [expect]
+    if isinstance(expect, (list, tuple)) and all(k in KINDS for k in expect):
+        return list(expect)
+    raise ModelError(f"{where}: EXPECT must be \"verified\" or a list of kinds from {list(KINDS)}, got {expect!r}")
+
+
+def _fit(name: str, value: Any, hint: Any, where: str) -> Any:
+    if hint is inspect.Parameter.empty or hint is Any:
+        return value
+    origin = typing.get_origin(hint)
+    ok: bool
+    if hint is bool:
+        ok = isinstance(value, bool)
+    elif hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif hint is str:
+        ok = isinstance(value, str)
+    elif origin in (list, tuple) or hint in (list, tuple):
+        ok = isinstance(value, list)
+        value = tuple(value) if ok and (origin is tuple or hint is tuple) else value
+    else:
+        return value
+    if not ok:
+        raise ModelError(f"{where}: parameter {name}={value!r} does not fit its type "
+                         f"{getattr(hint, '__name__', hint)} in model()")
+    return value
+
+
+def load_model(path: Path, params: dict[str, Any], *,
+               max_bthread_states: int = DEFAULT_MAX_BTHREAD_STATES) -> tuple[CompiledProgram, ModelFile, dict]:
+    """Load and compile one model file: (program, declarations, the parameters used)."""
+    if path.suffix == ".json":
+        if params:
+            raise ModelError(f"{path}: a JSON model takes no parameters, got {sorted(params)}")
+        program, expect = load_json_model(path)
+        return program, ModelFile(path, _check_expect(expect, str(path)), program.strategy), {}
+    module = _import(path)
+    fn = getattr(module, "model", None)
+    if not callable(fn):
+        raise ModelError(f"{path}: a model module defines model(**params) -> BProgram")
+    sig = inspect.signature(fn)
+    try:
+        hints = typing.get_type_hints(fn)
+    except Exception:  # noqa: BLE001 - unresolvable annotations: take values as given
+        hints = {}
+    used = {}
+    for name, value in params.items():
+        if name not in sig.parameters:
+            raise ModelError(f"{path}: model() has no parameter {name!r}; it takes "
+                             f"{list(sig.parameters) or 'no parameters'}")
+        used[name] = _fit(name, value, hints.get(name, sig.parameters[name].annotation), str(path))
+    strategy = getattr(module, "STRATEGY", None)
+    if strategy not in (None, "all", "priority"):
+        raise ModelError(f"{path}: STRATEGY must be \"all\" or \"priority\", got {strategy!r}")
+    expect = _check_expect(getattr(module, "EXPECT", None), str(path))
+    try:
+        bprogram = fn(**used)
+    except BPError as exc:
+        raise ModelError(f"{path}: model() failed: {exc}") from None
+    except Exception as exc:  # noqa: BLE001
+        raise ModelError(f"{path}:{_user_line(exc, path)}: model() raised {type(exc).__name__}: {exc}") from None
+    if not isinstance(bprogram, BProgram):
+        raise ModelError(f"{path}: model() must return a BProgram, got {type(bprogram).__name__}")
+    shown = {k: v for k, v in used.items()}
+    program = compile_program(bprogram, max_bthread_states=max_bthread_states, strategy=strategy)
+    return program, ModelFile(path, expect, strategy), shown

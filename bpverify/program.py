@@ -1,0 +1,147 @@
+"""`CompiledProgram`: the one structure that every engine, the kernel and the runtime read.
+
+Events are indexed in the order of their strings, so comparing event indices compares event strings
+(the order of DESIGN.md's lexicographically least traces). Each b-thread is a table over the events it
+*touches* (its local alphabet, the dependency matrix of LTSmin): for its states, which of those events it
+requests, waits for and blocks, where each requested or waited-for event leads, its costs, and per state
+whether it is hot and, for fail states, the failure message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .events import Event
+
+__all__ = ["StateSpec", "BThreadTable", "CompiledProgram"]
+
+
+@dataclass
+class StateSpec:
+    """One b-thread state while building a table: event indices are global (into the program's events)."""
+
+    request: frozenset[int] = frozenset()
+    wait_for: frozenset[int] = frozenset()
+    block: frozenset[int] = frozenset()
+    next: Mapping[int, int] = field(default_factory=dict)
+    hot: bool = False
+    fail: str | None = None
+    cost: Mapping[int, float] = field(default_factory=dict)
+    label: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class BThreadTable:
+    """The LTS of one b-thread over its local alphabet `events` (sorted global event indices)."""
+
+    name: str
+    env: bool
+    initial: int
+    events: np.ndarray  # int32 (L,)
+    request: np.ndarray  # bool (S, L)
+    wait_for: np.ndarray  # bool (S, L)
+    block: np.ndarray  # bool (S, L)
+    next: np.ndarray  # int32 (S, L); -1 where the event is neither requested nor waited for
+    hot: np.ndarray  # bool (S,)
+    fail: tuple[str | None, ...]
+    cost: np.ndarray | None  # float64 (S, L), or None when the b-thread gives no costs
+    labels: tuple[str, ...]
+
+    @property
+    def n_states(self) -> int:
+        return len(self.fail)
+
+    def state_spec(self, s: int) -> StateSpec:
+        """State `s` with global event indices (for the kernel, the runtime and exports)."""
+        ev = self.events
+        req, wait, blk = self.request[s], self.wait_for[s], self.block[s]
+        nxt = {int(ev[j]): int(self.next[s, j]) for j in np.flatnonzero(req | wait)}
+        cost = {}
+        if self.cost is not None:
+            cost = {int(ev[j]): float(self.cost[s, j]) for j in np.flatnonzero(self.cost[s])}
+        return StateSpec(frozenset(map(int, ev[req])), frozenset(map(int, ev[wait])),
+                         frozenset(map(int, ev[blk])), nxt, bool(self.hot[s]), self.fail[s], cost,
+                         self.labels[s])
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledProgram:
+    """A compiled b-program: its alphabet (sorted event strings) and one table per b-thread."""
+
+    name: str
+    events: tuple[str, ...]
+    bthreads: tuple[BThreadTable, ...]
+    event_objects: tuple[Event, ...] | None = None
+    strategy: str | None = None
+    compile_seconds: float = 0.0
+
+    @property
+    def n_events(self) -> int:
+        return len(self.events)
+
+    def event_index(self) -> dict[str, int]:
+        return {e: i for i, e in enumerate(self.events)}
+
+    @classmethod
+    def build(cls, name: str, events: Sequence[str], bthreads: Sequence[tuple[str, bool, int, Sequence[StateSpec]]],
+              event_objects: Sequence[Event] | None = None, strategy: str | None = None,
+              compile_seconds: float = 0.0) -> CompiledProgram:
+        """Build from per-state specs whose event indices point into `events` (any order, no duplicates).
+
+        The events are re-indexed in string order; b-threads are given as (name, env, initial, states).
+        """
+        order = sorted(range(len(events)), key=lambda i: events[i])
+        new = np.empty(len(events), dtype=np.int64)
+        new[order] = np.arange(len(events))
+        tables = []
+        for bname, env, initial, states in bthreads:
+            touched: set[int] = set()
+            for st in states:
+                touched |= st.request | st.wait_for | st.block
+            local = np.array(sorted(int(new[e]) for e in touched), dtype=np.int32)
+            col = {int(g): j for j, g in enumerate(local)}
+            S, L = len(states), len(local)
+            req = np.zeros((S, L), bool)
+            wait = np.zeros((S, L), bool)
+            blk = np.zeros((S, L), bool)
+            nxt = np.full((S, L), -1, np.int32)
+            hot = np.zeros(S, bool)
+            cost = np.zeros((S, L), np.float64)
+            for s, st in enumerate(states):
+                for e in st.request:
+                    req[s, col[int(new[e])]] = True
+                for e in st.wait_for:
+                    wait[s, col[int(new[e])]] = True
+                for e in st.block:
+                    blk[s, col[int(new[e])]] = True
+                for e, t in st.next.items():
+                    nxt[s, col[int(new[e])]] = t
+                for e, c in st.cost.items():
+                    if int(new[e]) in col:
+                        cost[s, col[int(new[e])]] = c
+                hot[s] = st.hot
+            tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
+                                       tuple(st.fail for st in states), cost if cost.any() else None,
+                                       tuple(st.label for st in states)))
+        objs = None if event_objects is None else tuple(event_objects[i] for i in order)
+        return cls(name, tuple(events[i] for i in order), tuple(tables), objs, strategy, compile_seconds)
+
+    def fingerprint(self) -> str:
+        """A digest of the tables (names, events, transitions, labels that matter): identifies model contents."""
+        h = hashlib.sha256()
+        h.update(json.dumps([self.name, list(self.events), self.strategy]).encode())
+        for b in self.bthreads:
+            h.update(json.dumps([b.name, b.env, b.initial, list(b.fail)]).encode())
+            for arr in (b.events, b.request, b.wait_for, b.block, b.next, b.hot):
+                h.update(np.ascontiguousarray(arr).tobytes())
+            if b.cost is not None:
+                h.update(np.ascontiguousarray(b.cost).tobytes())
+        return h.hexdigest()
+
+    def total_states(self) -> int:
+        return sum(b.n_states for b in self.bthreads)

@@ -1,0 +1,107 @@
+"""Printing check results: text for people, JSON for programs, JUnit XML for CI."""
+
+from __future__ import annotations
+
+import json
+from xml.sax.saxutils import escape, quoteattr
+
+from .check import CheckResult
+from .kernel import Kernel
+
+__all__ = ["format_text", "format_json", "format_junit"]
+
+
+def _status(r: CheckResult) -> str:
+    if r.expected is None:
+        return "" if r.verdict in ("verified", "error", "incomplete") else " (FAILED)"
+    return " (as expected)" if r.expected else " (NOT as expected: FAILED)"
+
+
+def _last_step(r: CheckResult, v: dict) -> list[str]:
+    """Who requested and who blocked what in the last state of a counterexample."""
+    program = r.program
+    if program is None:
+        return []
+    k = Kernel(program)
+    idx = program.event_index()
+    state = k.initial()
+    for e in v["trace"]:
+        state = k.step(state, idx[e])
+    ev = program.events
+    lines = []
+    for i, s in enumerate(state):
+        sp = k.spec(i, s)
+        name = program.bthreads[i].name
+        parts = []
+        if sp.fail is not None:
+            parts.append(f"failed: {sp.fail}")
+        if sp.request:
+            parts.append("requests " + ", ".join(ev[e] for e in sorted(sp.request)))
+        if sp.block:
+            req = k.requested(state)
+            shown = sorted(sp.block & req) or sorted(sp.block)[:5]
+            more = "" if sp.block & req or len(sp.block) <= 5 else f" (+{len(sp.block) - 5} more)"
+            parts.append("blocks " + ", ".join(ev[e] for e in shown) + more)
+        if sp.hot:
+            parts.append("hot")
+        if parts:
+            lines.append(f"      {name} [{sp.label or s}]: " + "; ".join(parts))
+    return lines
+
+
+def format_text(results: list[CheckResult]) -> str:
+    out = []
+    for r in results:
+        head = f"{r.model}"
+        if r.name:
+            head += f" [{r.name}]"
+        if r.params:
+            head += " " + " ".join(f"{k}={json.dumps(v)}" for k, v in r.params.items())
+        if r.verdict == "error":
+            out.append(f"{head}: error{_status(r)}\n    {r.message}")
+            continue
+        counts = f"{r.states:,} states, {r.transitions:,} transitions"
+        out.append(f"{head}: {r.verdict}{'' if r.complete else ' (incomplete)'}{_status(r)} — {counts}, "
+                   f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s")
+        if not r.complete:
+            out.append(f"    {r.message}")
+        for v in r.violations:
+            who = f" by {v['bthread']}" if v["bthread"] else ""
+            out.append(f"  {v['kind']}{who}: {v['message']} ({len(v['trace'])} events, "
+                       f"strategy {v['strategy']})")
+            for n, e in enumerate(v["trace"]):
+                mark = "   <- cycle starts here" if v["cycle_start"] == n else ""
+                out.append(f"    {n + 1:4d}. {e}{mark}")
+            if not v["trace"]:
+                out.append("          (the initial state)")
+            out.append("    at the last state:")
+            out.extend(_last_step(r, v))
+    passed = sum(r.passed for r in results)
+    out.append(f"{passed} of {len(results)} models passed")
+    return "\n".join(out)
+
+
+def format_json(results: list[CheckResult]) -> str:
+    return json.dumps({"results": [r.to_json() for r in results]}, indent=1)
+
+
+def format_junit(results: list[CheckResult]) -> str:
+    failures = sum(1 for r in results if not r.passed and r.verdict not in ("error", "incomplete"))
+    errors = sum(1 for r in results if r.verdict in ("error", "incomplete"))
+    total = sum(r.seconds for r in results)
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<testsuite name="bpverify" tests="{len(results)}" failures="{failures}" errors="{errors}" '
+             f'time="{total:.3f}">']
+    for r in results:
+        name = r.name or r.model
+        lines.append(f'  <testcase classname={quoteattr(r.model)} name={quoteattr(name)} time="{r.seconds:.3f}">')
+        detail = format_text([r]).rsplit("\n", 1)[0]
+        if r.verdict in ("error", "incomplete"):
+            lines.append(f'    <error message={quoteattr(r.message)}>{escape(detail)}</error>')
+        elif not r.passed:
+            lines.append(f'    <failure message={quoteattr(r.verdict + ": " + r.message)}>{escape(detail)}</failure>')
+        else:
+            lines.append(f"    <system-out>{escape(detail)}</system-out>")
+        lines.append("  </testcase>")
+    lines.append("</testsuite>")
+    return "\n".join(lines)
