@@ -43,8 +43,10 @@ class _Node:
     sync: Sync | None = None
     fail: str | None = None
     label: str = ""
+    shown: dict[str, str] = field(default_factory=dict)  # locals, for the state's label
     edges: dict[Event, int] = field(default_factory=dict)
     reacts: set[Event] = field(default_factory=set)
+    replayed: bool = False  # whether a replay of `prefix` has been compared with `true_key`
 
 
 class _ThreadCompiler:
@@ -58,6 +60,7 @@ class _ThreadCompiler:
         self.nodes: list[_Node] = []
         self.by_true: dict[Any, int] = {}
         self.pending: deque[tuple[int, Event]] = deque()
+        self.expansions = 0
         self.requested: set[Event] = set()
         self.external = self._external_objects()
         self.snapshot = self._snapshot()
@@ -146,10 +149,12 @@ class _ThreadCompiler:
                 "a b-thread yields only sync(request=..., wait_for=..., block=...)")
 
     def _line_of(self, exc: BaseException) -> int:
-        line = self.code.co_firstlineno
-        for fs in traceback.extract_tb(exc.__traceback__):
-            if fs.filename == self.code.co_filename and fs.name == self.code.co_name:
-                line = fs.lineno
+        """The line of the b-thread's own source that the assertion came through."""
+        line, tb = self.code.co_firstlineno, exc.__traceback__
+        while tb is not None:
+            if tb.tb_frame.f_code is self.code:
+                line = tb.tb_lineno
+            tb = tb.tb_next
         return line
 
     def _error(self, exc: BaseException, when: str) -> CompileError:
@@ -198,27 +203,26 @@ class _ThreadCompiler:
             inner_key = self._keys(gen.gi_yieldfrom)[1]
         key = (code.co_filename, line, col, frozen_locals, inner_key)
         true_key = (code, lasti, frozen_locals, tuple(stack))
-        shown = ", ".join(f"{k}={_short(v)}" for k, v in frame.f_locals.items()
-                          if k not in self.code.co_varnames[:self.code.co_argcount])
-        return true_key, key, f"line {line}" + (f" ({shown})" if shown else "")
+        shown = {k: _short(v) for k, v in frame.f_locals.items()}
+        return true_key, key, (f"line {line}", shown)
 
     # -- exploring ------------------------------------------------------------------------------------
     def _add(self, outcome, prefix) -> int:
         if outcome[0] == "sync":
             _, gen, y = outcome
-            true_key, key, label = self._keys(gen)
+            true_key, key, (label, shown) = self._keys(gen)
         elif outcome[0] == "done":
             true_key = key = ("done",)
-            y, label = None, "done"
+            y, label, shown = None, "done", {}
         else:
             true_key = key = ("fail", outcome[1], outcome[2])
-            y, label = None, f"failed at line {outcome[1]}: {outcome[2]}"
+            y, label, shown = None, f"failed at line {outcome[1]}: {outcome[2]}", {}
         if true_key in self.by_true:
             return self.by_true[true_key]
         if len(self.nodes) >= self.limit:
             raise CompileError(f"b-thread {self.spec.name} ({self.where}) has more than {self.limit} states; "
                                "raise the limit with --max-bthread-states, or abstract its locals")
-        n = _Node(prefix, true_key, key, y, None if outcome[0] != "fail" else outcome[2], label)
+        n = _Node(prefix, true_key, key, y, None if outcome[0] != "fail" else outcome[2], label, shown)
         self.by_true[true_key] = len(self.nodes)
         self.nodes.append(n)
         if y is not None:
@@ -263,8 +267,9 @@ class _ThreadCompiler:
             if e in node.edges:
                 continue
             again = self._outcome(node.prefix)
-            if again[0] != "sync" or self._keys(again[1])[0] != node.true_key:
+            if again[0] != "sync" or not node.replayed and self._keys(again[1])[0] != node.true_key:
                 raise self._nondeterministic(node.prefix)
+            node.replayed = True
             gen = again[1]
             prefix = node.prefix + (e,)
             try:
@@ -280,7 +285,10 @@ class _ThreadCompiler:
             except Exception as exc:  # noqa: BLE001
                 raise self._error(exc, f"on events {[str(x) for x in prefix]}") from None
             node.edges[e] = self._add(outcome, prefix)
-            self.check_constants()
+            self.expansions += 1
+            if self.expansions & (self.expansions - 1) == 0:  # after 1, 2, 4, 8, ... expansions
+                self.check_constants()
+        self.check_constants()
 
     # -- the partition --------------------------------------------------------------------------------
     def states(self, alphabet: list[Event], index: dict[Event, int]) -> tuple[int, list[StateSpec]]:
@@ -309,15 +317,29 @@ class _ThreadCompiler:
                     rep.append(t)
                     queue.append(t)
         specs = []
+        varying = self._varying_locals()
         for k in rep:
             n, lab = self.nodes[k], labels[k]
+            shown = ", ".join(f"{v}={n.shown[v]}" for v in varying if v in n.shown)
+            text = n.label + (f" ({shown})" if shown else "")
             if n.sync is None:
-                specs.append(StateSpec(fail=n.fail, label=n.label))
+                specs.append(StateSpec(fail=n.fail, label=text))
                 continue
             _, req, wait, block, hot, cost = lab
             nxt = {index[e]: order[block_of[t]] for e, t in n.edges.items()}
-            specs.append(StateSpec(req, wait, block, nxt, hot, None, dict(cost), n.label))
+            specs.append(StateSpec(req, wait, block, nxt, hot, None, dict(cost), text))
         return 0, specs
+
+    def _varying_locals(self) -> list[str]:
+        """Locals whose value differs between states: the ones worth showing in a state's label."""
+        values: dict[str, set[str]] = {}
+        for n in self.nodes:
+            if n.sync is not None:
+                for name, v in n.shown.items():
+                    values.setdefault(name, set()).add(v)
+        live = [n for n in self.nodes if n.sync is not None]
+        return [name for name, vs in values.items()
+                if len(vs) > 1 or any(name not in n.shown for n in live)]
 
 
 def _refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .events import Event
+from .events import Event, EventSet
 
 __all__ = ["Unfreezable", "freeze", "frame_stack", "STACK_SUPPORTED"]
 
@@ -60,6 +60,8 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
             return ("dict", frozenset(items))
     if isinstance(value, enum.Enum):
         return value
+    if isinstance(value, EventSet):
+        return ("EventSet", value.name, freeze(value.predicate, external, d))
     if isinstance(value, np.generic):
         return value.item()
     if external and id(value) in external:

@@ -1,0 +1,455 @@
+"""A simulated multirotor: a 3D point mass that follows the cell centres the discrete model selects.
+
+Each new reference (a cell centre) starts a straight, rest-to-rest, time-optimal move of the *reference
+point* from the previous reference: a trapezoidal speed profile limited by `VehicleParams.plan_speed` and
+`VehicleParams.plan_accel`. References are followed in the order given; one that arrives while the
+reference point is still moving waits for that move to end (`Vehicle.busy`). The vehicle tracks the
+reference point with a PD law plus the profile's acceleration as feedforward, saturated at ``max_accel``:
+
+    a = a_ref - w² (p - r) - 2 w (v - v_ref),    w = bandwidth,
+
+so the tracking error e = p - r obeys the critically damped e'' = -w² e - 2w e' + d, whatever the
+reference does, with d the wind disturbance ``drag * wind``. The guarantee (`tracking_error_bound`) is the
+L1 norm of that error system's impulse response, computed exactly for the discretised simulation, times
+the largest disturbance. Because r always lies on the segment between the previous and the current
+reference, the bound is also the largest distance of the vehicle from that segment. `plan_accel` and
+`plan_speed` keep back the reserve the feedback needs, so the saturation never acts and the analysis is
+exact as long as gusts stay below ``max_gust``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import StrEnum
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from bpverify.errors import InvalidArgument
+
+__all__ = ["Phase", "Vehicle", "VehicleParams", "move_time", "tracking_error_bound"]
+
+_TOUCHDOWN_MARGIN = 0.02  # m the landing reference goes below the ground beyond the tracking bound
+_SAME_REFERENCE = 1e-9  # m: references closer than this are the same reference
+
+
+def _positive(name: str, value: float, fix: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgument(f"{name} must be a positive number, got {name}={value!r}: {fix}") from exc
+    if not (math.isfinite(x) and x > 0):
+        raise InvalidArgument(f"{name} must be a positive finite number, got {name}={value!r}: {fix}")
+    return x
+
+
+def _vector(name: str, value: ArrayLike) -> np.ndarray:
+    arr = np.array(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise InvalidArgument(f"{name} must be 3 finite numbers (x, y, z in metres), got {name}={value!r}")
+    return arr
+
+
+def _error_gains(bandwidth: float, dt: float) -> np.ndarray:
+    """L1 norms of the discrete tracking-error impulse responses.
+
+    Returns the 2x3 array ``g`` with ``g[i, j]`` the gain from input i (0: disturbance acceleration held
+    over a step, 1: a position error injected once) to output j (0: position error, 1: velocity error,
+    2: feedback acceleration ``w² e + 2w e'``).
+    """
+    w = bandwidth
+    step = np.array([[1 - (w * dt) ** 2 / 2, dt - w * dt**2], [-(w**2) * dt, 1 - 2 * w * dt]])
+    if max(abs(np.linalg.eigvals(step))) >= 1:
+        raise InvalidArgument(f"bandwidth * sim_dt = {w * dt:.3g} makes the discrete controller unstable: "
+                              f"use a smaller sim_dt or bandwidth (bandwidth * sim_dt <= 0.5)")
+    out = np.array([[1, 0], [0, 1], [w**2, 2 * w]])
+    state = np.array([[dt**2 / 2, 1.0], [dt, 0.0]])  # columns: the two inputs
+    gains = np.zeros((2, 3))
+    while np.abs(state).max() > 1e-18:
+        gains += np.abs(out @ state).T
+        state = step @ state
+    return gains * (1 + 1e-9)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Limits and gains of the simulated vehicle (SI units).
+
+    Parameters
+    ----------
+    max_speed, max_accel : float
+        Hard limits on the speed (m/s) and the commanded acceleration (m/s²).
+    radius : float
+        Radius of the ball that contains the vehicle (m).
+    control_period : float
+        Time between two discrete events, i.e. two reference updates (s).
+    sim_dt : float
+        Integration step (s).
+    takeoff_height, climb_rate, land_rate : float
+        Height of the hover after take-off (m) and the vertical speeds of take-off and landing (m/s).
+    bandwidth : float
+        w of the tracking loop (rad/s): position gain w², velocity gain 2w (critically damped).
+    drag : float
+        Gust sensitivity (1/s): a wind of velocity u pushes the vehicle with acceleration ``drag * u``
+        (the autopilot compensates the drag of still air).
+    max_gust : float
+        The largest wind speed (m/s) the vehicle is declared to tolerate: the guarantees hold up to it.
+
+    The defaults move one 1 m cell per 2 s period in every one of the 26 directions (the longest, a
+    sqrt(3) m diagonal, takes `move_time` 1.52 s) with a tracking error below 5 cm in 2 m/s gusts.
+    """
+
+    max_speed: float = 2.0
+    max_accel: float = 4.0
+    radius: float = 0.3
+    control_period: float = 2.0
+    sim_dt: float = 0.02
+    takeoff_height: float = 1.5
+    climb_rate: float = 1.0
+    land_rate: float = 0.5
+    bandwidth: float = 4.0
+    drag: float = 0.3
+    max_gust: float = 2.0
+
+    def __post_init__(self):
+        for name in ("max_speed", "max_accel", "radius", "control_period", "sim_dt", "takeoff_height",
+                     "climb_rate", "land_rate", "bandwidth"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name), "give it in SI units"))
+        for name in ("drag", "max_gust"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise InvalidArgument(f"{name} must be a finite number >= 0, got {name}={value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.sim_dt > self.control_period:
+            raise InvalidArgument(f"sim_dt={self.sim_dt} is longer than control_period={self.control_period}:"
+                                  f" integrate in steps shorter than a period")
+        if self.bandwidth * self.sim_dt > 0.5:
+            raise InvalidArgument(f"bandwidth * sim_dt = {self.bandwidth * self.sim_dt:.3g} is too coarse: "
+                                  f"use bandwidth <= {0.5 / self.sim_dt:.3g} rad/s or a smaller sim_dt")
+        if self.plan_accel <= 0 or self.plan_speed <= 0:
+            raise InvalidArgument(f"max_gust={self.max_gust} m/s leaves no acceleration or speed to plan "
+                                  f"with (max_accel={self.max_accel}, max_speed={self.max_speed}): declare a "
+                                  f"smaller max_gust or a stronger vehicle")
+
+    @cached_property
+    def _gains(self) -> np.ndarray:
+        return _error_gains(self.bandwidth, self.sim_dt)
+
+    @property
+    def max_disturbance(self) -> float:
+        """The largest disturbance acceleration ``drag * max_gust`` (m/s²)."""
+        return self.drag * self.max_gust
+
+    @property
+    def _mismatch(self) -> float:
+        # the position a step of constant acceleration misses of a reference whose acceleration
+        # (norm <= max_accel) changes within the step: |∫ (dt/2 - s) a(s) ds| <= max_accel dt² / 4
+        return self.max_accel * self.sim_dt**2 / 4
+
+    @cached_property
+    def plan_accel(self) -> float:
+        """Acceleration the reference profile may use (m/s²): ``max_accel`` less the feedback's reserve.
+
+        The reserve is the larger of the discrete bound at ``sim_dt`` and the continuous-time one,
+        ``(1 + 2 e⁻²) drag max_gust``.
+        """
+        d, (g_d, g_m) = self.max_disturbance, self._gains
+        reserve = max(d * g_d[2] + self._mismatch * g_m[2], d * (1 + 2 * math.exp(-2)))
+        return float(self.max_accel - reserve)
+
+    @cached_property
+    def plan_speed(self) -> float:
+        """Speed the reference profile may use (m/s): ``max_speed`` less the velocity error's bound."""
+        d, (g_d, g_m) = self.max_disturbance, self._gains
+        reserve = max(d * g_d[1] + self._mismatch * g_m[1], 2 * d / (math.e * self.bandwidth))
+        return float(self.max_speed - reserve - d * self.sim_dt)
+
+
+def tracking_error_bound(params: VehicleParams, dt: float | None = None) -> float:
+    """The guaranteed largest distance (m) of the vehicle from its reference point.
+
+    The reference point always lies on the straight segment between the previous and the current
+    reference, so this is also a bound on the distance from that segment, for any sequence of references
+    (one cell per control period or not) and any wind of speed at most ``params.max_gust``.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    dt : float, optional
+        The integration step used with `Vehicle.step` (default ``params.sim_dt``); the saturation reserve
+        is sized for ``params.sim_dt``, so use no longer step.
+
+    Returns
+    -------
+    float
+        ``L1(dt) * drag * max_gust + L1m(dt) * max_accel * dt² / 4``: the gains of the disturbance and of
+        the sampling of the reference profile on the position error.
+
+    Examples
+    --------
+    >>> round(tracking_error_bound(VehicleParams()), 4)
+    0.0475
+    """
+    step = params.sim_dt if dt is None else _positive("dt", dt, "give the integration step in seconds")
+    if step > params.sim_dt:
+        raise InvalidArgument(f"dt={dt} is longer than sim_dt={params.sim_dt}: the reserve is sized for "
+                              f"sim_dt, use dt <= sim_dt")
+    g_d, g_m = _error_gains(params.bandwidth, step)
+    return float(params.max_disturbance * g_d[0] + params.max_accel * step**2 / 4 * g_m[0])
+
+
+def move_time(params: VehicleParams, distance: float, speed_limit: float | None = None) -> float:
+    """Time (s) the reference point needs for a straight rest-to-rest move of `distance` metres.
+
+    The profile accelerates at ``plan_accel`` up to ``min(plan_speed, speed_limit)``, cruises, and brakes
+    at ``plan_accel``; this is the least time under those limits.
+
+    >>> p = VehicleParams()
+    >>> round(move_time(p, 1.0), 3), round(move_time(p, 3 ** 0.5), 3)
+    (1.124, 1.519)
+    """
+    if not (math.isfinite(distance) and distance >= 0):
+        raise InvalidArgument(f"distance must be a finite number >= 0, got distance={distance!r}")
+    return _Segment.profile(distance, _speed_limit(params, speed_limit), params.plan_accel)[2]
+
+
+def _speed_limit(params: VehicleParams, speed_limit: float | None) -> float:
+    if speed_limit is None:
+        return params.plan_speed
+    return min(params.plan_speed, _positive("speed_limit", speed_limit, "give a speed in m/s"))
+
+
+class _Segment:
+    """A straight rest-to-rest move of the reference point, starting at time `t0`."""
+
+    __slots__ = ("start", "end", "t0", "t_end", "_unit", "_length", "_speed", "_accel", "_t_acc")
+
+    def __init__(self, start: np.ndarray, end: np.ndarray, t0: float, speed: float, accel: float):
+        self.start, self.end, self.t0 = start, end, t0
+        self._length = float(np.linalg.norm(end - start))
+        self._unit = (end - start) / self._length if self._length > 0 else np.zeros(3)
+        self._speed, self._t_acc, duration = self.profile(self._length, speed, accel)
+        self._accel = accel
+        self.t_end = t0 + duration
+
+    @staticmethod
+    def profile(length: float, speed: float, accel: float) -> tuple[float, float, float]:
+        """Peak speed, acceleration time and duration of the time-optimal rest-to-rest profile."""
+        peak = min(speed, math.sqrt(accel * length))
+        if peak == 0:
+            return 0.0, 0.0, 0.0
+        t_acc = peak / accel
+        return peak, t_acc, length / peak + t_acc
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference position and velocity at time `t`."""
+        tau = t - self.t0
+        if tau >= self.t_end - self.t0:
+            return self.end, np.zeros(3)
+        if tau <= 0:
+            return self.start, np.zeros(3)
+        a, vp, ta, te = self._accel, self._speed, self._t_acc, self.t_end - self.t0
+        if tau < ta:
+            s, v = a * tau * tau / 2, a * tau
+        elif tau <= te - ta:
+            s, v = vp * ta / 2 + vp * (tau - ta), vp
+        else:
+            rest = te - tau
+            s, v = self._length - a * rest * rest / 2, a * rest
+        return self.start + s * self._unit, v * self._unit
+
+
+class Phase(StrEnum):
+    """Flight phase; the order is grounded -> taking_off -> flying -> landing -> landed."""
+
+    GROUNDED = "grounded"
+    TAKING_OFF = "taking_off"
+    FLYING = "flying"
+    LANDING = "landing"
+    LANDED = "landed"
+
+
+class Vehicle:
+    """The simulated vehicle on its own clock; the ground is the plane z = 0.
+
+    Parameters
+    ----------
+    params : VehicleParams, optional
+    position : array_like of 3 floats
+        Start position (m); on the ground (z = 0) unless `airborne`.
+    airborne : bool
+        Start hovering at `position` in phase ``flying`` instead of grounded.
+
+    Examples
+    --------
+    >>> v = Vehicle(position=(0.5, 0.5, 0.0))
+    >>> v.takeoff()
+    >>> while v.phase != Phase.FLYING:
+    ...     _ = v.step(v.params.sim_dt)
+    >>> for _ in range(100):
+    ...     _ = v.step(v.params.sim_dt, reference=(1.5, 0.5, 1.5))
+    >>> bool(np.linalg.norm(v.position - (1.5, 0.5, 1.5)) < tracking_error_bound(v.params))
+    True
+    """
+
+    def __init__(self, params: VehicleParams | None = None, position: ArrayLike = (0.0, 0.0, 0.0),
+                 airborne: bool = False):
+        if params is None:
+            params = VehicleParams()
+        elif not isinstance(params, VehicleParams):
+            raise InvalidArgument(f"params must be a VehicleParams, got params={params!r}")
+        self.params = params
+        self._p = _vector("position", position)
+        if not airborne and self._p[2] != 0:
+            raise InvalidArgument(f"a grounded vehicle starts on the ground (z = 0), got "
+                                  f"position={position!r}: set z to 0 or pass airborne=True")
+        self._v = np.zeros(3)
+        self._a = np.zeros(3)
+        self._t = 0.0
+        self._odometry = 0.0
+        self._phase = Phase.FLYING if airborne else Phase.GROUNDED
+        self._anchor = self._p.copy()  # where the reference rests once every segment has ended
+        self._segments: deque[_Segment] = deque()
+        self._bound = tracking_error_bound(params)
+
+    @property
+    def position(self) -> np.ndarray:
+        """Position (m), a copy."""
+        return self._p.copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Velocity (m/s), a copy."""
+        return self._v.copy()
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """Acceleration during the last step, commanded plus disturbance (m/s²), a copy."""
+        return self._a.copy()
+
+    @property
+    def time(self) -> float:
+        """The simulated clock (s)."""
+        return self._t
+
+    @property
+    def odometry(self) -> float:
+        """Path length flown so far (m)."""
+        return self._odometry
+
+    @property
+    def phase(self) -> Phase:
+        """The current flight phase."""
+        return self._phase
+
+    @property
+    def reference(self) -> np.ndarray:
+        """Where the reference point is now (the vehicle is within `tracking_error_bound` of it)."""
+        return self._reference(self._t)[0].copy()
+
+    @property
+    def target(self) -> np.ndarray:
+        """The last reference accepted: where the reference point rests when every move has ended."""
+        return (self._segments[-1].end if self._segments else self._anchor).copy()
+
+    @property
+    def busy(self) -> bool:
+        """True while the reference point is still moving or has moves queued."""
+        return bool(self._segments) and self._segments[-1].t_end > self._t
+
+    def takeoff(self) -> None:
+        """Climb vertically to ``takeoff_height`` at ``climb_rate``; the phase is ``flying`` at the top."""
+        if self._phase not in (Phase.GROUNDED, Phase.LANDED):
+            raise InvalidArgument(f"takeoff() needs the vehicle grounded or landed, it is {self._phase}")
+        top = self._p + np.array([0.0, 0.0, self.params.takeoff_height])
+        self._plan(top, self.params.climb_rate)
+        self._phase = Phase.TAKING_OFF
+
+    def land(self) -> None:
+        """After the queued moves, descend vertically at ``land_rate``; ``landed`` on touching the ground."""
+        if self._phase != Phase.FLYING:
+            raise InvalidArgument(f"land() needs the vehicle flying, it is {self._phase}")
+        below = self.target
+        below[2] = -(self._bound + _TOUCHDOWN_MARGIN)  # aim below the ground so that touch-down is certain
+        self._plan(below, self.params.land_rate)
+        self._phase = Phase.LANDING
+
+    def step(self, dt: float, reference: ArrayLike | None = None,
+             wind: ArrayLike | None = None) -> np.ndarray:
+        """Advance the clock by `dt` and return the new position.
+
+        Parameters
+        ----------
+        dt : float
+            Step length (s), at most ``params.sim_dt``.
+        reference : array_like of 3 floats, optional
+            The reference position (a cell centre, m). Used only while flying; a reference different from
+            `target` starts a move there (after the queued ones). None keeps the current one.
+        wind : array_like of 3 floats, optional
+            Wind velocity (m/s); it pushes the vehicle with ``drag * wind`` while airborne.
+        """
+        dt = _positive("dt", dt, "give the step in seconds")
+        if dt > self.params.sim_dt:
+            raise InvalidArgument(f"dt={dt} is longer than sim_dt={self.params.sim_dt}: take smaller steps")
+        gust = np.zeros(3) if wind is None else _vector("wind", wind)
+        if reference is not None:
+            ref = _vector("reference", reference)
+            if self._phase == Phase.FLYING and np.linalg.norm(ref - self.target) > _SAME_REFERENCE:
+                self._plan(ref, None)
+        if self._phase in (Phase.GROUNDED, Phase.LANDED):
+            self._t += dt
+            return self.position
+        self._integrate(dt, gust)
+        return self.position
+
+    def _plan(self, end: np.ndarray, speed_limit: float | None) -> None:
+        start_time = max(self._t, self._segments[-1].t_end if self._segments else self._t)
+        speed = _speed_limit(self.params, speed_limit)
+        self._segments.append(_Segment(self.target, end, start_time, speed, self.params.plan_accel))
+
+    def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        pos, vel = self._anchor, np.zeros(3)
+        for seg in self._segments:
+            if t < seg.t0:
+                break
+            pos, vel = seg.state(t)
+        return pos, vel
+
+    def _integrate(self, dt: float, gust: np.ndarray) -> None:
+        p, v, par = self._p, self._v, self.params
+        r, v_r = self._reference(self._t)
+        _, v_r_next = self._reference(self._t + dt)
+        w = par.bandwidth
+        cmd = (v_r_next - v_r) / dt - w * w * (p - r) - 2 * w * (v - v_r)
+        cmd = _limit(cmd, par.max_accel)
+        v_cmd = v + cmd * dt
+        if np.linalg.norm(v_cmd) > par.max_speed:  # speed governor: inactive within the declared envelope
+            cmd = _limit((_limit(v_cmd, par.max_speed) - v) / dt, par.max_accel)
+        acc = cmd + par.drag * gust
+        p_new = p + v * dt + acc * (dt * dt / 2)
+        v_new = v + acc * dt
+        self._t += dt
+        if p_new[2] <= 0:  # ground contact
+            p_new[2] = 0.0
+            if self._phase == Phase.LANDING:
+                v_new[:] = 0.0
+                self._phase = Phase.LANDED
+                self._segments.clear()
+            else:
+                v_new[2] = max(v_new[2], 0.0)
+        self._odometry += float(np.linalg.norm(p_new - p))
+        self._p, self._v, self._a = p_new, v_new, acc
+        while self._segments and self._segments[0].t_end <= self._t:
+            self._anchor = self._segments.popleft().end
+        if self._phase == Phase.LANDED:
+            self._anchor = p_new.copy()
+        elif self._phase == Phase.TAKING_OFF and not self._segments:
+            self._phase = Phase.FLYING
+
+
+def _limit(vec: np.ndarray, norm: float) -> np.ndarray:
+    n = float(np.linalg.norm(vec))
+    return vec * (norm / n) if n > norm else vec
