@@ -123,7 +123,7 @@ class _ThreadCompiler:
         step = 0
         try:
             y = next(gen)
-            for step, e in enumerate(prefix, 1):
+            for step, e in enumerate(prefix, 1):  # noqa: B007 - `step` is read after the loop
                 self._check_yield(gen, y)
                 y = gen.send(e)
             self._check_yield(gen, y)
@@ -218,7 +218,10 @@ class _ThreadCompiler:
             true_key = key = ("fail", outcome[1], outcome[2])
             y, label, shown = None, f"failed at line {outcome[1]}: {outcome[2]}", {}
         if true_key in self.by_true:
-            return self.by_true[true_key]
+            k = self.by_true[true_key]
+            if y is not None and not _same_sync(y, self.nodes[k].sync):
+                raise self._nondeterministic(prefix)
+            return k
         if len(self.nodes) >= self.limit:
             raise CompileError(f"b-thread {self.spec.name} ({self.where}) has more than {self.limit} states; "
                                "raise the limit with --max-bthread-states, or abstract its locals")
@@ -267,7 +270,8 @@ class _ThreadCompiler:
             if e in node.edges:
                 continue
             again = self._outcome(node.prefix)
-            if again[0] != "sync" or not node.replayed and self._keys(again[1])[0] != node.true_key:
+            if (again[0] != "sync" or not _same_sync(again[2], node.sync)
+                    or not node.replayed and self._keys(again[1])[0] != node.true_key):
                 raise self._nondeterministic(node.prefix)
             node.replayed = True
             gen = again[1]
@@ -340,6 +344,13 @@ class _ThreadCompiler:
         live = [n for n in self.nodes if n.sync is not None]
         return [name for name, vs in values.items()
                 if len(vs) > 1 or any(name not in n.shown for n in live)]
+
+
+def _same_sync(a: Sync, b: Sync) -> bool:
+    """Whether two yields of one state agree (EventSet predicates are compared when the states are)."""
+    return (a.request == b.request and a.hot == b.hot and a.cost == b.cost
+            and (isinstance(a.wait_for, EventSet) or a.wait_for == b.wait_for)
+            and (isinstance(a.block, EventSet) or a.block == b.block))
 
 
 def _refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:

@@ -74,7 +74,13 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
     if isinstance(value, types.FunctionType):
         cells = tuple(freeze(c.cell_contents, external, d) for c in value.__closure__ or ())
         return ("function", value.__code__, freeze(value.__defaults__, external, d), cells)
-    if isinstance(value, (types.BuiltinFunctionType, type, types.ModuleType)):
+    if isinstance(value, types.MethodType):
+        return ("method", freeze(value.__func__, external, d), freeze(value.__self__, external, d))
+    if isinstance(value, types.BuiltinFunctionType) and not isinstance(value.__self__, (types.ModuleType,
+                                                                                        type(None))):
+        return ("method", value.__name__, freeze(value.__self__, external, d))
+    if isinstance(value, (types.BuiltinFunctionType, type, types.ModuleType, types.MethodDescriptorType,
+                          types.WrapperDescriptorType, types.ClassMethodDescriptorType)):
         return value
     if isinstance(value, BaseException):
         return (type(value), freeze(value.args, external, d))

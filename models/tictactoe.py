@@ -1,6 +1,7 @@
 """Tic-tac-toe as b-threads: the rules (a square is taken once, turns alternate, the game ends at a win or
-a full board), two players that may play any free square, and a referee that asserts the rules on every
-move (one small b-thread per rule). Every game is explored: no assertion fails, no deadlock (every game ends with a result)."""
+a full board), two players that may play any free square, and referees that assert the rules on every
+move (one small b-thread per rule). Every game is explored: no assertion fails, and no deadlock (every
+game ends with a result)."""
 
 from itertools import product
 

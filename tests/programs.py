@@ -78,7 +78,7 @@ def naive_explore(doc: dict, strategy: str = "all") -> dict:
             en = chosen
         out = []
         for e in sorted(en):
-            out.append((e, tuple(x[3][e] if e in x[0] | x[1] else s for x, s in zip(specs, state))))
+            out.append((e, tuple(x[3][e] if e in x[0] | x[1] else s for x, s in zip(specs, state, strict=True))))
         return out, specs
 
     init = tuple(t.get("initial", 0) for t in ths)
@@ -119,7 +119,7 @@ def naive_explore(doc: dict, strategy: str = "all") -> dict:
     for i in range(len(ths)):
         hot = {s for s in best if sp(i, s[i])[4] and moves(s)[0] is not None}
         adj = {}
-        for s, e, t in edges:
+        for s, _e, t in edges:
             if s in hot and t in hot:
                 adj.setdefault(s, set()).add(t)
         for s in hot:

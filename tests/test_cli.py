@@ -1,0 +1,138 @@
+"""`bpverify check` and `export`: output formats, EXPECT, exit codes, parameters, errors as results."""
+
+import json
+import xml.etree.ElementTree as ET
+
+import pytest
+from helpers import CONFORMANCE, ROOT
+
+from bpverify.cli import main
+
+MODELS = ROOT / "models"
+
+
+def run(capsys, *argv):
+    code = main(list(map(str, argv)))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def results(capsys, *argv):
+    code, out, _ = run(capsys, *argv, "--format", "json")
+    return code, json.loads(out)["results"]
+
+
+def test_models_directory_passes(capsys):
+    code, res = results(capsys, "check", MODELS, "--engine", "reference")
+    assert code == 0 and all(r["expected"] for r in res)
+    assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5"}
+
+
+def test_json_fields(capsys):
+    code, res = results(capsys, "check", CONFORMANCE / "deadlock_and_fail.py")
+    r = res[0]
+    assert code == 1  # violations and no EXPECT
+    for key in ("model", "name", "params", "verdict", "complete", "states", "transitions", "seconds",
+                "expected", "message", "violations"):
+        assert key in r
+    assert r["verdict"] == "violation" and r["complete"] and r["expected"] is None
+    v = {x["kind"]: x for x in r["violations"]}
+    assert v["deadlock"]["trace"] == ["A"] and v["assertion"]["trace"] == ["B"]
+    assert v["assertion"]["bthread"] == "chooser" and v["assertion"]["message"] == "took B"
+    assert set(v["deadlock"]) >= {"kind", "trace", "message", "bthread", "cycle_start"}
+
+
+def test_expect_mismatch_fails(tmp_path, capsys):
+    src = (MODELS / "hot_cold.py").read_text().replace('EXPECT = "verified"', 'EXPECT = ["deadlock"]')
+    (tmp_path / "hc.py").write_text(src)
+    code, res = results(capsys, "check", tmp_path / "hc.py")
+    assert code == 1 and res[0]["expected"] is False and res[0]["verdict"] == "verified"
+
+
+def test_params_json_literals_and_type_hints(capsys):
+    code, res = results(capsys, "check", MODELS / "philosophers.py", "-p", "n=3")
+    assert res[0]["params"] == {"n": 3} and res[0]["states"] == 26
+    code, res = results(capsys, "check", MODELS / "philosophers.py", "-p", "n=true")
+    assert code == 2 and res[0]["verdict"] == "error" and "does not fit" in res[0]["message"]
+    code, res = results(capsys, "check", MODELS / "philosophers.py", "-p", "m=3")
+    assert code == 2 and "no parameter 'm'" in res[0]["message"] and res[0]["states"] is None
+
+
+def test_bool_params_accept_python_spelling(tmp_path, capsys):
+    (tmp_path / "flag.py").write_text(
+        "from bpverify import BProgram, Event, bthread, sync\n"
+        "@bthread\ndef b(flag):\n    yield sync(request=Event('on' if flag else 'off'))\n"
+        "def model(guard_on: bool = True) -> BProgram:\n    return BProgram([b(guard_on)], name='flag')\n")
+    for spelling in ("false", "False"):
+        code, res = results(capsys, "check", tmp_path / "flag.py", "-p", f"guard_on={spelling}")
+        assert code == 0 and res[0]["params"] == {"guard_on": False}
+
+
+def test_incomplete_exits_2(capsys):
+    code, res = results(capsys, "check", MODELS / "philosophers_fixed.py", "--max-states", "10")
+    assert code == 2 and res[0]["verdict"] == "incomplete" and not res[0]["complete"]
+    assert "max_states" in res[0]["message"]
+
+
+def test_violation_before_limit_is_violation(capsys):
+    code, res = results(capsys, "check", MODELS / "broken_clearance.py", "--max-states", "1")
+    assert res[0]["verdict"] == "violation"
+
+
+def test_fail_fast_and_check(capsys):
+    code, res = results(capsys, "check", CONFORMANCE / "deadlock_and_fail.py", "--fail-fast")
+    assert len(res[0]["violations"]) >= 1 and not res[0]["complete"]
+    code, res = results(capsys, "check", CONFORMANCE / "deadlock_and_fail.py", "--check", "safety")
+    assert [v["kind"] for v in res[0]["violations"]] == ["assertion"]
+
+
+def test_priority_strategy_flag(capsys):
+    code, res = results(capsys, "check", CONFORMANCE / "priority_pick.py", "--strategy", "priority")
+    assert code == 0 and res[0]["verdict"] == "verified" and res[0]["states"] == 2
+
+
+def test_errors_are_results_not_tracebacks(tmp_path, capsys):
+    (tmp_path / "bad.py").write_text("def model():\n    return 1 / 0\n")
+    (tmp_path / "broken.json").write_text('{"format": "bpverify-lts/1", "events": ["a"], "bthreads": '
+                                          '[{"name": "x", "states": [{"request": ["b"]}]}]}')
+    code, res = results(capsys, "check", tmp_path)
+    assert code == 2
+    msgs = {r["model"].rsplit("/", 1)[-1]: r["message"] for r in res}
+    assert "bad.py:2" in msgs["bad.py"] and "ZeroDivisionError" in msgs["bad.py"]
+    assert "b-thread 'x', state 0" in msgs["broken.json"] and "'b'" in msgs["broken.json"]
+
+
+def test_text_counterexample_shows_last_step(capsys):
+    code, out, _ = run(capsys, "check", MODELS / "broken_clearance.py")
+    assert code == 0
+    assert "requests takeoff" in out and "blocks takeoff" in out
+
+
+def test_junit(capsys):
+    code, out, _ = run(capsys, "check", MODELS / "hot_cold.py", CONFORMANCE / "hot_deadlock.py",
+                       "--format", "junit")
+    suite = ET.fromstring(out)
+    assert suite.get("tests") == "2" and suite.get("failures") == "1"
+    assert code == 1
+
+
+def test_export_round_trip_every_model(tmp_path, capsys):
+    for model in sorted(MODELS.glob("*.py")):
+        out = tmp_path / (model.stem + ".json")
+        assert main(["export", str(model), "--to", "json", "-o", str(out)]) == 0
+        _, a = results(capsys, "check", model)
+        _, b = results(capsys, "check", out)
+        keep = ("verdict", "states", "transitions", "violations", "expected")
+        assert {k: a[0][k] for k in keep} == {k: b[0][k] for k in keep}, model.name
+
+
+def test_missing_path(capsys):
+    code, _, err = run(capsys, "check", "no/such/dir")
+    assert code == 2 and "no such file" in err
+
+
+@pytest.mark.parametrize("argv", [["check"], ["check", "x", "--check", "speed"], ["frobnicate"]])
+def test_usage_errors_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2

@@ -1,0 +1,233 @@
+"""The Python compiler: state identity, the alphabet fixed point, and every refusal of DESIGN.md.
+
+PYTEST_DONT_REWRITE: the b-threads below use plain `assert`, whose messages must stay as written.
+"""
+
+import random
+
+import pytest
+from helpers import summary
+
+from bpverify import All, BProgram, CompileError, Event, EventSet, InvalidArgument, bthread, sync
+from bpverify.compiler import compile_program
+
+A, B, C = Event("A"), Event("B"), Event("C")
+
+
+def compiled(*bts, **kw):
+    return compile_program(BProgram(list(bts), name="t"), **kw)
+
+
+def test_event_strings():
+    assert str(Event("uav", (0, 0))) == "uav(0,0)"
+    assert str(Event("say", ("hi",))) == "say('hi')"
+    assert str(Event("p", ((1, 2), "x"))) == "p((1,2),'x')"
+    assert Event("a", (1,)) == Event("a", (1,)) and hash(Event("a", (1,))) == hash(Event("a", (1,)))
+    with pytest.raises(InvalidArgument):
+        Event("a", ([1],))
+
+
+def test_names_of_bthreads():
+    @bthread
+    def stick(i):
+        yield sync(request=A)
+
+    @bthread(name="custom")
+    def other():
+        yield sync(request=A)
+
+    assert stick(1).name == "stick(1)" and other().name == "custom"
+
+
+def test_boundary_errors():
+    with pytest.raises(InvalidArgument, match="EventSet"):
+        sync(request=All)
+    with pytest.raises(InvalidArgument, match="generator function"):
+        @bthread
+        def not_a_generator():
+            return 1
+    with pytest.raises(InvalidArgument, match="Events"):
+        sync(request=["A"])
+
+
+def test_dead_local_splits_but_del_does_not():
+    @bthread
+    def stale():
+        while True:
+            e = yield sync(request=[A, B])
+            yield sync(request=C)
+            if e == B:
+                pass
+
+    @bthread
+    def clean():
+        while True:
+            e = yield sync(request=[A, B])
+            yield sync(request=C)
+            del e
+
+    assert compiled(stale()).bthreads[0].n_states == 5  # (first yield: e unset, A, B) + second yield x2
+    assert compiled(clean()).bthreads[0].n_states == 3
+
+
+def test_yield_from_helpers():
+    def step(e):
+        yield sync(request=e)
+
+    @bthread
+    def composed():
+        yield from step(A)
+        yield from step(B)
+
+    p = compiled(composed())
+    assert p.bthreads[0].n_states == 3 and summary(p)["states"] == 3
+
+
+def test_alphabet_fixed_point_through_event_sets():
+    @bthread
+    def chain():
+        yield sync(request=A)
+
+    @bthread
+    def reactor():
+        yield sync(wait_for=EventSet(lambda e: e.name == "A"))
+        yield sync(request=B)
+
+    @bthread
+    def late():
+        yield sync(wait_for=EventSet(lambda e: e.name == "B"))
+        yield sync(request=C)
+
+    p = compiled(chain(), reactor(), late())
+    assert p.events == ("A", "B", "C")
+    assert summary(p)["states"] == 4
+
+
+def test_fail_states_by_line_and_message():
+    @bthread
+    def failing():
+        e = yield sync(request=[A, B, C])
+        assert e == A, "not A"
+
+    b = compiled(failing()).bthreads[0]
+    assert sorted(f for f in b.fail if f) == ["not A"]  # B and C reach one fail state
+    assert b.n_states == 3
+
+
+def _refusal(match, *bts):
+    with pytest.raises(CompileError, match=match):
+        compiled(*bts)
+
+
+def test_refuses_identity_only_locals():
+    @bthread
+    def holds_object():
+        token = object()
+        yield sync(request=A)
+        del token
+
+    _refusal("local variable 'token'.*identity", holds_object())
+
+
+def test_refuses_generator_iteration():
+    def gen():
+        yield A
+        yield A
+
+    @bthread
+    def loops():
+        for e in gen():
+            yield sync(request=e)
+
+    _refusal("identity", loops())
+
+
+SHARED_LOG = []
+
+
+def test_refuses_shared_mutable_state():
+    @bthread
+    def logger():
+        while True:
+            SHARED_LOG.append((yield sync(request=A)))
+
+    _refusal("global SHARED_LOG changed", logger())
+
+
+def test_refuses_randomness():
+    @bthread
+    def coin():
+        for _ in range(40):  # every replay flips again: a difference shows up at once
+            yield sync(request=A if random.random() < 0.5 else B)
+
+    _refusal("behaves differently", coin())
+
+
+def test_refuses_over_state_limit():
+    @bthread
+    def counter():
+        k = 0
+        while True:
+            yield sync(request=A)
+            k += 1
+
+    with pytest.raises(CompileError, match="more than 50 states"):
+        compiled(counter(), max_bthread_states=50)
+
+
+def test_errors_name_bthread_and_line():
+    @bthread
+    def divide():
+        yield sync(request=A)
+        1 / 0  # noqa: B018
+
+    with pytest.raises(CompileError, match=r"divide .*test_compiler.py:\d+\) raised ZeroDivisionError"):
+        compiled(divide())
+
+    @bthread
+    def yields_number():
+        yield 42
+
+    _refusal("yielded 42", yields_number())
+
+    @bthread
+    def bad_set():
+        yield sync(request=A)
+        yield sync(wait_for=EventSet(lambda e: e.data[5], "broken"))
+
+    _refusal("wait_for EventSet broken raised IndexError.* on event A", bad_set())
+
+
+def test_two_events_with_one_string():
+    @bthread
+    def confusing():
+        yield sync(request=[Event("x", ("1",)), Event("x", (1,))])
+
+    assert str(Event("x", ("1",))) != str(Event("x", (1,)))
+    p = compiled(confusing())
+    assert len(p.events) == 2
+
+    class Weird:
+        def __eq__(self, other):
+            return isinstance(other, Weird)
+
+        def __hash__(self):
+            return 1
+
+        def __repr__(self):
+            return "1"
+
+    @bthread
+    def clash():
+        yield sync(request=[Event("x", (Weird(),)), Event("x", (1,))])
+
+    _refusal("both written 'x\\(1\\)'", clash())
+
+
+def test_for_over_repeats_is_refined_not_refused():
+    @bthread
+    def script():
+        for e in [A, B, A, B]:
+            yield sync(request=e)
+
+    assert compiled(script()).bthreads[0].n_states == 5
