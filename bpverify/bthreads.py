@@ -124,9 +124,10 @@ def bthread(func: Callable | None = None, *, name: str | None = None, env: bool 
 class BProgram:
     """A set of b-thread specs run in lock-step."""
 
-    def __init__(self, bthreads: Iterable[BThreadSpec], name: str = "bprogram"):
+    def __init__(self, bthreads: Iterable[BThreadSpec], name: str = "bprogram", meta: dict | None = None):
         self.bthreads = list(bthreads)
         self.name = name
+        self.meta = dict(meta or {})  # what the runtime needs beyond the tables (e.g. the world)
         seen: set[str] = set()
         for b in self.bthreads:
             if not isinstance(b, BThreadSpec):

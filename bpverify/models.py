@@ -20,7 +20,7 @@ from .explorer.result import KINDS
 from .lts_json import load_json_model
 from .program import CompiledProgram
 
-__all__ = ["ModelFile", "find_models", "parse_params", "load_model"]
+__all__ = ["ModelFile", "find_models", "parse_params", "load_bprogram", "load_model"]
 
 
 @dataclass(frozen=True)
@@ -151,6 +151,13 @@ def load_model(path: Path, params: dict[str, Any], *,
             raise ModelError(f"{path}: a JSON model takes no parameters, got {sorted(params)}")
         program, expect = load_json_model(path)
         return program, ModelFile(path, _check_expect(expect, str(path)), program.strategy), {}
+    bprogram, decl, used = load_bprogram(path, params)
+    program = compile_program(bprogram, max_bthread_states=max_bthread_states, strategy=decl.strategy)
+    return program, decl, used
+
+
+def load_bprogram(path: Path, params: dict[str, Any]) -> tuple[BProgram, ModelFile, dict]:
+    """Import a Python model and call ``model(**params)``: (b-program, declarations, parameters used)."""
     module = _import(path)
     fn = getattr(module, "model", None)
     if not callable(fn):
@@ -178,6 +185,4 @@ def load_model(path: Path, params: dict[str, Any], *,
         raise ModelError(f"{path}:{_user_line(exc, path)}: model() raised {type(exc).__name__}: {exc}") from None
     if not isinstance(bprogram, BProgram):
         raise ModelError(f"{path}: model() must return a BProgram, got {type(bprogram).__name__}")
-    shown = {k: v for k, v in used.items()}
-    program = compile_program(bprogram, max_bthread_states=max_bthread_states, strategy=strategy)
-    return program, ModelFile(path, expect, strategy), shown
+    return bprogram, ModelFile(path, expect, strategy), used

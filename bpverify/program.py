@@ -102,7 +102,7 @@ class CompiledProgram:
         for bname, env, initial, states in bthreads:
             touched: set[int] = set()
             for st in states:
-                touched |= st.request | st.wait_for | st.block
+                touched |= st.request | st.wait_for | st.block | set(st.cost)
             local = np.array(sorted(int(new[e]) for e in touched), dtype=np.int32)
             col = {int(g): j for j, g in enumerate(local)}
             S, L = len(states), len(local)
@@ -122,8 +122,7 @@ class CompiledProgram:
                 for e, t in st.next.items():
                     nxt[s, col[int(new[e])]] = t
                 for e, c in st.cost.items():
-                    if int(new[e]) in col:
-                        cost[s, col[int(new[e])]] = c
+                    cost[s, col[int(new[e])]] = c
                 hot[s] = st.hot
             tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
                                        tuple(st.fail for st in states), cost if cost.any() else None,

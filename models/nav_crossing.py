@@ -1,0 +1,24 @@
+"""Navigation, small 2D world: a UAV crosses two lanes patrolled by drones to reach its goal.
+
+Proved for every strategy (deadlock, safety): no collision with a static or dynamic obstacle, the geofence
+holds, the battery never runs out in flight. Proved for the runtime's priority strategy (liveness): the UAV
+lands at the goal. Parameters switch the seed's Table 1 ablations and the operator link."""
+
+from pathlib import Path
+
+from nav_bthreads.plan import NavOptions
+from nav_bthreads.program import navigation_program
+from nav_bthreads.worlds import load_world
+
+from bpverify import BProgram
+
+EXPECT = "verified"
+STRATEGY = "priority"
+WORLD = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds" / "crossing.world"
+
+
+def model(obstacles: bool = True, safety: bool = True, avoidance: bool = True, operator: bool = False,
+          battery_bug: bool = False) -> BProgram:
+    options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance, operator=operator,
+                         battery_bug=battery_bug)
+    return navigation_program(load_world(WORLD), options, name="nav-crossing")

@@ -1,0 +1,246 @@
+"""The navigation b-threads: mission, path planning, avoidance, safety, battery, and the environment.
+
+Each factory takes the mission's `NavPlan` (and an obstacle index where it concerns one obstacle). System
+b-threads are what flies; environment b-threads (``env=True``) model the world during verification and
+are replaced by the simulator's events at run time. docs/NAVIGATION.md explains each one and the
+assumptions about the world the proofs rest on.
+"""
+
+from __future__ import annotations
+
+import math
+
+from bpverify import EventSet, assert_that, bthread, sync
+
+from .events import (BATTERY_LOW, COMMANDS, HOVERS, LANDINGS, MOVES, TAKEOFF, UAV_ACTIONS, box, hover,
+                     land, obstacle, operator, replan, seen, swept)
+from .plan import NavPlan
+
+__all__ = ["navigator", "mission", "rounds", "battery", "no_static_collision", "geofence", "min_height",
+           "no_collision", "keep_clear", "potential_field", "patrol", "roamer", "operator_link", "lidar",
+           "steps_of"]
+
+
+def steps_of(k: int) -> EventSet:
+    """The steps of dynamic obstacle k."""
+    return EventSet(lambda e: e.name == "obstacle" and e.data[0] == k, f"obstacle-{k}-steps")
+
+
+# -- the UAV ------------------------------------------------------------------------------------------
+@bthread
+def navigator(plan: NavPlan):
+    """Path planning and navigation control: take off, then each round request every legal move with the
+    planner's cost f = g + h (step cost plus exact cost-to-go), hovering, and landing (free at the target);
+    obey operator commands and the battery, replan when a hidden obstacle is seen or when the potential
+    field holds the UAV in a local minimum."""
+    opts = plan.options
+    yield sync(request=TAKEOFF)
+    cell, target, known, trap, hold, stall = plan.flight_start, plan.flight_goal, frozenset(), frozenset(), 0, 0
+    while True:
+        if stall >= opts.stall_rounds and not trap:
+            yield sync(request=replan(cell), block=UAV_ACTIONS)
+            trap, stall = frozenset((cell,)), 0
+            continue
+        e = yield plan.nav_sync(cell, target, known, trap, hold > 0, plan.nav_waits)
+        if e.name == "land":
+            return
+        if e.name in ("move", "hover"):
+            before = math.inf if target is None else plan.distances(target, known, trap).get(cell, math.inf)
+            if e.name == "move":
+                cell = e.data[1]
+            hold = max(0, hold - 1)
+            after = math.inf if target is None else plan.distances(target, known, trap).get(cell, math.inf)
+            stall = 0 if after < before or not opts.replan or hold or trap else stall + 1
+        elif e.name == "operator":
+            cmd = e.data[0]
+            if cmd == "hold":
+                hold = opts.hold_rounds
+            elif cmd == "home" and target is not None:
+                target = plan.flight_home
+            elif cmd == "land":
+                target = None
+            del cmd
+        elif e == BATTERY_LOW and target is not None:
+            target = plan.flight_home
+        elif e.name == "seen":
+            known = known | {e.data[0]}
+        del e
+
+
+@bthread
+def mission(plan: NavPlan):
+    """The liveness goal: hot from take-off until the UAV lands where it should — at the goal, at home once
+    the operator or the battery sent it home, anywhere after "land now"."""
+    yield sync(wait_for=TAKEOFF)
+    allowed = plan.flight_goal
+    waits = [BATTERY_LOW] + ([operator(c) for c in COMMANDS] if plan.options.operator else [])
+    while True:
+        e = yield sync(wait_for=EventSet(lambda ev: ev.name == "land" or ev in waits, "landing-or-orders"),
+                       hot=True)
+        if e.name == "land":
+            break
+        if e == operator("land"):
+            allowed = None
+        elif allowed is not None and e != operator("hold"):
+            allowed = plan.flight_home
+        del e
+    if allowed is not None and e.data[0] != allowed:
+        del e, allowed, waits
+        yield sync(hot=True)  # landed in the wrong place: the mission never completes
+
+
+@bthread
+def rounds(plan: NavPlan, n_obstacles: int):
+    """One UAV action, then one step of each dynamic obstacle in index order: a control period."""
+    while (yield sync(wait_for=UAV_ACTIONS)).name != "land":
+        for k in range(n_obstacles):
+            yield sync(wait_for=steps_of(k), block=UAV_ACTIONS)
+
+
+@bthread
+def battery(plan: NavPlan):
+    """Every round in flight spends one unit. At the low threshold (the longest way home plus a margin)
+    the battery sends the UAV home; with one unit left only landing is allowed; an action on an empty
+    battery fails."""
+    left = plan.battery
+    reserve = 0 if plan.options.battery_bug else 1
+    yield sync(wait_for=TAKEOFF)
+    sent = False
+    while True:
+        if left <= plan.low_threshold and not sent:
+            yield sync(request=BATTERY_LOW, block=UAV_ACTIONS)
+            sent = True
+        e = yield sync(wait_for=UAV_ACTIONS, block=MOVES | HOVERS if left <= reserve else ())
+        assert_that(left > 0, "the battery is empty in flight")
+        if e.name == "land":
+            return
+        left -= 1
+        del e
+
+
+# -- safety monitors (assertions: the properties) --------------------------------------------------------
+@bthread
+def no_static_collision(plan: NavPlan):
+    """Never enter, or cut the corner of, a cell a static obstacle occupies (hidden ones included)."""
+    occupied = plan.world.grid.occupied
+    yield sync(wait_for=EventSet(lambda e: e.name == "move" and any(occupied[c] for c in box(*e.data)),
+                                 "moves-into-obstacles"))
+    assert False, "the UAV entered a cell occupied by a static obstacle"
+
+
+@bthread
+def geofence(plan: NavPlan):
+    """Never leave the geofence."""
+    yield sync(wait_for=EventSet(lambda e: e.name == "move" and not plan.in_fence(e.data[1]), "fence-exits"))
+    assert False, "the UAV left the geofence"
+
+
+@bthread
+def min_height(plan: NavPlan):
+    """3D worlds: no flight below the minimum height outside take-off and landing."""
+    h = plan.options.min_height
+    yield sync(wait_for=EventSet(lambda e: e.name in ("move", "hover") and e.data[-1][2] < h, "too-low"))
+    assert False, "the UAV flew below the minimum height"
+
+
+@bthread
+def no_collision(plan: NavPlan, k: int):
+    """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet."""
+    zone = plan.zone(k)
+    here = plan.obstacle_routes()[k][1][0]
+    while True:
+        e = yield sync(wait_for=UAV_ACTIONS)
+        if e.name == "land":
+            return
+        mine = swept(e, plan.flight_start) & zone
+        del e
+        there = (yield sync(wait_for=steps_of(k))).data[1]
+        assert_that(not mine & box(here, there), f"the UAV collided with obstacle {k} near {there}")
+        here = there
+        del mine, there
+
+
+# -- safety and avoidance (what keeps the monitors quiet) ---------------------------------------------------
+@bthread
+def keep_clear(plan: NavPlan, k: int):
+    """Block every UAV action that would sweep a cell obstacle k may sweep in this round."""
+    kind, cells = plan.obstacle_routes()[k]
+    pos = 0 if kind == "patrol" else cells[0]  # the route index of a patrol, the cell of a roamer
+    while True:
+        e = yield sync(wait_for=EventSet(lambda ev: ev.name == "obstacle" and ev.data[0] == k or
+                                         ev.name == "land", f"obstacle-{k}-or-landing"),
+                       block=plan.blocked_by(k, pos))
+        if e.name == "land":
+            return
+        pos = (pos + 1) % len(cells) if kind == "patrol" else e.data[1]
+        del e
+
+
+@bthread
+def potential_field(plan: NavPlan, k: int):
+    """The artificial potential field of obstacle k as event costs U(n), added to the planner's g + h."""
+    kind, cells = plan.obstacle_routes()[k]
+    here = cells[0]
+    while True:
+        e = yield sync(wait_for=EventSet(lambda ev: ev.name == "obstacle" and ev.data[0] == k or
+                                         ev.name == "land", f"obstacle-{k}-or-landing"),
+                       cost=plan.field_costs(here))
+        if e.name == "land":
+            return
+        here = e.data[1]
+        del e
+
+
+# -- the environment -------------------------------------------------------------------------------------
+def _trigger(k: int) -> EventSet:
+    """What obstacle k steps after: the UAV's action (k = 0) or obstacle k - 1's step; and landing."""
+    if k == 0:
+        return UAV_ACTIONS
+    return EventSet(lambda e: e.name == "land" or e.name == "obstacle" and e.data[0] == k - 1,
+                    f"after-obstacle-{k - 1}")
+
+
+@bthread(env=True)
+def patrol(plan: NavPlan, k: int):
+    """Dynamic obstacle k flies its cyclic route, one cell per round (the world's patrol)."""
+    route = plan.obstacle_routes()[k][1]
+    i = 0
+    while (yield sync(wait_for=_trigger(k))).name != "land":
+        i = (i + 1) % len(route)
+        yield sync(request=obstacle(k, route[i]))
+
+
+@bthread(env=True)
+def roamer(plan: NavPlan, k: int):
+    """Dynamic obstacle k moves nondeterministically inside its region: any neighbour, or stays."""
+    region = plan.obstacle_routes()[k][1]
+    here = region[0]
+    while (yield sync(wait_for=_trigger(k))).name != "land":
+        here = (yield sync(request=[obstacle(k, c) for c in plan.roam_steps(region, here)])).data[1]
+
+
+@bthread(env=True)
+def operator_link(plan: NavPlan):
+    """The operator may send one command (hold, return home, land now) at any moment of the flight."""
+    yield sync(wait_for=TAKEOFF)
+    yield sync(request=[operator(c) for c in COMMANDS], wait_for=LANDINGS)
+
+
+@bthread(env=True)
+def lidar(plan: NavPlan):
+    """Hidden static obstacles: the lidar reports each one once the UAV is within range, before the UAV's
+    next action (the world waits for the sensor: an assumption of the proof)."""
+    yield sync(wait_for=TAKEOFF)
+    cell, found = plan.flight_start, frozenset()
+    while True:
+        due = plan.due_sightings(cell, found)
+        if due:
+            found = found | {(yield sync(request=[seen(c) for c in due], block=UAV_ACTIONS)).data[0]}
+            continue
+        e = yield sync(wait_for=UAV_ACTIONS)
+        if e.name == "land":
+            return
+        if e.name == "move":
+            cell = e.data[1]
+        del e
+

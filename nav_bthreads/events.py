@@ -1,0 +1,80 @@
+"""The event vocabulary of the navigation models, shared by the b-threads, the runtime and the docs.
+
+System events (the UAV's b-threads choose them): ``takeoff``, ``move(c, n)`` (fly from cell c to the
+neighbouring cell n), ``hover(c)``, ``land(c)``, ``battery_low``, ``replan(c)``.
+Environment events (the world produces them): ``obstacle(k, c)`` (dynamic obstacle k is now in cell c),
+``seen(c)`` (the lidar found the static obstacle in cell c), ``operator(cmd)`` with cmd one of
+``hold``, ``home``, ``land``.
+
+Every UAV action (take-off, move, hover, land) takes one control period: a *round* is one UAV action
+followed by one step of every dynamic obstacle.
+"""
+
+from __future__ import annotations
+
+from bpverify import Event, EventSet
+
+__all__ = ["TAKEOFF", "BATTERY_LOW", "COMMANDS", "UAV_ACTIONS", "MOVES", "HOVERS", "LANDINGS", "OBSTACLE_STEPS",
+           "move", "hover", "land", "obstacle", "seen", "operator", "replan", "swept", "box"]
+
+Cell = tuple[int, ...]
+
+TAKEOFF = Event("takeoff")
+BATTERY_LOW = Event("battery_low")
+COMMANDS = ("hold", "home", "land")
+
+
+def move(c: Cell, n: Cell) -> Event:
+    return Event("move", (c, n))
+
+
+def hover(c: Cell) -> Event:
+    return Event("hover", (c,))
+
+
+def land(c: Cell) -> Event:
+    return Event("land", (c,))
+
+
+def obstacle(k: int, c: Cell) -> Event:
+    return Event("obstacle", (k, c))
+
+
+def seen(c: Cell) -> Event:
+    return Event("seen", (c,))
+
+
+def operator(cmd: str) -> Event:
+    return Event("operator", (cmd,))
+
+
+def replan(c: Cell) -> Event:
+    return Event("replan", (c,))
+
+
+UAV_ACTIONS = EventSet(lambda e: e.name in ("takeoff", "move", "hover", "land"), "uav-actions")
+MOVES = EventSet(lambda e: e.name == "move", "moves")
+HOVERS = EventSet(lambda e: e.name == "hover", "hovers")
+LANDINGS = EventSet(lambda e: e.name == "land", "landings")
+OBSTACLE_STEPS = EventSet(lambda e: e.name == "obstacle", "obstacle-steps")
+
+
+def box(a: Cell, b: Cell) -> frozenset[Cell]:
+    """The cells of the axis-aligned bounding box of a step from a to b (what a body moving between their
+    centres sweeps, by the refinement proof)."""
+    ranges = [range(min(x, y), max(x, y) + 1) for x, y in zip(a, b, strict=True)]
+    out = [()]
+    for r in ranges:
+        out = [c + (v,) for c in out for v in r]
+    return frozenset(out)
+
+
+def swept(e: Event, start: Cell) -> frozenset[Cell]:
+    """The cells a UAV action occupies during its round at flight level (none once it lands)."""
+    if e.name == "move":
+        return box(*e.data)
+    if e.name == "hover":
+        return frozenset(e.data)
+    if e.name == "takeoff":
+        return frozenset((start,))
+    return frozenset()

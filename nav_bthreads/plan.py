@@ -1,0 +1,325 @@
+"""`NavPlan`: one navigation mission's parameters and the tables its b-threads read.
+
+The path-planning b-thread's costs are the seed's f(n) = g(n) + h(n): for a move c → n, the step cost
+plus the planner's exact cost-to-go h from n to the target (a Dijkstra search backwards from the target
+over the *known* map, which A* with the admissible octile heuristic agrees with). Tables are computed
+once per (target, known obstacles, trap) and shared by every replay of the compiler.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+from bpverify import Event, Sync, sync
+
+from .events import BATTERY_LOW, COMMANDS, TAKEOFF, box, hover, land, move, operator, replan, seen
+from .planner import neighbors
+from .worlds import Grid, World
+
+__all__ = ["NavOptions", "NavPlan"]
+
+Cell = tuple[int, ...]
+
+HOVER_COST = 1.5  # hovering costs more than a straight move: waiting is a last resort
+DETOUR_LAND_COST = 1000.0  # landing away from the target: only when nothing else is enabled
+HOLD_MOVE_COST = 100.0  # moving while holding: only when hovering is blocked
+
+
+@dataclass(frozen=True)
+class NavOptions:
+    """What a navigation model contains and its parameters (the ablations of the seed's Table 1 too)."""
+
+    obstacles: bool = True  # dynamic obstacles (patrols and roamers of the world)
+    safety: bool = True  # the b-threads that keep the UAV out of cells obstacles may occupy
+    avoidance: bool = True  # the potential-field costs U(n)
+    operator: bool = False  # operator commands (hold, return home, land now) at any moment
+    hidden: tuple[Cell, ...] = ()  # static obstacles unknown until the lidar sees them
+    lidar_range: int = 1  # cells (Chebyshev) within which the lidar sees a hidden obstacle
+    battery: int | None = None  # rounds of flight; None: enough for the mission plus the way home
+    battery_margin: int = 6  # rounds kept, beyond the longest way home, when the return starts
+    replan: bool = False  # detect local minima of the field and replan around them (one replan)
+    stall_rounds: int = 3  # rounds without progress that count as a local minimum
+    hold_rounds: int = 2  # rounds a "hold" command hovers
+    influence: float = 2.5  # potential field: radius of influence rho, in cells
+    obstacle_radius: float = 1.0  # r in the critical angle sin(xi) = r / D
+    repulsion: float = 4.0  # eta in U = eta * (1/D - 1/rho)^2
+    lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
+    min_height: int = 1  # 3D worlds: lowest flight level outside take-off and landing
+    fence: tuple[Cell, Cell] | None = None  # geofence: the lowest and highest corner of the allowed box
+    battery_bug: bool = False  # planted bug: the landing reserve rule off by one
+
+
+@dataclass(eq=False)
+class NavPlan:
+    """A world and options, with the planner's tables (compiled b-threads read them, never change them)."""
+
+    world: World
+    options: NavOptions = field(default_factory=NavOptions)
+
+    def __post_init__(self):
+        self._dist: dict = {}
+        self._syncs: dict = {}
+        self._views: dict = {}
+        if self.world.grid.dims == 3:
+            self.flight_start = self.world.start[:2] + (max(self.world.start[2], self.options.min_height),)
+        else:
+            self.flight_start = self.world.start
+
+    # -- the map ------------------------------------------------------------------------------------
+    @cached_property
+    def hidden(self) -> frozenset[Cell]:
+        return frozenset(map(tuple, self.options.hidden))
+
+    def flyable(self, c: Cell) -> bool:
+        """Inside the map and the geofence, and (3D) at or above the minimum flight height."""
+        g = self.world.grid
+        return g.in_bounds(c) and self.in_fence(c) and (g.dims == 2 or c[2] >= self.options.min_height)
+
+    def steps(self, c: Cell, known: frozenset[Cell], trap: frozenset[Cell]) -> list[tuple[Cell, float]]:
+        """Legal moves from c on the known map: hidden obstacles not in `known` look free, `trap` blocked."""
+        return [(n, cost) for n, cost in neighbors(self._view(self.hidden - known), c, trap) if self.flyable(n)]
+
+    def _view(self, unknown: frozenset[Cell]) -> Grid:
+        """The grid as the UAV knows it: the `unknown` occupied cells look free."""
+        if not unknown:
+            return self.world.grid
+        if unknown not in self._views:
+            occ = self.world.grid.occupied.copy()
+            for u in unknown:
+                occ[u] = False
+            self._views[unknown] = Grid(occ, self.world.grid.cell_size, self.world.grid.name)
+        return self._views[unknown]
+
+    def distances(self, target: Cell, known: frozenset[Cell], trap: frozenset[Cell] = frozenset()) -> dict:
+        """Exact cost-to-go to `target` over the known map (moves are symmetric: a backward Dijkstra)."""
+        key = (target, known, trap)
+        if key not in self._dist:
+            dist = {target: 0.0}
+            heap = [(0.0, target)]
+            while heap:
+                d, c = heapq.heappop(heap)
+                if d > dist[c]:
+                    continue
+                for n, cost in self.steps(c, known, trap):
+                    nd = d + cost
+                    if nd < dist.get(n, math.inf) - 1e-12:
+                        dist[n] = nd
+                        heapq.heappush(heap, (nd, n))
+            self._dist[key] = dist
+        return self._dist[key]
+
+    @cached_property
+    def rounds_home(self) -> int:
+        """The most moves the way home can take from any cell the UAV can reach (all hidden cells known)."""
+        d = self.distances(self.world.home if self.world.grid.dims == 2 else self.flight_home, self.hidden)
+        return self._hops(d)
+
+    @cached_property
+    def flight_home(self) -> Cell:
+        h = self.world.home
+        return h if len(h) == 2 else h[:2] + (max(h[2], self.options.min_height),)
+
+    @cached_property
+    def flight_goal(self) -> Cell:
+        g = self.world.goal
+        return g if len(g) == 2 else g[:2] + (max(g[2], self.options.min_height),)
+
+    def _hops(self, dist: dict) -> int:
+        """Moves on the longest shortest path in a distance table (each move costs at least 1)."""
+        hops = {}
+        for c in sorted(dist, key=dist.get):
+            best = [hops[n] + 1 for n, cost in self.steps(c, self.hidden, frozenset())
+                    if n in hops and abs(dist[n] + cost - dist[c]) < 1e-9]
+            hops[c] = min(best) if best else 0
+        return max(hops.values())
+
+    @cached_property
+    def battery(self) -> int:
+        if self.options.battery is not None:
+            return self.options.battery
+        d = self.distances(self.flight_goal, frozenset())
+        return 3 * (self._hops(d) + 1) + self.low_threshold
+
+    @cached_property
+    def low_threshold(self) -> int:
+        """Rounds left when the battery b-thread sends the UAV home: the way home plus a margin."""
+        return self.rounds_home + self.options.battery_margin
+
+    # -- the navigation b-thread's sync statements --------------------------------------------------
+    def nav_sync(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
+                 holding: bool, waiting: tuple[Event, ...]) -> Sync:
+        """What the navigator requests at `cell`: every legal move (cost g + h), hover, and landing.
+
+        `target` None means "land now". Costs: a move c -> n costs step(c, n) + h(n); hovering
+        HOVER_COST + h(c); landing at the target 0, anywhere else DETOUR_LAND_COST (a fail-safe).
+        """
+        key = (cell, target, known, trap, holding, waiting)
+        s = self._syncs.get(key)
+        if s is not None:
+            return s
+        cost: dict[Event, float] = {}
+        if target is None:
+            h = {cell: 0.0}
+        else:
+            h = self.distances(target, known, trap - {cell})
+        here = h.get(cell, math.inf)
+        for n, step in self.steps(cell, known, trap - {cell}):
+            if n in h:
+                cost[move(cell, n)] = (HOLD_MOVE_COST if holding or target is None else 0.0) + step + h[n]
+        base = 0.0 if math.isinf(here) else here
+        cost[hover(cell)] = (0.0 if holding else HOVER_COST) + base
+        cost[land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
+        s = sync(request=list(cost), wait_for=waiting, cost=cost)
+        self._syncs[key] = s
+        return s
+
+    @cached_property
+    def nav_waits(self) -> tuple[Event, ...]:
+        """Events the navigator reacts to besides its own requests."""
+        out = [BATTERY_LOW] + [seen(c) for c in sorted(self.hidden)]
+        if self.options.operator:
+            out += [operator(c) for c in COMMANDS]
+        if self.options.replan:
+            out += [replan(c) for c in self.cells()]
+        return tuple(out)
+
+    def cells(self) -> list[Cell]:
+        """Every flyable free cell."""
+        g = self.world.grid
+        return [c for c in map(tuple, zip(*(a.tolist() for a in (~g.occupied).nonzero()), strict=True))
+                if self.flyable(c)]
+
+    # -- obstacles -------------------------------------------------------------------------------------
+    def obstacle_routes(self) -> list[tuple[str, tuple[Cell, ...]]]:
+        """("patrol" | "roam", cells) per dynamic obstacle, in obstacle-index order."""
+        if not self.options.obstacles:
+            return []
+        return [("patrol", r) for r in self.world.patrols] + [("roam", r) for r in self.world.roamers]
+
+    def roam_steps(self, region: tuple[Cell, ...], c: Cell) -> tuple[Cell, ...]:
+        """Where a roaming obstacle in `region` can be after one step from c (staying included)."""
+        inside = set(region)
+        return tuple(sorted({c} | {n for n, _ in neighbors(self.world.grid, c) if n in inside}))
+
+    def threat(self, here: Cell, nexts: tuple[Cell, ...]) -> frozenset[Cell]:
+        """Cells an obstacle sweeps in a round that starts at `here` and ends at one of `nexts`."""
+        return frozenset().union(*(box(here, n) for n in nexts))
+
+    def moves_touching(self, cells: frozenset[Cell]) -> frozenset[Event]:
+        """The UAV actions whose swept cells meet `cells` (moves, hovers; landing leaves the level)."""
+        out = set()
+        for t in cells:
+            for c in self._around(t):
+                for n, _ in self.steps(c, frozenset(), frozenset()):
+                    if t in box(c, n):
+                        out.add(move(c, n))
+            out.add(hover(t))
+        return frozenset(out)
+
+    def zone(self, k: int) -> frozenset[Cell]:
+        """Every cell obstacle k can sweep in some round."""
+        kind, cells = self.obstacle_routes()[k]
+        positions = range(len(cells)) if kind == "patrol" else cells
+        return frozenset().union(*(self._threat_of(k, p) for p in positions))
+
+    def _threat_of(self, k: int, pos) -> frozenset[Cell]:
+        """The cells obstacle k may sweep in the round that starts at `pos`."""
+        kind, cells = self.obstacle_routes()[k]
+        if kind == "patrol":
+            return self.threat(cells[pos], (cells[(pos + 1) % len(cells)],))
+        return self.threat(pos, self.roam_steps(cells, pos))
+
+    def _next_positions(self, k: int, pos) -> tuple:
+        kind, cells = self.obstacle_routes()[k]
+        return ((pos + 1) % len(cells),) if kind == "patrol" else self.roam_steps(cells, pos)
+
+    def blocked_by(self, k: int, pos) -> frozenset[Event]:
+        """The UAV actions obstacle k's keep-clear b-thread blocks when the obstacle is at `pos` (a patrol's
+        route index, a roamer's cell): those sweeping a cell the obstacle may sweep this round, and — with
+        ``lookahead`` 2 — those ending in a cell it may sweep in the next round, so that the UAV is never
+        where the obstacle can arrive before it can leave."""
+        key = ("blocked", k, pos)
+        if key not in self._syncs:
+            threat = self._threat_of(k, pos)
+            events = set(self.moves_touching(threat))
+            if self.flight_start in threat:
+                events.add(TAKEOFF)
+            if self.options.lookahead >= 2:
+                later = frozenset().union(*(self._threat_of(k, p) for p in self._next_positions(k, pos)))
+                events |= self.actions_ending_in(later)
+                if self.flight_start in later:
+                    events.add(TAKEOFF)
+            self._syncs[key] = frozenset(events)
+        return self._syncs[key]
+
+    def actions_ending_in(self, cells: frozenset[Cell]) -> frozenset[Event]:
+        """Moves into, and hovers at, any of `cells`."""
+        out = set()
+        for t in cells:
+            out.add(hover(t))
+            for c, _ in self.steps(t, frozenset(), frozenset()):
+                out.add(move(c, t))
+        return frozenset(out)
+
+    def field_costs(self, o: Cell) -> dict[Event, float]:
+        """The potential field U of an obstacle at `o`, on the UAV actions it affects.
+
+        A move c -> n is repelled when the obstacle lies inside its critical angle, the cone around the
+        move's direction of half-angle xi with sin(xi) = r / D (D = |o - c|, r the obstacle radius), and n is
+        within the radius of influence rho: U(n) = eta * (1/|o - n| - 1/rho)^2. Hovering at c is repelled
+        by U(c) within rho.
+        """
+        key = ("field", o)
+        if key in self._syncs:
+            return self._syncs[key]
+        opts = self.options
+        rho, eta = opts.influence, opts.repulsion
+
+        def u(d: float) -> float:
+            return eta * (1.0 / max(d, 0.25) - 1.0 / rho) ** 2 if d < rho else 0.0
+
+        out: dict[Event, float] = {}
+        reach = int(math.ceil(rho))
+        for c in self._box_around(o, reach):
+            to_o = [a - b for a, b in zip(o, c, strict=True)]
+            dist = math.hypot(*to_o)
+            if dist == 0 or dist >= rho:
+                continue
+            if (h := u(dist)) > 0:
+                out[hover(c)] = h
+            xi = math.asin(min(1.0, opts.obstacle_radius / dist))
+            for n, step in self.steps(c, frozenset(), frozenset()):
+                direction = [a - b for a, b in zip(n, c, strict=True)]
+                cos = sum(x * y for x, y in zip(direction, to_o, strict=True)) / (step * dist)
+                if math.acos(max(-1.0, min(1.0, cos))) <= xi + 1e-9:
+                    if (v := u(math.dist(n, o))) > 0:
+                        out[move(c, n)] = v
+        self._syncs[key] = out
+        return out
+
+    def _box_around(self, t: Cell, r: int) -> list[Cell]:
+        g = self.world.grid
+        out = [()]
+        for x in t:
+            out = [c + (x + d,) for c in out for d in range(-r, r + 1)]
+        return [c for c in out if g.in_bounds(c) and g.passable(c) and self.flyable(c)]
+
+    def in_fence(self, c: Cell) -> bool:
+        fence = self.options.fence
+        return fence is None or all(lo <= x <= hi for x, lo, hi in zip(c, fence[0], fence[1], strict=True))
+
+    def due_sightings(self, cell: Cell, found: frozenset[Cell]) -> list[Cell]:
+        """Hidden obstacles not yet reported within lidar range of `cell`."""
+        r = self.options.lidar_range
+        return [h for h in sorted(self.hidden - found) if max(abs(a - b) for a, b in zip(h, cell, strict=True)) <= r]
+
+    def _around(self, t: Cell) -> list[Cell]:
+        g = self.world.grid
+        out = [()]
+        for x in t:
+            out = [c + (x + d,) for c in out for d in (-1, 0, 1)]
+        return [c for c in out if g.in_bounds(c) and g.passable(c)]
+

@@ -1,0 +1,44 @@
+"""Assembling a navigation b-program from a world and options."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from bpverify import BProgram, BThreadSpec
+
+from .bthreads import (battery, geofence, keep_clear, lidar, min_height, mission, navigator, no_collision,
+                       no_static_collision, operator_link, patrol, potential_field, roamer, rounds)
+from .plan import NavOptions, NavPlan
+from .worlds import World
+
+__all__ = ["navigation_program"]
+
+
+def _named(spec: BThreadSpec, name: str) -> BThreadSpec:
+    return replace(spec, name=name)
+
+
+def navigation_program(world: World, options: NavOptions | None = None, name: str | None = None) -> BProgram:
+    """The navigation b-program for `world`: the UAV's b-threads, the monitors and the environment."""
+    plan = NavPlan(world, options or NavOptions())
+    opts = plan.options
+    bts = [_named(navigator(plan), "navigator"), _named(mission(plan), "mission"),
+           _named(battery(plan), "battery"), _named(no_static_collision(plan), "no_static_collision"),
+           _named(geofence(plan), "geofence")]
+    if world.grid.dims == 3:
+        bts.append(_named(min_height(plan), "min_height"))
+    routes = plan.obstacle_routes()
+    if routes:
+        bts.append(_named(rounds(plan, len(routes)), "rounds"))
+    for k, (kind, _) in enumerate(routes):
+        bts.append(_named((patrol if kind == "patrol" else roamer)(plan, k), f"{kind}({k})"))
+        bts.append(_named(no_collision(plan, k), f"no_collision({k})"))
+        if opts.safety:
+            bts.append(_named(keep_clear(plan, k), f"keep_clear({k})"))
+        if opts.avoidance:
+            bts.append(_named(potential_field(plan, k), f"potential_field({k})"))
+    if opts.operator:
+        bts.append(_named(operator_link(plan), "operator"))
+    if plan.hidden:
+        bts.append(_named(lidar(plan), "lidar"))
+    return BProgram(bts, name=name or f"nav-{world.grid.name}", meta={"plan": plan})
