@@ -9,8 +9,18 @@ import numpy as np
 import pytest
 
 from bpverify.errors import InvalidArgument, ModelError
-from nav_bthreads.worlds import (Grid, Scenario, World, dumps_world, load_movingai_map, load_scenarios,
-                                 load_voxel_map, load_world, moves, parse_world)
+from nav_bthreads.worlds import (
+    Grid,
+    Scenario,
+    World,
+    dumps_world,
+    load_movingai_map,
+    load_scenarios,
+    load_voxel_map,
+    load_world,
+    moves,
+    parse_world,
+)
 
 MOVINGAI = Path(__file__).resolve().parent.parent.parent / "shared" / "benchmarks" / "movingai"
 WORLDS = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds"
@@ -77,7 +87,8 @@ ARENA_HEAD = "type octile\nheight 3\nwidth 4\nmap\n"
     ("bad.map", "type octile\nwidth 4\nmap\n", "bad.map:3:", "no 'height' line"),
     ("bad.map", "type octile\nheight 3\nwidth 4\n", "bad.map:4:", "ends before the 'map' line"),
     ("bad.map", ARENA_HEAD + "....\n....\n", "bad.map:6:", "ends after 2 map rows, expected 3"),
-    ("bad.map", ARENA_HEAD + "....\n....\n....\n....\n", "bad.map:8:", "unexpected text after the 3 map rows"),
+    ("bad.map", ARENA_HEAD + "....\n....\n....\n....\n", "bad.map:8:",
+     "unexpected text after the 3 map rows"),
     ("bad.3dmap", "voxel 4 4\n", "bad.3dmap:1:", "'voxel X Y Z'"),
     ("bad.3dmap", "voxel 4 4 4\n1 2 3\n1 2\n", "bad.3dmap:3:", "expected 'x y z'"),
     ("bad.3dmap", "voxel 4 4 4\n1 2 4\n", "bad.3dmap:2:", "voxel 1,2,4 is outside the map of size 4x4x4"),
@@ -86,8 +97,10 @@ ARENA_HEAD = "type octile\nheight 3\nwidth 4\nmap\n"
     ("bad.scen", "version 1\n0\tm.map\t8\t8\t1\t2\t3\t4\n", "bad.scen:2:", "expected 9 tab-separated fields"),
     ("bad.scen", "version 1\n0\tm.map\t8\t8\t1\t2\t3\t4\t1\n0\tm.map\t8\t8\t1\tb\t3\t4\t1\n", "bad.scen:3:",
      "start y must be an integer, got 'b'"),
-    ("bad.scen", "version 1\n0\tm.map\t8\t8\t1\t2\t9\t4\t1\n", "bad.scen:2:", "goal 9,4 is outside the 8x8 map"),
-    ("bad.scen", "version 1\n0\tm.map\t8\t8\t1\t2\t3\t4\tfar\n", "bad.scen:2:", "optimal length must be a number"),
+    ("bad.scen", "version 1\n0\tm.map\t8\t8\t1\t2\t9\t4\t1\n", "bad.scen:2:",
+     "goal 9,4 is outside the 8x8 map"),
+    ("bad.scen", "version 1\n0\tm.map\t8\t8\t1\t2\t3\t4\tfar\n", "bad.scen:2:",
+     "optimal length must be a number"),
     ("bad.3dscen", "version 1\n", "bad.3dscen:2:", "expected the map's file name"),
     ("bad.3dscen", "version 1\nm.3dmap\n1 2 3 4 5 6 7.0\n", "bad.3dscen:3:", "expected 8 fields"),
     ("bad.3dscen", "version 1\nm.3dmap\n1 2 3 4 5 6 nan 1.0\n", "bad.3dscen:3:", "finite number >= 0"),
@@ -131,7 +144,8 @@ def test_grid_basics_and_crop():
         with pytest.raises(InvalidArgument):
             grid.crop(origin, shape)
     voxels = load_voxel_map(MOVINGAI / "voxel" / "Simple.3dmap").crop((48, 48, 48), (5, 5, 5))
-    assert voxels.shape == (5, 5, 5) and voxels.occupied[2, 2, 2] and voxels.name == "Simple[48:53,48:53,48:53]"
+    assert voxels.shape == (5, 5, 5) and voxels.occupied[2, 2, 2]
+    assert voxels.name == "Simple[48:53,48:53,48:53]"
 
 
 def test_grid_equality_hash_and_validation():
@@ -140,7 +154,8 @@ def test_grid_equality_hash_and_validation():
     assert a != Grid(np.eye(3), name="f") and a != Grid(np.zeros((3, 3)), name="e")
     assert repr(a) == "Grid(name='e', shape=(3, 3), blocked=3, cell_size=1.0)"
     for bad in (dict(occupied=np.zeros(3)), dict(occupied=np.zeros((0, 2))),
-                dict(occupied=np.zeros((2, 2)), cell_size=0), dict(occupied=np.zeros((2, 2)), cell_size=math.nan)):
+                dict(occupied=np.zeros((2, 2)), cell_size=0),
+                dict(occupied=np.zeros((2, 2)), cell_size=math.nan)):
         with pytest.raises(InvalidArgument):
             Grid(**bad)
 
@@ -148,7 +163,7 @@ def test_grid_equality_hash_and_validation():
 def test_moves_have_the_moving_ai_costs_and_bounding_boxes():
     two, three = moves(2), moves(3)
     assert len(two) == 8 and len(three) == 26
-    assert sorted({round(m.cost, 12) for m in three}) == [1.0, round(math.sqrt(2), 12), round(math.sqrt(3), 12)]
+    assert sorted({m.cost for m in three}) == [1.0, math.sqrt(2), math.sqrt(3)]
     for m in (*two, *three):
         nonzero = sum(map(abs, m.delta))
         assert m.cost == pytest.approx(math.sqrt(nonzero)) and len(m.support) == 2 ** nonzero - 1
