@@ -26,7 +26,7 @@ class CheckOptions:
     max_seconds: float | None = None
     max_memory: int | None = None
     fail_fast: bool = False
-    engine: str = "reference"
+    engine: str = "vector"
     max_bthread_states: int | None = None
     progress: Any = field(default=None, compare=False)
 
@@ -48,6 +48,7 @@ class CheckResult:
     violations: tuple[dict, ...] = ()
     compile_seconds: float = 0.0
     passes: tuple[dict, ...] = ()
+    warnings: tuple[str, ...] = ()
     program: CompiledProgram | None = field(default=None, compare=False, repr=False)
 
     @property
@@ -61,7 +62,7 @@ class CheckResult:
                 "complete": self.complete, "states": self.states, "transitions": self.transitions,
                 "seconds": round(self.seconds, 6), "expected": self.expected, "message": self.message,
                 "violations": list(self.violations), "compile_seconds": round(self.compile_seconds, 6),
-                "passes": list(self.passes)}
+                "passes": list(self.passes), "warnings": list(self.warnings)}
 
 
 def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[str, frozenset[str]]]:
@@ -98,6 +99,26 @@ def check_program(program: CompiledProgram, options: CheckOptions) -> tuple[list
         if (options.fail_fast and ex.violations) or not ex.complete:
             break
     return explorations, violations
+
+
+def env_block_warnings(program: CompiledProgram) -> list[str]:
+    """System b-threads that block events an environment b-thread requests: the proof then assumes the
+    world waits for the system, which at run time it will not."""
+
+    env_events: set[int] = set()
+    for b in program.bthreads:
+        if b.env:
+            env_events |= set(map(int, b.events[b.request.any(axis=0)]))
+    out = []
+    for b in program.bthreads:
+        if b.env:
+            continue
+        hit = sorted(set(map(int, b.events[b.block.any(axis=0)])) & env_events)
+        if hit:
+            shown = ", ".join(program.events[e] for e in hit[:3]) + (" ..." if len(hit) > 3 else "")
+            out.append(f"system b-thread {b.name} blocks environment event(s) {shown}: the proof assumes the "
+                       "world waits for it, which at run time it will not")
+    return out
 
 
 def _judge(expect: Any, verdict: str, kinds: set[str], options: CheckOptions) -> bool | None:
@@ -157,4 +178,5 @@ def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
     return CheckResult(model, program.name, used, verdict, complete,
                        first.states if first else 0, first.transitions if first else 0,
                        time.perf_counter() - t0, _judge(decl.expect, verdict, kinds, options), message,
-                       tuple(violations), program.compile_seconds, passes, program)
+                       tuple(violations), program.compile_seconds, passes, tuple(env_block_warnings(program)),
+                       program)

@@ -13,6 +13,8 @@ from .errors import BPError
 from .explorer import ENGINES, PROPERTIES
 from .models import find_models, load_model, parse_params
 from .report import format_json, format_junit, format_text
+from .runtime.commands import add_commands
+from .runtime.monitor import record_verified
 
 __all__ = ["main"]
 
@@ -76,6 +78,8 @@ def _cmd_check(args) -> int:
         options = CheckOptions(args.strategy, args.check, args.max_states, args.max_seconds, args.max_memory,
                                args.fail_fast, args.engine, args.max_bthread_states, progress)
         results.append(check_model(path, params if path.suffix == ".py" else {}, options))
+        if results[-1].program is not None:  # every check is recorded: a failing re-check withdraws a pass
+            record_verified(results[-1].program, results[-1].to_json())
         if progress:
             progress.done()
     text = {"text": format_text, "json": format_json, "junit": format_junit}[args.format](results)
@@ -145,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-bthread-states", type=int, default=None, metavar="N",
                    help="per-b-thread state limit while compiling Python b-threads")
     c.add_argument("--fail-fast", action="store_true", help="stop at the first violation")
-    c.add_argument("--engine", choices=sorted(ENGINES), default="reference")
+    c.add_argument("--engine", choices=sorted(ENGINES), default="vector",
+                   help="vector: the numpy engine (default); reference: the readable breadth-first search")
     c.set_defaults(func=_cmd_check)
 
     e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file or as Promela for SPIN")
@@ -160,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--scen", default=None)
     pl.add_argument("--format", choices=["text", "json"], default="text")
     pl.set_defaults(func=_cmd_plan)
+    add_commands(sub)
     return p
 
 

@@ -60,6 +60,8 @@ class _ThreadCompiler:
         self.nodes: list[_Node] = []
         self.by_true: dict[Any, int] = {}
         self.pending: deque[tuple[int, Event]] = deque()
+        self.waiting: dict[int, int] = {}  # node -> pending events not yet followed
+        self.pool: dict[int, list] = {}  # node -> live generators suspended in that true state
         self.expansions = 0
         self.requested: set[Event] = set()
         self.external = self._external_objects()
@@ -232,15 +234,44 @@ class _ThreadCompiler:
             self.requested |= y.request
             n.reacts |= y.request
             self._follow(len(self.nodes) - 1, self.alphabet)
-            self.pending.extend((len(self.nodes) - 1, e) for e in sorted(y.request))
+            for e in sorted(y.request):
+                self._queue(len(self.nodes) - 1, e)
         return len(self.nodes) - 1
+
+    def _queue(self, k: int, e: Event) -> None:
+        self.pending.append((k, e))
+        self.waiting[k] = self.waiting.get(k, 0) + 1
+
+    def _park(self, k: int, gen) -> None:
+        """Keep a live generator that arrived in true state `k`: it can follow one of k's events unreplayed.
+
+        Not for generators with cell variables: a predicate in the sync statement stored for `k` may close
+        over them, and running the generator on would change what that predicate says."""
+        if _has_cells(gen):
+            return
+        pool = self.pool.setdefault(k, [])
+        if len(pool) < self.waiting.get(k, 0):
+            pool.append(gen)
+
+    def _generator_at(self, k: int):
+        """A live generator in true state `k`: a parked one, or a fresh replay of k's prefix (checked)."""
+        node = self.nodes[k]
+        pool = self.pool.get(k)
+        if pool and node.replayed:
+            return pool.pop()
+        again = self._outcome(node.prefix)
+        if (again[0] != "sync" or not _same_sync(again[2], node.sync)
+                or not node.replayed and self._keys(again[1])[0] != node.true_key):
+            raise self._nondeterministic(node.prefix)
+        node.replayed = True
+        return again[1]
 
     def _follow(self, k: int, events: Iterable[Event]) -> None:
         """Queue the transitions of node `k` on the alphabet `events` it waits for."""
         n = self.nodes[k]
         for e in sorted(self._members(n.sync.wait_for, events, "wait_for", n) - n.reacts):
             n.reacts.add(e)
-            self.pending.append((k, e))
+            self._queue(k, e)
 
     def react_to(self, events: Iterable[Event]) -> None:
         """Newly known alphabet events: follow the states that wait for them."""
@@ -266,15 +297,13 @@ class _ThreadCompiler:
     def run(self) -> None:
         while self.pending:
             k, e = self.pending.popleft()
+            self.waiting[k] -= 1
             node = self.nodes[k]
             if e in node.edges:
                 continue
-            again = self._outcome(node.prefix)
-            if (again[0] != "sync" or not _same_sync(again[2], node.sync)
-                    or not node.replayed and self._keys(again[1])[0] != node.true_key):
-                raise self._nondeterministic(node.prefix)
-            node.replayed = True
-            gen = again[1]
+            gen = self._generator_at(k)
+            if not self.waiting[k]:
+                self.pool.pop(k, None)
             prefix = node.prefix + (e,)
             try:
                 y = gen.send(e)
@@ -288,7 +317,9 @@ class _ThreadCompiler:
                 raise
             except Exception as exc:  # noqa: BLE001
                 raise self._error(exc, f"on events {[str(x) for x in prefix]}") from None
-            node.edges[e] = self._add(outcome, prefix)
+            node.edges[e] = child = self._add(outcome, prefix)
+            if outcome[0] == "sync":
+                self._park(child, gen)
             self.expansions += 1
             if self.expansions & (self.expansions - 1) == 0:  # after 1, 2, 4, 8, ... expansions
                 self.check_constants()
@@ -344,6 +375,14 @@ class _ThreadCompiler:
         live = [n for n in self.nodes if n.sync is not None]
         return [name for name, vs in values.items()
                 if len(vs) > 1 or any(name not in n.shown for n in live)]
+
+
+def _has_cells(gen) -> bool:
+    while gen is not None:
+        if gen.gi_code.co_cellvars:
+            return True
+        gen = getattr(gen, "gi_yieldfrom", None)
+    return False
 
 
 def _same_sync(a: Sync, b: Sync) -> bool:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .bthreads import Sync
 from .events import Event, EventSet
 
 __all__ = ["Unfreezable", "freeze", "frame_stack", "STACK_SUPPORTED"]
@@ -26,6 +27,8 @@ _ITERATORS = {
     "str_iterator", "dict_keyiterator", "dict_valueiterator", "dict_itemiterator", "set_iterator",
     "list_reverseiterator", "enumerate", "zip", "reversed", "bytes_iterator", "count", "repeat",
 }
+_MEMO: dict[int, tuple[Any, Any]] = {}
+_IMMUTABLE = (frozenset, Sync)  # deeply immutable in practice (a tuple may hold a list: not memoised)
 STACK_SUPPORTED = sys.implementation.name == "cpython" and (3, 11) <= sys.version_info[:2] <= (3, 13)
 
 
@@ -48,6 +51,15 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
     d = _depth + 1
     if isinstance(value, _SCALARS):
         return value
+    if isinstance(value, _IMMUTABLE):  # memoised by identity: b-threads carry the same big values along
+        hit = _MEMO.get(id(value))
+        if hit is not None and hit[0] is value:
+            return hit[1]
+        out = _freeze_immutable(value, external, d)
+        if len(_MEMO) > 50_000:
+            _MEMO.clear()
+        _MEMO[id(value)] = (value, out)
+        return out
     if isinstance(value, (tuple, list)):
         return tuple(freeze(x, external, d) for x in value)
     if isinstance(value, (set, frozenset)):
@@ -89,6 +101,12 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
     if type(value).__eq__ is not object.__eq__ and type(value).__hash__ is not None:
         return value
     raise Unfreezable(f"a {type(value).__name__} object")
+
+
+def _freeze_immutable(value: Any, external: dict[int, str] | None, d: int) -> Any:
+    if isinstance(value, frozenset):
+        return frozenset(freeze(x, external, d) for x in value)
+    return (type(value), tuple(freeze(getattr(value, f.name), external, d) for f in dataclasses.fields(value)))
 
 
 class _Frame(ctypes.Structure):

@@ -33,18 +33,27 @@ class ModelFile:
 
 
 def find_models(paths: list[str]) -> list[Path]:
-    """The model files in `paths`: files as given; in directories, ``*.json`` and ``*.py`` defining ``model``."""
+    """The model files in `paths`: files as given; in directories, ``*.py`` defining ``model`` and ``*.json``
+    files that say they are ``bpverify-lts`` models (other JSON, such as expected results, is skipped)."""
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
             for f in sorted(p.iterdir()):
-                if f.suffix == ".json" or f.suffix == ".py" and _defines_model(f):
+                if f.suffix == ".json" and _is_lts(f) or f.suffix == ".py" and _defines_model(f):
                     out.append(f)
         elif p.is_file():
             out.append(p)
         else:
             raise ModelError(f"{p}: no such file or directory")
     return out
+
+
+def _is_lts(path: Path) -> bool:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and str(doc.get("format", "")).startswith("bpverify-lts")
 
 
 def _defines_model(path: Path) -> bool:

@@ -65,6 +65,7 @@ def format_text(results: list[CheckResult]) -> str:
                    f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s")
         if not r.complete:
             out.append(f"    {r.message}")
+        out.extend(f"  warning: {w}" for w in r.warnings)
         for v in r.violations:
             who = f" by {v['bthread']}" if v["bthread"] else ""
             out.append(f"  {v['kind']}{who}: {v['message']} ({len(v['trace'])} events, "

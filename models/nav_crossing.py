@@ -6,11 +6,10 @@ lands at the goal. Parameters switch the seed's Table 1 ablations and the operat
 
 from pathlib import Path
 
+from bpverify import BProgram
 from nav_bthreads.plan import NavOptions
 from nav_bthreads.program import navigation_program
 from nav_bthreads.worlds import load_world
-
-from bpverify import BProgram
 
 EXPECT = "verified"
 STRATEGY = "priority"

@@ -1,6 +1,6 @@
 """Dining philosophers where the last philosopher takes its right fork first: 3**n states, no deadlock."""
 
-from philosophers import table
+from dining import table
 
 from bpverify import BProgram
 

@@ -4,7 +4,7 @@ No fairness is assumed (DESIGN.md): the neighbours can eat forever while one phi
 is a hot cycle — starvation. It is why the other philosopher models are not hot: deadlock freedom holds
 for every event selection; freedom from starvation needs a fair scheduler, which BP does not assume."""
 
-from philosophers import table
+from dining import table
 
 from bpverify import BProgram
 

@@ -12,8 +12,21 @@ import math
 
 from bpverify import EventSet, assert_that, bthread, sync
 
-from .events import (BATTERY_LOW, COMMANDS, HOVERS, LANDINGS, MOVES, TAKEOFF, UAV_ACTIONS, box, hover,
-                     land, obstacle, operator, replan, seen, swept)
+from .events import (
+    BATTERY_LOW,
+    COMMANDS,
+    LANDINGS,
+    MOVES,
+    TAKEOFF,
+    TICK,
+    UAV_ACTIONS,
+    box,
+    obstacle,
+    operator,
+    replan,
+    seen,
+    swept,
+)
 from .plan import NavPlan
 
 __all__ = ["navigator", "mission", "rounds", "battery", "no_static_collision", "geofence", "min_height",
@@ -51,6 +64,7 @@ def navigator(plan: NavPlan):
             hold = max(0, hold - 1)
             after = math.inf if target is None else plan.distances(target, known, trap).get(cell, math.inf)
             stall = 0 if after < before or not opts.replan or hold or trap else stall + 1
+            del before, after
         elif e.name == "operator":
             cmd = e.data[0]
             if cmd == "hold":
@@ -93,14 +107,15 @@ def mission(plan: NavPlan):
 def rounds(plan: NavPlan, n_obstacles: int):
     """One UAV action, then one step of each dynamic obstacle in index order: a control period."""
     while (yield sync(wait_for=UAV_ACTIONS)).name != "land":
+        yield sync(request=TICK, block=UAV_ACTIONS)
         for k in range(n_obstacles):
             yield sync(wait_for=steps_of(k), block=UAV_ACTIONS)
 
 
 @bthread
 def battery(plan: NavPlan):
-    """Every round in flight spends one unit. At the low threshold (the longest way home plus a margin)
-    the battery sends the UAV home; with one unit left only landing is allowed; an action on an empty
+    """Every round in flight spends one unit (at its tick). At the low threshold (the longest way home plus a
+    margin) the battery sends the UAV home; with one unit left only landing is allowed; a round on an empty
     battery fails."""
     left = plan.battery
     reserve = 0 if plan.options.battery_bug else 1
@@ -110,12 +125,9 @@ def battery(plan: NavPlan):
         if left <= plan.low_threshold and not sent:
             yield sync(request=BATTERY_LOW, block=UAV_ACTIONS)
             sent = True
-        e = yield sync(wait_for=UAV_ACTIONS, block=MOVES | HOVERS if left <= reserve else ())
+        yield plan.battery_sync(left <= reserve)
         assert_that(left > 0, "the battery is empty in flight")
-        if e.name == "land":
-            return
         left -= 1
-        del e
 
 
 # -- safety monitors (assertions: the properties) --------------------------------------------------------
@@ -147,14 +159,19 @@ def min_height(plan: NavPlan):
 def no_collision(plan: NavPlan, k: int):
     """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet."""
     zone = plan.zone(k)
+    first = sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
+    tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
     here = plan.obstacle_routes()[k][1][0]
     while True:
-        e = yield sync(wait_for=UAV_ACTIONS)
-        if e.name == "land":
-            return
-        mine = swept(e, plan.flight_start) & zone
+        e = yield first
+        mine = frozenset()
+        if e != TICK:  # an action near the obstacle's cells: the round's tick follows
+            if e.name == "land":
+                return
+            mine = swept(e, plan.flight_start) & zone
+            yield tick
         del e
-        there = (yield sync(wait_for=steps_of(k))).data[1]
+        there = (yield steps).data[1]
         assert_that(not mine & box(here, there), f"the UAV collided with obstacle {k} near {there}")
         here = there
         del mine, there
@@ -167,11 +184,7 @@ def keep_clear(plan: NavPlan, k: int):
     kind, cells = plan.obstacle_routes()[k]
     pos = 0 if kind == "patrol" else cells[0]  # the route index of a patrol, the cell of a roamer
     while True:
-        e = yield sync(wait_for=EventSet(lambda ev: ev.name == "obstacle" and ev.data[0] == k or
-                                         ev.name == "land", f"obstacle-{k}-or-landing"),
-                       block=plan.blocked_by(k, pos))
-        if e.name == "land":
-            return
+        e = yield sync(wait_for=steps_of(k), block=plan.blocked_by(k, pos))
         pos = (pos + 1) % len(cells) if kind == "patrol" else e.data[1]
         del e
 
@@ -182,30 +195,24 @@ def potential_field(plan: NavPlan, k: int):
     kind, cells = plan.obstacle_routes()[k]
     here = cells[0]
     while True:
-        e = yield sync(wait_for=EventSet(lambda ev: ev.name == "obstacle" and ev.data[0] == k or
-                                         ev.name == "land", f"obstacle-{k}-or-landing"),
-                       cost=plan.field_costs(here))
-        if e.name == "land":
-            return
-        here = e.data[1]
-        del e
+        here = (yield sync(wait_for=steps_of(k), cost=plan.field_costs(here))).data[1]
 
 
 # -- the environment -------------------------------------------------------------------------------------
-def _trigger(k: int) -> EventSet:
-    """What obstacle k steps after: the UAV's action (k = 0) or obstacle k - 1's step; and landing."""
-    if k == 0:
-        return UAV_ACTIONS
-    return EventSet(lambda e: e.name == "land" or e.name == "obstacle" and e.data[0] == k - 1,
-                    f"after-obstacle-{k - 1}")
+def _trigger(k: int):
+    """What obstacle k steps after: the round's tick (k = 0) or obstacle k - 1's step. After landing there
+    are no more ticks, so the obstacles stop with the mission."""
+    return sync(wait_for=TICK if k == 0 else steps_of(k - 1))
 
 
 @bthread(env=True)
 def patrol(plan: NavPlan, k: int):
     """Dynamic obstacle k flies its cyclic route, one cell per round (the world's patrol)."""
     route = plan.obstacle_routes()[k][1]
+    trigger = _trigger(k)
     i = 0
-    while (yield sync(wait_for=_trigger(k))).name != "land":
+    while True:
+        yield trigger
         i = (i + 1) % len(route)
         yield sync(request=obstacle(k, route[i]))
 
@@ -214,8 +221,10 @@ def patrol(plan: NavPlan, k: int):
 def roamer(plan: NavPlan, k: int):
     """Dynamic obstacle k moves nondeterministically inside its region: any neighbour, or stays."""
     region = plan.obstacle_routes()[k][1]
+    trigger = _trigger(k)
     here = region[0]
-    while (yield sync(wait_for=_trigger(k))).name != "land":
+    while True:
+        yield trigger
         here = (yield sync(request=[obstacle(k, c) for c in plan.roam_steps(region, here)])).data[1]
 
 
@@ -237,10 +246,9 @@ def lidar(plan: NavPlan):
         if due:
             found = found | {(yield sync(request=[seen(c) for c in due], block=UAV_ACTIONS)).data[0]}
             continue
-        e = yield sync(wait_for=UAV_ACTIONS)
+        e = yield sync(wait_for=MOVES | LANDINGS)
         if e.name == "land":
             return
-        if e.name == "move":
-            cell = e.data[1]
+        cell = e.data[1]
         del e
 

@@ -1,25 +1,28 @@
 """The event vocabulary of the navigation models, shared by the b-threads, the runtime and the docs.
 
 System events (the UAV's b-threads choose them): ``takeoff``, ``move(c, n)`` (fly from cell c to the
-neighbouring cell n), ``hover(c)``, ``land(c)``, ``battery_low``, ``replan(c)``.
+neighbouring cell n), ``hover(c)``, ``land(c)``, ``tick`` (the end of the UAV's part of a round),
+``battery_low``, ``replan(c)``.
 Environment events (the world produces them): ``obstacle(k, c)`` (dynamic obstacle k is now in cell c),
 ``seen(c)`` (the lidar found the static obstacle in cell c), ``operator(cmd)`` with cmd one of
 ``hold``, ``home``, ``land``.
 
-Every UAV action (take-off, move, hover, land) takes one control period: a *round* is one UAV action
-followed by one step of every dynamic obstacle.
+Every UAV action (take-off, move, hover, land) takes one control period: a *round* is one UAV action, a
+``tick``, then one step of every dynamic obstacle. Clocked b-threads (battery, obstacles) wait for the
+single ``tick`` rather than for thousands of UAV actions, which keeps them cheap to compile.
 """
 
 from __future__ import annotations
 
 from bpverify import Event, EventSet
 
-__all__ = ["TAKEOFF", "BATTERY_LOW", "COMMANDS", "UAV_ACTIONS", "MOVES", "HOVERS", "LANDINGS", "OBSTACLE_STEPS",
+__all__ = ["TAKEOFF", "TICK", "BATTERY_LOW", "COMMANDS", "UAV_ACTIONS", "MOVES", "HOVERS", "LANDINGS", "OBSTACLE_STEPS",
            "move", "hover", "land", "obstacle", "seen", "operator", "replan", "swept", "box"]
 
 Cell = tuple[int, ...]
 
 TAKEOFF = Event("takeoff")
+TICK = Event("tick")
 BATTERY_LOW = Event("battery_low")
 COMMANDS = ("hold", "home", "land")
 

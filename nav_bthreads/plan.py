@@ -15,7 +15,7 @@ from functools import cached_property
 
 from bpverify import Event, Sync, sync
 
-from .events import BATTERY_LOW, COMMANDS, TAKEOFF, box, hover, land, move, operator, replan, seen
+from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, replan, seen
 from .planner import neighbors
 from .worlds import Grid, World
 
@@ -221,9 +221,12 @@ class NavPlan:
 
     def zone(self, k: int) -> frozenset[Cell]:
         """Every cell obstacle k can sweep in some round."""
-        kind, cells = self.obstacle_routes()[k]
-        positions = range(len(cells)) if kind == "patrol" else cells
-        return frozenset().union(*(self._threat_of(k, p) for p in positions))
+        key = ("zone", k)
+        if key not in self._syncs:
+            kind, cells = self.obstacle_routes()[k]
+            positions = range(len(cells)) if kind == "patrol" else cells
+            self._syncs[key] = frozenset().union(*(self._threat_of(k, p) for p in positions))
+        return self._syncs[key]
 
     def _threat_of(self, k: int, pos) -> frozenset[Cell]:
         """The cells obstacle k may sweep in the round that starts at `pos`."""
@@ -306,6 +309,25 @@ class NavPlan:
         for x in t:
             out = [c + (x + d,) for c in out for d in range(-r, r + 1)]
         return [c for c in out if g.in_bounds(c) and g.passable(c) and self.flyable(c)]
+
+    def battery_sync(self, reserve: bool):
+        """The battery's wait for the next tick; on the reserve it blocks every move and hover."""
+        key = ("battery", reserve)
+        if key not in self._syncs:
+            self._syncs[key] = sync(wait_for=TICK, block=MOVES | HOVERS if reserve else ())
+        return self._syncs[key]
+
+    def actions_touching_zone(self, k: int) -> frozenset[Event]:
+        """The UAV actions (take-off, moves, hovers, and landings in the zone) that sweep a cell of obstacle
+        k's zone: the ones its collision monitor has to look at."""
+        key = ("near", k)
+        if key not in self._syncs:
+            zone = self.zone(k)
+            out = set(self.moves_touching(zone)) | {land(c) for c in zone}
+            if self.flight_start in zone:
+                out.add(TAKEOFF)
+            self._syncs[key] = frozenset(out)
+        return self._syncs[key]
 
     def in_fence(self, c: Cell) -> bool:
         fence = self.options.fence

@@ -6,8 +6,22 @@ from dataclasses import replace
 
 from bpverify import BProgram, BThreadSpec
 
-from .bthreads import (battery, geofence, keep_clear, lidar, min_height, mission, navigator, no_collision,
-                       no_static_collision, operator_link, patrol, potential_field, roamer, rounds)
+from .bthreads import (
+    battery,
+    geofence,
+    keep_clear,
+    lidar,
+    min_height,
+    mission,
+    navigator,
+    no_collision,
+    no_static_collision,
+    operator_link,
+    patrol,
+    potential_field,
+    roamer,
+    rounds,
+)
 from .plan import NavOptions, NavPlan
 from .worlds import World
 

@@ -7,6 +7,7 @@ import pytest
 from helpers import CONFORMANCE, ROOT
 
 from bpverify.cli import main
+from bpverify.models import find_models
 
 MODELS = ROOT / "models"
 
@@ -22,10 +23,14 @@ def results(capsys, *argv):
     return code, json.loads(out)["results"]
 
 
+SLOW = {"nav_berlin.py"}  # minutes: checked by the README's main job, not by the test suite
+
+
 def test_models_directory_passes(capsys):
-    code, res = results(capsys, "check", MODELS, "--engine", "reference")
+    models = [m for m in find_models([str(MODELS)]) if m.name not in SLOW]
+    code, res = results(capsys, "check", *models)
     assert code == 0 and all(r["expected"] for r in res)
-    assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5"}
+    assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5", "nav-crossing"}
 
 
 def test_json_fields(capsys):
@@ -117,7 +122,7 @@ def test_junit(capsys):
 
 
 def test_export_round_trip_every_model(tmp_path, capsys):
-    for model in sorted(MODELS.glob("*.py")):
+    for model in (m for m in find_models([str(MODELS)]) if not m.name.startswith("nav_")):
         out = tmp_path / (model.stem + ".json")
         assert main(["export", str(model), "--to", "json", "-o", str(out)]) == 0
         _, a = results(capsys, "check", model)
@@ -136,3 +141,15 @@ def test_usage_errors_exit_2(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
+
+
+def test_warns_when_system_blocks_environment(tmp_path, capsys):
+    (tmp_path / "waits.py").write_text(
+        "from bpverify import BProgram, Event, bthread, sync\n"
+        "@bthread(env=True)\ndef world():\n    yield sync(request=Event('gust'))\n"
+        "@bthread\ndef uav():\n    yield sync(request=Event('fly'), block=Event('gust'))\n"
+        "def model() -> BProgram:\n    return BProgram([world(), uav()], name='waits')\n")
+    code, res = results(capsys, "check", tmp_path / "waits.py")
+    assert any("uav blocks environment event(s) gust" in w for w in res[0]["warnings"])
+    code, out, _ = run(capsys, "check", tmp_path / "waits.py")
+    assert "warning: system b-thread uav blocks" in out

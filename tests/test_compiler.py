@@ -10,6 +10,7 @@ from helpers import summary
 
 from bpverify import All, BProgram, CompileError, Event, EventSet, InvalidArgument, bthread, sync
 from bpverify.compiler import compile_program
+from bpverify.lts_json import program_from_json, program_to_json
 
 A, B, C = Event("A"), Event("B"), Event("C")
 
@@ -231,3 +232,21 @@ def test_for_over_repeats_is_refined_not_refused():
             yield sync(request=e)
 
     assert compiled(script()).bthreads[0].n_states == 5
+
+
+def test_predicates_closing_over_locals_keep_their_state():
+    @bthread
+    def window():
+        limit = 1
+        yield sync(wait_for=EventSet(lambda e: e.name == "tick" and e.data[0] < limit), request=Event("tick", (0,)))
+        limit = 3
+        yield sync(wait_for=EventSet(lambda e: e.name == "tick" and e.data[0] < limit))
+
+    @bthread
+    def clock():
+        for k in range(1, 3):
+            yield sync(request=Event("tick", (k,)))
+
+    p = compiled(window(), clock())
+    assert summary(p)["states"] == summary(program_from_json(program_to_json(p)))["states"]
+    assert p.bthreads[0].n_states == 3

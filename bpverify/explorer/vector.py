@@ -1,0 +1,629 @@
+"""The vectorised engine: level-synchronous breadth-first search over packed product states, with numpy.
+
+It follows the rules of `reference.py` exactly (levels in rank order, classification before expansion,
+level-atomic limits, the same hot-cycle choice), so both give identical results.
+
+- A product state is a key of W int64 words, each a mixed-radix code over a run of b-threads (W = 1 while
+  the product of the state counts stays below 2**63).
+- A level is expanded in chunks: decode each b-thread's local state, OR per-state event bitmasks into
+  enabled words (the priority strategy filters them), then per explored event compute the successors from
+  the b-threads that move on it (the dependency matrix): code + sum of (next - current) * radix.
+- Candidates are de-duplicated by sorting; each new state keeps its least (parent rank, event), and the
+  next level is ordered by those pairs, i.e. by least shortest trace. Visited keys live in a few sorted
+  runs (`visited.SortedRuns`); each level keeps one link per state (parent rank * n_events + event), from
+  which traces are rebuilt.
+- Liveness: transitions whose both ends are hot for some b-thread are recorded as arrays and searched by
+  `liveness.find_hot_cycle` (strongly connected components per b-thread).
+- Memory: the engine's own arrays are estimated before each step; past `Settings.max_memory` (default:
+  60% of MemAvailable) it stops with `StopReason.MAX_MEMORY`. `Exploration.peak_bytes` is that estimate.
+- Large levels are shared with one forked child process (see `_expand_level`).
+"""
+
+from __future__ import annotations
+
+import math
+import mmap
+import multiprocessing
+import os
+import pickle
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..program import CompiledProgram
+from .liveness import HotEdges, find_hot_cycle
+from .result import Exploration, Settings, StopReason, Violation
+from .visited import SortedRuns, argsort_keys, new_groups
+
+__all__ = ["explore", "available_memory", "DEFAULT_MEMORY_FRACTION"]
+
+DEFAULT_MEMORY_FRACTION = 0.6
+_CODE_LIMIT = 1 << 63
+_EPS = 2.0 ** -52
+_ONE = np.uint64(1)
+_CHUNK_BYTES = 16 << 20  # working set of one chunk
+_MIN_CHUNK = 1024  # states
+_PARALLEL_MIN = 1 << 16  # levels at least this large are expanded by two processes
+
+
+def available_memory() -> int:
+    """MemAvailable from /proc/meminfo in bytes (4 GiB when it cannot be read)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 4 << 30
+
+
+class _Tables:
+    """The program as arrays: key layout, per b-thread state bitmasks, per event who moves or costs."""
+
+    def __init__(self, program: CompiledProgram):
+        bts = program.bthreads
+        self.names = [b.name for b in bts]
+        self.sizes = [b.n_states for b in bts]
+        self.n_events = program.n_events
+        self.event_words = max(1, (self.n_events + 63) // 64)
+        self.word, self.radix, self.top = [], [], []
+        w, prod, last = 0, 1, {}
+        for i, s in enumerate(self.sizes):
+            if s == 1:
+                self.word.append(-1)
+                self.radix.append(0)
+                continue
+            if prod * s >= _CODE_LIMIT:
+                w, prod = w + 1, 1
+            self.word.append(w)
+            self.radix.append(prod)
+            prod *= s
+            last[w] = i
+        self.width = w + 1
+        self.top = [self.word[i] >= 0 and last[self.word[i]] == i for i in range(len(bts))]
+        self.initial = np.zeros((1, self.width), np.int64)
+        for i, b in enumerate(bts):
+            if self.word[i] >= 0:
+                self.initial[0, self.word[i]] += b.initial * self.radix[i]
+
+        self.req = [self._masks(b, b.request) for b in bts]
+        self.blk = [self._masks(b, b.block) for b in bts]
+        self.env_ids = [i for i, b in enumerate(bts) if b.env and self.req[i]]
+        self.fail = [np.array([f is not None for f in b.fail]) for b in bts]
+        self.failers = [i for i in range(len(bts)) if self.fail[i].any()]
+        self.messages = [b.fail for b in bts]
+        self.hot = [np.asarray(b.hot, bool) for b in bts]
+        self.hot_ids = [i for i in range(len(bts)) if self.hot[i].any()]
+        self.hot_words = max(1, (len(self.hot_ids) + 63) // 64)
+
+        E = self.n_events
+        movers: list[dict[int, list[tuple[int, np.ndarray]]]] = [{} for _ in range(E)]
+        self.costers: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(E)]
+        self.finite_costs = True
+        for i, b in enumerate(bts):
+            here = np.arange(b.n_states, dtype=np.int64)
+            for j, g in enumerate(map(int, b.events)):
+                nxt = b.next[:, j].astype(np.int64)
+                if self.word[i] >= 0:
+                    delta = np.where(nxt >= 0, (nxt - here) * self.radix[i], 0)
+                    if delta.any():
+                        movers[g].setdefault(self.word[i], []).append((i, delta))
+                if b.cost is not None and b.cost[:, j].any():
+                    c = np.ascontiguousarray(b.cost[:, j], np.float64)
+                    self.costers[g].append((i, c))
+                    self.finite_costs &= bool(np.isfinite(c).all())
+        self.movers = [sorted(m.items()) for m in movers]
+        self.n_costers = np.array([len(c) for c in self.costers] or [0], np.int64)
+        self.event_dtype = np.uint8 if E <= 256 else np.uint16 if E <= 65536 else np.int32
+
+    def _masks(self, b, table: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        masks = np.zeros((b.n_states, self.event_words), np.uint64)
+        for j, g in enumerate(map(int, b.events)):
+            masks[table[:, j], g >> 6] |= _ONE << np.uint64(g & 63)
+        return [(int(k), np.ascontiguousarray(masks[:, k])) for k in np.flatnonzero(masks.any(axis=0))]
+
+    def local(self, keys: np.ndarray, i: int):
+        """B-thread i's local state in each key (the int 0 for a one-state b-thread)."""
+        w = self.word[i]
+        if w < 0:
+            return 0
+        x = keys[:, w]
+        if self.radix[i] != 1:
+            x = x // self.radix[i]
+        if not self.top[i]:
+            x = x % self.sizes[i]
+        return x
+
+    def hot_bits(self, locs) -> np.ndarray:
+        """(hot_words, n) uint64: bit k set where b-thread hot_ids[k] is hot."""
+        n = next((len(x) for x in locs if not isinstance(x, int)), 1)
+        out = np.zeros((self.hot_words, n), np.uint64)
+        for k, i in enumerate(self.hot_ids):
+            out[k >> 6] |= np.take(self.hot[i], locs[i]).astype(np.uint64) << np.uint64(k & 63)
+        return out
+
+
+def _bits(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The set bits of (W, C) event words as (state, event) pairs in (state, event) order."""
+    if words.shape[0] == 1:
+        pw = np.flatnonzero(words[0])
+        vals, kw = words[0][pw], None
+    else:
+        pw, kw = np.nonzero(words.T)
+        vals = words[kw, pw]
+    bits = np.unpackbits(vals.astype("<u8", copy=False).view(np.uint8).reshape(-1, 8), axis=1,
+                         bitorder="little")
+    r, b = np.nonzero(bits)
+    return pw[r], (b if kw is None else kw[r] * 64 + b)
+
+
+def _by_event(e: np.ndarray, n_events: int):
+    """(event, positions) for each event present in `e`, positions ascending."""
+    small = e.astype(np.int16) if n_events < (1 << 15) else e
+    order = np.argsort(small, kind="stable")
+    counts = np.bincount(e, minlength=n_events)
+    ends = np.cumsum(counts)
+    for ev in np.flatnonzero(counts):
+        yield int(ev), order[ends[ev] - counts[ev]:ends[ev]]
+
+
+@dataclass
+class _Chunk:
+    """What expanding one slice of a level gives."""
+
+    fail_at: int = -1
+    deadlock_at: int = -1
+    hot_at: int = -1
+    hot_bthread: int = -1
+    transitions: int = 0
+    generated: bool = False
+    new_keys: np.ndarray | None = None  # sorted, not visited before this level
+    new_order: np.ndarray | None = None  # (parent rank) * n_events + event, least per key
+    edges: tuple | None = None  # (src, event, dst index or -1 - slot in new_keys, hot bits)
+    nbytes: int = 0
+
+
+@dataclass
+class _Run:
+    """The mutable state of one exploration."""
+
+    tables: _Tables
+    settings: Settings
+    kinds: frozenset
+    visited: SortedRuns
+    edges: HotEdges | None
+    budget: int
+    t0: float = field(default_factory=time.perf_counter)
+    frontier: np.ndarray | None = None
+    links: list = field(default_factory=list)  # per level: parent rank * n_events + event, in rank order
+    offsets: list = field(default_factory=list)
+    found: dict = field(default_factory=dict)
+    peak: int = 0
+    generate: bool = True  # whether this level's successors are still wanted
+    processes: int = 1
+
+    def persistent(self) -> int:
+        return (self.visited.nbytes + sum(a.nbytes for a in self.links)
+                + self.frontier.nbytes + (self.edges.nbytes if self.edges is not None else 0))
+
+    def fits(self, extra: int) -> bool:
+        """Whether `extra` more bytes fit in the budget; records the peak of what was allowed."""
+        need = self.persistent() + extra
+        if need > self.budget:
+            return False
+        self.peak = max(self.peak, need)
+        return True
+
+    def trace(self, level: int, rank: int) -> tuple[int, ...]:
+        out, E = [], max(1, self.tables.n_events)
+        for d in range(level, 0, -1):
+            rank, ev = divmod(int(self.links[d][rank]), E)
+            out.append(ev)
+        return tuple(reversed(out))
+
+    # -- expansion of one chunk -------------------------------------------------------------------------
+
+    def expand(self, a: int, b: int, want: frozenset, generate: bool) -> _Chunk:
+        tb, out = self.tables, _Chunk()
+        keys = self.frontier[a:b]
+        C = b - a
+        locs = [tb.local(keys, i) for i in range(len(tb.sizes))]
+        failed = np.zeros(C, bool)
+        for i in tb.failers:
+            failed |= np.take(tb.fail[i], locs[i])
+        req = np.zeros((tb.event_words, C), np.uint64)
+        blk = np.zeros((tb.event_words, C), np.uint64)
+        for masks, acc in ((tb.req, req), (tb.blk, blk)):
+            for i, ms in enumerate(masks):
+                for k, tab in ms:
+                    acc[k] |= np.take(tab, locs[i])
+        enabled = req & ~blk
+        del blk
+        if failed.any():
+            enabled[:, failed] = 0
+        if self.settings.strategy == "priority":
+            enabled = self.priority(enabled, locs, C)
+        if want & {"deadlock", "hot-terminal"}:
+            stuck = np.flatnonzero(~np.any(enabled != 0, axis=0) & ~failed)
+        if "assertion" in want and failed.any():
+            out.fail_at = int(np.argmax(failed))
+        if want & {"deadlock", "hot-terminal"} and len(stuck):
+            if "deadlock" in want:
+                asks = np.any(req[:, stuck] != 0, axis=0)
+                if asks.any():
+                    out.deadlock_at = int(stuck[np.argmax(asks)])
+            if "hot-terminal" in want and tb.hot_ids:
+                hot = tb.hot_bits([x if isinstance(x, int) else x[stuck] for x in locs]).any(axis=0)
+                if hot.any():
+                    out.hot_at = int(stuck[np.argmax(hot)])
+                    out.hot_bthread = next(i for i in tb.hot_ids if tb.hot[i][_at(locs[i], out.hot_at)])
+        del req
+        if generate and not self.fits(_popcount(enabled) * (64 + 24 * tb.width)):
+            return out
+        p, e, succ = self.successors(keys, locs, enabled, a, generate)
+        out.transitions = len(p)
+        if not generate or not len(p):
+            out.generated = generate
+            return out
+        perm = argsort_keys(succ)
+        sk = succ[perm]
+        groups = new_groups(sk)
+        starts = np.flatnonzero(groups)
+        uniq = sk[starts]
+        del sk
+        order = np.minimum.reduceat(np.take(p * max(1, tb.n_events) + e, perm), starts)
+        seen, index = self.visited.lookup(uniq)
+        fresh = ~seen
+        out.new_keys, out.new_order = uniq[fresh], order[fresh]
+        out.generated = True
+        if self.edges is not None:
+            inv = np.empty(len(perm), np.int64)
+            inv[perm] = np.cumsum(groups) - 1
+            src_bits = tb.hot_bits(locs)
+            dst_bits = tb.hot_bits([tb.local(uniq, i) for i in range(len(tb.sizes))])
+            bits = np.take(src_bits, p - a, axis=1) & np.take(dst_bits, inv, axis=1)
+            keep = np.flatnonzero(bits.any(axis=0))
+            slot = np.cumsum(fresh) - 1
+            u = inv[keep]
+            dst = np.where(seen[u], index[u], -1 - slot[u])
+            out.edges = (self.offsets[-1] + p[keep], e[keep].astype(tb.event_dtype), dst, bits[:, keep])
+        out.nbytes = out.new_keys.nbytes + out.new_order.nbytes + sum(x.nbytes for x in out.edges or ())
+        return out
+
+    def successors(self, keys: np.ndarray, locs: list, explored: np.ndarray, a: int, generate: bool):
+        """The explored (state rank, event) pairs, grouped by event, and (if `generate`) successor keys."""
+        tb = self.tables
+        present = np.bitwise_or.reduce(explored, axis=1)
+        octets = explored.view(np.uint8).reshape(explored.shape[0], -1, 8)
+        ps_, es_, ss_ = [], [], []
+        for k in np.flatnonzero(present):
+            word = int(present[k])
+            while word:
+                low = word & -word
+                b = low.bit_length() - 1
+                word ^= low
+                ev = 64 * int(k) + b
+                ps = np.flatnonzero(octets[k, :, b >> 3] & (1 << (b & 7)))
+                ps_.append(ps)
+                es_.append(np.full(len(ps), ev, np.int64))
+                if not generate:
+                    continue
+                succ = np.take(keys, ps, axis=0)
+                for w, movers in tb.movers[ev]:
+                    i, delta = movers[0]
+                    d = np.take(delta, _gather(locs[i], ps))
+                    for i, delta in movers[1:]:
+                        d += np.take(delta, _gather(locs[i], ps))
+                    succ[:, w] += d
+                ss_.append(succ)
+        if not ps_:
+            z = np.zeros(0, np.int64)
+            return z, z, np.zeros((0, tb.width), np.int64)
+        p = np.concatenate(ps_)
+        p += a
+        return p, np.concatenate(es_), (np.concatenate(ss_) if generate else None)
+
+    def priority(self, enabled: np.ndarray, locs: list, C: int) -> np.ndarray:
+        """The explored events: enabled environment events plus the enabled system event of least cost."""
+        tb = self.tables
+        env = np.zeros_like(enabled)
+        for i in tb.env_ids:
+            for k, tab in tb.req[i]:
+                env[k] |= np.take(tab, locs[i])
+        chosen = enabled & env
+        p, e = _bits(enabled & ~env)
+        if not len(p):
+            return chosen
+        best = np.full(C, -1, np.int64)
+        many = np.bincount(p, minlength=C)[p] >= 2
+        best[p[~many]] = e[~many]
+        if many.any():
+            pm, em = p[many], e[many]
+            cost, tol = self.costs(locs, pm, em)
+            heads = new_groups(pm[:, None])
+            starts = np.flatnonzero(heads)
+            gid = np.cumsum(heads) - 1
+            low = np.minimum.reduceat(cost, starts)
+            at_min = np.flatnonzero(cost == low[gid])
+            at_min = at_min[new_groups(gid[at_min][:, None])]
+            pick = np.full(len(starts), -1, np.int64)
+            pick[gid[at_min]] = at_min
+            unsure = np.zeros(len(starts), bool)
+            bad = ~np.isfinite(cost)
+            unsure[gid[bad]] = True
+            unsure |= pick < 0
+            if tol is not None:
+                pk = pick[gid]
+                tb_ = tol[pk] + tol
+                close = (tb_ > 0) & ~(np.abs(cost - cost[pk]) > tb_) & (np.arange(len(cost)) != pk)
+                unsure[gid[close]] = True
+            ok = np.flatnonzero(~unsure)
+            best[pm[starts[ok]]] = em[pick[ok]]
+            ends = np.append(starts[1:], len(pm))
+            for g in np.flatnonzero(unsure):
+                q = int(pm[starts[g]])
+                cands = [int(x) for x in em[starts[g]:ends[g]]]
+                best[q] = min(cands, key=lambda ev: (self.exact_cost(locs, q, ev), ev))
+        st = np.flatnonzero(best >= 0)
+        be = best[st]
+        chosen[be >> 6, st] |= _ONE << (be & 63).astype(np.uint64)
+        return chosen
+
+    def costs(self, locs: list, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Approximate total costs of (state, event) pairs, and error bounds (None when they are exact)."""
+        tb = self.tables
+        cost = np.zeros(len(p))
+        exact = tb.finite_costs and tb.n_costers.max() <= 2
+        absum = None if exact else np.zeros(len(p))
+        for ev, pos in _by_event(e, tb.n_events):
+            ps = p[pos]
+            acc = np.zeros(len(pos))
+            for i, c in tb.costers[ev]:
+                v = np.take(c, _gather(locs[i], ps))
+                acc += v
+                if absum is not None:
+                    absum[pos] += np.abs(v)
+            cost[pos] = acc
+        if absum is None:
+            return cost, None
+        k = tb.n_costers[e]
+        return cost, np.where(k >= 3, k * _EPS * absum, 0.0)
+
+    def exact_cost(self, locs: list, q: int, ev: int) -> float:
+        return math.fsum(float(c[_at(locs[i], q)]) for i, c in self.tables.costers[ev])
+
+
+def _popcount(words: np.ndarray) -> int:
+    if hasattr(np, "bitwise_count"):
+        return int(np.bitwise_count(words).sum())
+    return int(np.unpackbits(words.view(np.uint8)).sum())
+
+
+def _gather(loc, ps: np.ndarray):
+    """The local states of the pairs `ps` (a single-state b-thread's local is the int 0)."""
+    return np.zeros(len(ps), np.int64) if isinstance(loc, int) else np.take(loc, ps)
+
+
+def _at(loc, q: int) -> int:
+    return 0 if isinstance(loc, int) else int(loc[q])
+
+
+def explore(program: CompiledProgram, settings: Settings, processes: int | None = None) -> Exploration:
+    """Explore the product of `program` breadth-first under `settings`, vectorised.
+
+    `processes` (1 or 2; None: 2 where the machine has two cores and can fork) expand large levels; the
+    result does not depend on it.
+    """
+    tb = _Tables(program)
+    kinds = settings.kinds()
+    live = bool(kinds & {"hot-cycle", "hot-terminal"}) and bool(tb.hot_ids)
+    cycles = "hot-cycle" in kinds and live
+    budget = settings.max_memory if settings.max_memory is not None else \
+        int(DEFAULT_MEMORY_FRACTION * available_memory())
+    run = _Run(tb, settings, kinds, SortedRuns(tb.width, cycles), HotEdges(tb.hot_words) if cycles else None,
+               budget)
+    run.processes = processes if processes is not None else (2 if _can_fork() else 1)
+    run.frontier = tb.initial
+    run.visited.add(tb.initial.copy(), np.zeros(1, np.int64))
+    run.links.append(np.zeros(1, np.uint32))
+    run.offsets.append(0)
+    run.peak = run.persistent()
+    transitions = depth = 0
+    stop = StopReason.COMPLETE
+    E = max(1, tb.n_events)
+    deg = 1.0
+    while len(run.frontier):
+        level = len(run.links) - 1
+        n = len(run.frontier)
+        per_state = 64 + 8 * len(tb.sizes) + 48 * tb.event_words + (40 + 24 * tb.width) * deg
+        size = int(max(_MIN_CHUNK, min(_CHUNK_BYTES, budget // 16) // per_state))
+        parts = max(1, -(-n // size))
+        bounds = [(n * k // parts, n * (k + 1) // parts) for k in range(parts)]
+        want = frozenset(k for k in kinds if k not in run.found)
+        chunks: list[_Chunk] = []
+        run.generate = True
+        accum = 0
+        for ch in _expand_level(run, bounds, want):
+            chunks.append(ch)
+            accum += ch.nbytes
+            if not ch.generated or not run.fits(accum):
+                run.generate = False
+            if settings.fail_fast and (ch.fail_at >= 0 or ch.deadlock_at >= 0 or ch.hot_at >= 0):
+                run.generate = False
+        _classify(run, chunks, bounds, level)
+        if settings.fail_fast and run.found:
+            stop = StopReason.FAIL_FAST
+            break
+        if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
+            stop = StopReason.MAX_SECONDS
+            break
+        if not run.generate:
+            stop = StopReason.MAX_MEMORY
+            break
+        keys, order, remap = _merge(chunks, tb.width, run.edges is not None)
+        if settings.max_states is not None and run.visited.size + len(keys) > settings.max_states:
+            stop = StopReason.MAX_STATES
+            break
+        link_dtype = np.uint32 if n * E < (1 << 32) else np.int64
+        commit = len(keys) * (16 * tb.width + run.visited.bytes_per_key() + 24) \
+            + run.visited.merge_bytes(len(keys))
+        if not run.fits(commit):
+            stop = StopReason.MAX_MEMORY
+            break
+        level_transitions = sum(ch.transitions for ch in chunks)
+        transitions += level_transitions
+        deg = max(1.0, level_transitions / n)
+        rank = np.argsort(order)
+        offset = run.offsets[-1] + n
+        index = None
+        if run.edges is not None:
+            index = np.empty(len(keys), np.int64)
+            index[rank] = offset + np.arange(len(keys))
+            for ch, rm in zip(chunks, remap, strict=True):
+                if ch.edges is not None:
+                    src, ev, dst, bits = ch.edges
+                    fresh = dst < 0
+                    dst[fresh] = index[rm[-1 - dst[fresh]]]
+                    run.edges.add(src, ev, dst, bits)
+        chunks.clear()
+        run.frontier = keys[rank]
+        run.links.append(order[rank].astype(link_dtype))
+        del order, remap
+        run.visited.add(keys, index)
+        del keys
+        run.offsets.append(offset)
+        if len(run.frontier):
+            depth += 1
+        run.fits(0)
+        if settings.progress:
+            settings.progress(run.visited.size, transitions, depth, time.perf_counter() - run.t0)
+
+    if cycles and not (settings.fail_fast and run.found):
+        hit = find_hot_cycle(run.edges, tb.hot_ids, run.visited.size)
+        if hit is not None:
+            state, bt, cycle = hit
+            level = int(np.searchsorted(run.offsets, state, side="right")) - 1
+            prefix = run.trace(level, state - run.offsets[level])
+            run.found["hot-cycle"] = Violation("hot-cycle", prefix + tuple(cycle),
+                                               "a b-thread can stay hot forever", tb.names[bt], len(prefix))
+            if settings.fail_fast and stop is StopReason.COMPLETE:
+                stop = StopReason.FAIL_FAST
+    violations = tuple(run.found[k] for k in ("deadlock", "assertion", "hot-cycle", "hot-terminal")
+                       if k in run.found)
+    return Exploration(run.visited.size, transitions, violations, stop, time.perf_counter() - run.t0,
+                       settings.strategy, settings.properties, depth, "vector", run.peak)
+
+
+def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset):
+    """The chunks of one level, in order; a large level is shared with a forked child.
+
+    `run.generate` tells, before each chunk done in order, whether successors are still wanted. With two
+    processes the parent takes chunks from the front and the child from the back until they meet (so a
+    busy second core costs little); the child sees the parent's arrays copy-on-write and sends its chunks
+    back pickled. Chunks do not depend on where they were computed: the results are a single process's.
+    """
+    n = bounds[-1][1]
+    if len(bounds) < 2 or n < _PARALLEL_MIN or run.processes < 2:
+        for a, b in bounds:
+            yield run.expand(a, b, want, run.generate)
+        return
+    counter = np.frombuffer(mmap.mmap(-1, 16), np.int64)  # shared: [next from the front, end of the front]
+    counter[:] = (0, len(bounds))
+    lock = multiprocessing.get_context("fork").Lock()
+
+    def claim(front: bool) -> int | None:
+        with lock:
+            lo, hi = int(counter[0]), int(counter[1])
+            if lo >= hi:
+                return None
+            counter[0 if front else 1] = lo + 1 if front else hi - 1
+            return lo if front else hi - 1
+
+    rfd, wfd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: expand chunks from the back, send them, leave without cleanup
+        code = 1
+        try:
+            os.close(rfd)
+            done = []
+            while (k := claim(False)) is not None:
+                done.append(run.expand(*bounds[k], want, True))
+            with os.fdopen(wfd, "wb") as f:
+                f.write(pickle.dumps(done[::-1], protocol=5))
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(wfd)
+    try:
+        mine = []
+        while (k := claim(True)) is not None:
+            mine.append(run.expand(*bounds[k], want, True))
+        with os.fdopen(rfd, "rb") as f:
+            data = f.read()
+    finally:
+        _, status = os.waitpid(pid, 0)
+    yield from mine
+    if status == 0:
+        yield from pickle.loads(data)
+    else:  # the child failed (e.g. out of memory): do its chunks here
+        for a, b in bounds[len(mine):]:
+            yield run.expand(a, b, want, run.generate)
+
+
+def _can_fork() -> bool:
+    return hasattr(os, "fork") and sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
+
+
+def _classify(run: _Run, chunks: list[_Chunk], bounds: list[tuple[int, int]], level: int) -> None:
+    """Record the level's first failed, deadlocked and hot terminal states (rank order) not found before."""
+    tb = run.tables
+    for ch, (a, _) in zip(chunks, bounds, strict=True):
+        if ch.fail_at >= 0 and "assertion" not in run.found:
+            r = a + ch.fail_at
+            key = run.frontier[r:r + 1]
+            i = next(i for i in tb.failers if tb.fail[i][_at(tb.local(key, i), 0)])
+            run.found["assertion"] = Violation("assertion", run.trace(level, r),
+                                               tb.messages[i][_at(tb.local(key, i), 0)], tb.names[i])
+        if ch.deadlock_at >= 0 and "deadlock" not in run.found:
+            run.found["deadlock"] = Violation("deadlock", run.trace(level, a + ch.deadlock_at),
+                                              "no requested event is enabled")
+        if ch.hot_at >= 0 and "hot-terminal" not in run.found:
+            run.found["hot-terminal"] = Violation("hot-terminal", run.trace(level, a + ch.hot_at),
+                                                  "the program stops while a b-thread is hot",
+                                                  tb.names[ch.hot_bthread])
+
+
+def _merge(chunks: list[_Chunk], width: int, remap: bool) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """The level's new keys (sorted), each one's least order, and (with `remap`) per chunk where its new
+    keys went. Takes the chunks' key arrays over (drops them from the chunks)."""
+    sizes = [0 if ch.new_keys is None else len(ch.new_keys) for ch in chunks]
+    parts = [ch for ch, m in zip(chunks, sizes, strict=True) if m]
+    if len(parts) <= 1:
+        if not parts:
+            empty = np.zeros(0, np.int64)
+            return np.zeros((0, width), np.int64), empty, [empty] * len(chunks)
+        keys, order = parts[0].new_keys, parts[0].new_order
+        parts[0].new_keys = parts[0].new_order = None
+        return keys, order, [np.arange(m) for m in sizes]
+    keys = np.concatenate([ch.new_keys for ch in parts])
+    order = np.concatenate([ch.new_order for ch in parts])
+    for ch in parts:
+        ch.new_keys = ch.new_order = None
+    perm = argsort_keys(keys)
+    keys = keys[perm]
+    order = order[perm]
+    groups = new_groups(keys)
+    starts = np.flatnonzero(groups)
+    least = np.minimum.reduceat(order, starts)
+    del order
+    where = []
+    if remap:
+        slot = np.empty(len(keys), np.int64)
+        slot[perm] = np.cumsum(groups) - 1
+        ends = np.cumsum(sizes)
+        where = [slot[e - m:e] for e, m in zip(ends, sizes, strict=True)]
+    del perm, groups
+    return keys[starts], least, where

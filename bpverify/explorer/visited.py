@@ -1,0 +1,132 @@
+"""Packed state keys for the vector engine: sorting, de-duplication and the visited store.
+
+A key is one row of an ``(n, W)`` int64 array (W words, each a non-negative mixed-radix code); keys are
+ordered lexicographically by word. With W = 1 every operation works on the flat column.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["argsort_keys", "new_groups", "SortedRuns"]
+
+
+def _flat(keys: np.ndarray) -> np.ndarray | None:
+    return keys[:, 0] if keys.shape[1] == 1 else None
+
+
+def _records(keys: np.ndarray) -> np.ndarray:
+    """A structured view whose order is the lexicographic order of the rows (for searchsorted)."""
+    w = keys.shape[1]
+    dtype = np.dtype([(f"w{k}", "<i8") for k in range(w)])
+    return np.ascontiguousarray(keys).view(dtype).reshape(-1)
+
+
+def argsort_keys(keys: np.ndarray) -> np.ndarray:
+    """A permutation that sorts the rows of `keys` (not stable)."""
+    flat = _flat(keys)
+    if flat is not None:
+        return np.argsort(flat)
+    return np.lexsort(keys.T[::-1])
+
+
+def new_groups(sorted_keys: np.ndarray) -> np.ndarray:
+    """Bool mask over sorted rows: True where a row differs from the one before it (the first is True)."""
+    n = len(sorted_keys)
+    out = np.empty(n, bool)
+    if n:
+        out[0] = True
+        flat = _flat(sorted_keys)
+        if flat is not None:
+            np.not_equal(flat[1:], flat[:-1], out=out[1:])
+        else:
+            np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1, out=out[1:])
+    return out
+
+
+class SortedRuns:
+    """The visited set: a few sorted runs of keys, merged geometrically; optionally each key's index."""
+
+    def __init__(self, width: int, with_index: bool):
+        self.width = width
+        self.with_index = with_index
+        self.runs: list[np.ndarray] = []
+        self.index: list[np.ndarray] = []
+        self.size = 0
+
+    @property
+    def nbytes(self) -> int:
+        return sum(r.nbytes for r in self.runs) + sum(i.nbytes for i in self.index)
+
+    def bytes_per_key(self) -> int:
+        return 8 * self.width + (8 if self.with_index else 0)
+
+    def _mergeable(self, sizes: list[int]) -> bool:
+        """Merge the last two runs while the older is at most twice the newer (sizes fall geometrically)."""
+        return len(sizes) >= 2 and sizes[-2] <= 2 * sizes[-1]
+
+    def merge_bytes(self, n_new: int) -> int:
+        """The largest transient the merges after adding `n_new` keys may need."""
+        sizes = [len(r) for r in self.runs] + [n_new]
+        peak = 0
+        while self._mergeable(sizes):
+            sizes[-2:] = [sizes[-2] + sizes[-1]]
+            peak = max(peak, sizes[-1])
+        return (1 if self.with_index or self.width > 1 else 0) * 2 * peak * self.bytes_per_key()
+
+    def add(self, keys: np.ndarray, index: np.ndarray | None = None) -> None:
+        """Add distinct sorted keys that are not present yet (with their indices when the store keeps them).
+
+        The store takes `keys` over: it may later grow the array in place.
+        """
+        if not len(keys):
+            return
+        self.runs.append(keys)
+        if self.with_index:
+            self.index.append(index)
+        self.size += len(keys)
+        while self._mergeable([len(r) for r in self.runs]):
+            self._merge_last_two()
+
+    def _merge_last_two(self) -> None:
+        b, a = self.runs.pop(), self.runs.pop()
+        if self.with_index:
+            ib, ia = self.index.pop(), self.index.pop()
+            keys, idx = np.concatenate((a, b)), np.concatenate((ia, ib))
+            perm = argsort_keys(keys)
+            self.runs.append(keys[perm])
+            self.index.append(idx[perm])
+        elif self.width == 1:
+            # grow the older run in place (realloc: no second copy of it) and sort the whole
+            na = len(a)
+            if a.base is not None or not a.flags.owndata:
+                a = a.copy()
+            a.resize((na + len(b), 1), refcheck=False)
+            a[na:] = b
+            del b
+            a[:, 0].sort()
+            self.runs.append(a)
+        else:
+            keys = np.concatenate((a, b))
+            self.runs.append(keys[argsort_keys(keys)])
+
+    def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """For sorted `keys`: which are present, and (with indices) their index, -1 where absent."""
+        found = np.zeros(len(keys), bool)
+        index = np.full(len(keys), -1, np.int64) if self.with_index else None
+        if not len(keys):
+            return found, index
+        flat = _flat(keys)
+        q = flat if flat is not None else _records(keys)
+        for k, run in enumerate(self.runs):
+            rflat = _flat(run)
+            pos = np.searchsorted(rflat if rflat is not None else _records(run), q)
+            np.minimum(pos, len(run) - 1, out=pos)
+            if rflat is not None:
+                hit = rflat[pos] == flat
+            else:
+                hit = np.all(run[pos] == keys, axis=1)
+            found |= hit
+            if index is not None:
+                index[hit] = self.index[k][pos[hit]]
+        return found, index

@@ -1,0 +1,211 @@
+"""``bpverify run``: fly a verified navigation model in the simulator (registered by `add_commands`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+from bpverify.errors import BPError
+
+from ..models import parse_params
+from .engine import STRATEGIES
+from .monitor import VERIFIED_PATH, require_verified
+from .vehicle import VehicleParams
+
+if TYPE_CHECKING:
+    from .mission import MissionConfig, MissionResult
+
+__all__ = ["add_commands", "config_from_args", "format_run_text", "run_command"]
+
+
+def _probability(text: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1), got {text!r}") from None
+    if not 0 <= p < 1:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1), got {text!r}")
+    return p
+
+
+def _metres(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not x >= 0 or x == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return x
+
+
+def _positive(text: str) -> float:
+    x = _metres(text)
+    if x == 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return x
+
+
+def _numbers(text: str, what: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+
+
+def _deviation(text: str) -> tuple[int, float, tuple[int, ...] | None]:
+    """``K@T`` or ``K@T:X,Y[,Z]``: obstacle K leaves its route at T s, for cell X,Y (default: the UAV's cell)."""
+    head, _, cell = text.partition(":")
+    k, at, t = head.partition("@")
+    try:
+        k_, t_ = int(k), float(t)
+        target = tuple(int(v) for v in cell.split(",")) if cell else None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--deviate {text!r}: expected K@T or K@T:X,Y (obstacle index, seconds, "
+                                         f"target cell), e.g. 1@8:5,3") from None
+    if not at or k_ < 0 or t_ < 0:
+        raise argparse.ArgumentTypeError(f"--deviate {text!r}: expected K@T with K >= 0 and T >= 0, e.g. 1@8")
+    return k_, t_, target
+
+
+def _gps_jump(text: str) -> tuple[float, tuple[float, ...]]:
+    """``T:DX,DY[,DZ]``: from T s the GPS is off by (DX, DY[, DZ]) m."""
+    t, sep, off = text.partition(":")
+    offset = _numbers(off, "--gps-jump") if sep else ()
+    try:
+        t_ = float(t)
+    except ValueError:
+        t_ = -1.0
+    if t_ < 0 or len(offset) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"--gps-jump {text!r}: expected T:DX,DY (seconds, metres), e.g. 10:1.5,0")
+    return t_, offset
+
+
+def _operator(text: str) -> tuple[str, float]:
+    """``CMD@T``: the operator sends hold, home or land at T s."""
+    cmd, _, t = text.partition("@")
+    try:
+        t_ = float(t)
+    except ValueError:
+        t_ = -1.0
+    if cmd not in ("hold", "home", "land") or t_ < 0:
+        raise argparse.ArgumentTypeError(f"--operator {text!r}: expected CMD@T with CMD hold, home or land, e.g. "
+                                         f"home@12")
+    return cmd, t_
+
+
+def add_commands(subparsers) -> None:
+    """Register ``run`` on the `subparsers` of ``bpverify``'s argument parser."""
+    r = subparsers.add_parser(
+        "run", help="fly a verified navigation model in the simulator (exit 0 landed, 1 otherwise, 2 error)",
+        description="Fly MODEL's compiled tables in the kinematic UAV simulation, every event from the world checked "
+                    "by the conformance monitor. Refuses a model without a passing `bpverify check` of these "
+                    f"contents (recorded in {VERIFIED_PATH}) unless --unverified, and parameters for which the "
+                    "refinement to the flight is not proved. Exit code: 0 landed, 1 failsafe, collision or "
+                    "timeout, 2 an error.")
+    r.add_argument("model", help="a navigation model file (.py)")
+    r.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a model() parameter, as a JSON literal (repeatable)")
+    r.add_argument("--seed", type=int, default=0, help="seeds the wind, sensors, roamers and faults (default 0)")
+    r.add_argument("--record", metavar="FILE.jsonl", help="write the flight log, one JSON line per BP step")
+    r.add_argument("--plot", metavar="FILE.png", help="draw the flight (needs the 'plot' extra)")
+    r.add_argument("--format", choices=["text", "json"], default="text")
+    r.add_argument("--unverified", action="store_true", help="fly even without a passing check of the model")
+    r.add_argument("--strategy", choices=STRATEGIES, default="priority",
+                   help="the event selection strategy (default priority: the one liveness was verified for)")
+    f = r.add_argument_group("faults and weather")
+    f.add_argument("--lidar-dropout", type=_probability, default=0.0, metavar="P", help="probability a ray is lost")
+    f.add_argument("--lidar-noise", type=_metres, default=0.0, metavar="M", help="lidar range noise (std, m)")
+    f.add_argument("--position-noise", type=_metres, default=0.0, metavar="M", help="GPS and barometer noise (m)")
+    f.add_argument("--gust", type=_metres, default=0.0, metavar="M/S", help="largest wind gust (m/s)")
+    f.add_argument("--deviate", type=_deviation, action="append", default=[], metavar="K@T[:X,Y]",
+                   help="obstacle K leaves its route at T s for cell X,Y (default: the UAV's cell); repeatable")
+    f.add_argument("--gps-jump", type=_gps_jump, default=None, metavar="T:DX,DY",
+                   help="from T s the GPS is off by (DX, DY) m")
+    f.add_argument("--operator", type=_operator, action="append", default=[], metavar="CMD@T",
+                   help="operator command hold, home or land at T s (needs a model with -p operator=true)")
+    w = r.add_argument_group("vehicle and world")
+    w.add_argument("--control-period", type=_positive, default=None, metavar="S",
+                   help="seconds per BP round (default 2)")
+    w.add_argument("--uav-radius", type=_positive, default=None, metavar="M", help="the UAV's radius (default 0.3)")
+    w.add_argument("--climb-rate", type=_positive, default=None, metavar="M/S",
+                   help="the take-off's climb rate (default 1; the climb must fit in a control period)")
+    w.add_argument("--obstacle-radius", type=_positive, default=0.3, metavar="M",
+                   help="the dynamic obstacles' radius (default 0.3)")
+    w.add_argument("--max-time", type=_positive, default=None, metavar="S",
+                   help="simulated seconds before a timeout (default: the battery's rounds and a margin)")
+    r.set_defaults(func=run_command)
+
+
+def config_from_args(args: argparse.Namespace) -> MissionConfig:
+    """The `MissionConfig` of parsed ``bpverify run`` arguments."""
+    from .mission import MissionConfig
+
+    vehicle = VehicleParams()
+    if args.control_period is not None:
+        vehicle = replace(vehicle, control_period=args.control_period)
+    if args.uav_radius is not None:
+        vehicle = replace(vehicle, radius=args.uav_radius)
+    if args.climb_rate is not None:
+        vehicle = replace(vehicle, climb_rate=args.climb_rate)
+    return MissionConfig(seed=args.seed, vehicle=vehicle, strategy=args.strategy,
+                         obstacle_radius=args.obstacle_radius, lidar_noise=args.lidar_noise,
+                         lidar_dropout=args.lidar_dropout, position_noise=args.position_noise, gust=args.gust,
+                         deviations=tuple(args.deviate), gps_jump=args.gps_jump, operator=tuple(args.operator),
+                         max_time=args.max_time)
+
+
+def format_run_text(result: MissionResult, name: str = "") -> str:
+    """A readable summary of a flight."""
+    head = f"{result.model}{f' [{name}]' if name else ''} seed {result.seed}: {result.outcome} — {result.reason}"
+    nav = "—" if result.navigation_time is None else f"{result.navigation_time:.2f} s"
+    clear = "—" if result.min_clearance is None else f"{result.min_clearance:.3f} m"
+    lines = [head,
+             f"  navigation time {nav}, simulated {result.sim_time:.2f} s in {result.wall_time:.2f} s of wall time",
+             f"  odometry {result.odometry:.2f} m, min clearance {clear}, {result.replans} replans, "
+             f"{result.bp_steps} BP steps, {result.monitor_alarms} monitor alarms"]
+    for a in result.alarms:
+        lines.append(f"  alarm ({a.kind}, t={a.time:.2f} s): {a.message}")
+        if a.assumption:
+            lines.append(f"    assumption: {a.assumption}")
+    if result.collision:
+        c = result.collision
+        lines.append(f"  collision at t={c['time']:.2f} s with {c['with']}, {c['depth']:.3f} m deep, at "
+                     f"{c['position']}")
+    return "\n".join(lines)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """``bpverify run``: 0 landed, 1 failsafe, collision or timeout, 2 an error (one message, no traceback)."""
+    from .mission import fly, load_mission  # the simulator loads only when a mission flies
+
+    try:
+        config = config_from_args(args)
+        if args.plot:
+            from .plot import require_matplotlib
+
+            require_matplotlib()
+        mission = load_mission(args.model, parse_params(args.param))
+        if args.unverified:
+            print(f"bpverify run: warning: flying {args.model} without checking that it was verified",
+                  file=sys.stderr)
+        else:
+            require_verified(mission.program, args.model)
+        result = fly(mission, config, record=args.record)
+        if args.plot:
+            from .plot import plot_mission
+
+            plot_mission(result, args.plot)
+    except BPError as exc:
+        print(f"bpverify run: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"bpverify run: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
+        return 2
+    if args.format == "json":
+        print(json.dumps(result.to_json(), indent=1))
+    else:
+        print(format_run_text(result, mission.program.name))
+    return 0 if result.outcome == "landed" else 1

@@ -1,0 +1,778 @@
+"""Flying a navigation mission: the engine selects, the simulated world answers, the monitors watch.
+
+One *round* lasts one control period: the engine selects a UAV action (the priority strategy's choice,
+so the flight follows a verified path), the vehicle tracks the cell centre it names while the dynamic
+obstacles take their step, and at the end of the period what the world did becomes environment events,
+in order: ``obstacle(k, cell)`` for each obstacle, ``seen(c)`` for hidden static obstacles the lidar
+found within the model's range, and due operator commands. The monitor checks each one against the
+verified environment model before it is stepped. Other system events (``battery_low``, ``replan``) take
+no time.
+
+Assumptions the proof needs of the continuous world are watched as well: each obstacle's body stays in the
+cells the model lets it sweep this round (its track), the tracking error stays within the proved bound,
+GPS fixes stay plausible, every move ends within its period, and the lidar reports every hidden
+obstacle the model says it sees. Any broken assumption is an alarm: the engine stops, the vehicle hovers
+at the end of its current move and lands there at once (outcome ``failsafe``): the model keeps that cell
+clear of the modelled obstacles for the next round too (look-ahead 2), the time the descent needs to leave
+the flight level. ``collision`` means the simulated bodies actually met: the UAV's ball and an obstacle's
+(balls; a 2D world's obstacles fly at the flight altitude), or the UAV's ball and an occupied cell.
+
+Before flying, `preflight` proves that the discrete model refines the flight for these parameters
+(`prove_refinement` for the vehicle, plus the obstacle and take-off facts of the simulated world), and
+`fly` refuses (`UnsafeParameters`) when it does not.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bpverify.errors import BPError, InvalidArgument, ModelError
+from nav_bthreads.events import TICK
+
+from ..compiler import compile_program
+from ..events import Event
+from ..models import load_bprogram
+from ..program import CompiledProgram
+from .adapter import (
+    UAV_ACTIONS,
+    NavWorld,
+    ObstacleTrack,
+    PoseEstimator,
+    Samples,
+    SimVehicle,
+    VehiclePort,
+    describe_event,
+    estimation_allowance,
+    fmt_cell,
+)
+from .engine import STRATEGIES, Engine, bits
+from .monitor import Alarm, Monitor
+from .refinement import RefinementParams, prove_refinement
+from .sensors import Lidar, WindGusts
+from .vehicle import Phase, VehicleParams, move_time, tracking_error_bound
+
+__all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "UnsafeParameters",
+           "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
+
+OUTCOMES = ("landed", "failsafe", "collision", "timeout")
+_TICK = 0.1  # s between the checks of the continuous assumptions
+_REPLANS = frozenset({"replan", "seen", "battery_low", "operator('home')", "operator('land')"})
+_LIVELOCK = 10_000  # system events without a UAV action before the flight counts as stuck
+_ASSUMPTIONS = {"tracking": "gusts stay within the vehicle's max_gust, so the tracking error stays within its bound",
+                "gps": "the position estimate errs only by GPS noise (the estimation allowance), never by a jump"}
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """The simulated world's parameters and the faults to inject (SI units).
+
+    Parameters
+    ----------
+    seed : int
+        Seeds every random choice (roamers' walks, wind, sensor noise, the ``random`` strategy).
+    vehicle : VehicleParams
+    strategy : str
+        ``"priority"`` (the verified one) or ``"random"``.
+    obstacle_radius : float
+        Radius of the dynamic obstacles' bodies (m).
+    lidar_rays, lidar_range, lidar_noise, lidar_dropout
+        The lidar (`Lidar`): rays, range (m), range noise (m), probability a ray gives no return.
+    position_noise : float
+        Standard deviation of the GPS and barometer fixes (m).
+    gust : float
+        Largest speed of the simulated gusts (m/s); above ``vehicle.max_gust`` the proof's assumption breaks.
+    deviations : tuple of (k, time, cell or None)
+        Faults: obstacle k leaves its route at `time` for `cell` (None: the UAV's cell at that time).
+    gps_jump : (time, offset), optional
+        Fault: from `time` the GPS is off by `offset` (2 or 3 numbers, m).
+    operator : tuple of (command, time)
+        Operator commands (``hold``, ``home``, ``land``), sent at the end of the first round after `time`.
+    max_time : float, optional
+        Simulated seconds before the outcome is ``timeout`` (default: the battery's rounds and a margin).
+    rescans : int
+        Extra lidar scans at the end of a round while a hidden obstacle in range has not been seen.
+    """
+
+    seed: int = 0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    strategy: str = "priority"
+    obstacle_radius: float = 0.3
+    lidar_rays: int = 180
+    lidar_range: float = 10.0
+    lidar_noise: float = 0.0
+    lidar_dropout: float = 0.0
+    position_noise: float = 0.0
+    gust: float = 0.0
+    deviations: tuple[tuple[int, float, tuple[int, ...] | None], ...] = ()
+    gps_jump: tuple[float, tuple[float, ...]] | None = None
+    operator: tuple[tuple[str, float], ...] = ()
+    max_time: float | None = None
+    rescans: int = 4
+
+    def __post_init__(self):
+        if not isinstance(self.vehicle, VehicleParams):
+            raise InvalidArgument(f"vehicle must be a VehicleParams, got vehicle={self.vehicle!r}")
+        if self.strategy not in STRATEGIES:
+            raise InvalidArgument(f"strategy must be one of {STRATEGIES}, got strategy={self.strategy!r}")
+        for name in ("obstacle_radius", "lidar_range"):
+            _number(name, getattr(self, name), positive=True)
+        for name in ("lidar_noise", "position_noise", "gust"):
+            _number(name, getattr(self, name))
+        if not 0 <= self.lidar_dropout < 1:
+            raise InvalidArgument(f"lidar_dropout must be a probability in [0, 1), got {self.lidar_dropout!r}")
+        if self.max_time is not None:
+            _number("max_time", self.max_time, positive=True)
+        for cmd, t in self.operator:
+            if cmd not in ("hold", "home", "land"):
+                raise InvalidArgument(f"operator command must be hold, home or land, got {cmd!r}")
+            _number("operator time", t)
+        for k, t, _ in self.deviations:
+            if not isinstance(k, int) or k < 0:
+                raise InvalidArgument(f"a deviation needs an obstacle index >= 0, got {k!r}")
+            _number("deviation time", t)
+        if self.gps_jump is not None:
+            t, off = self.gps_jump
+            _number("gps jump time", t)
+            if len(off) not in (2, 3):
+                raise InvalidArgument(f"a GPS jump offset has 2 or 3 numbers (m), got {off!r}")
+        steps = self.vehicle.control_period / self.vehicle.sim_dt
+        if abs(steps - round(steps)) > 1e-6:
+            raise InvalidArgument(f"control_period={self.vehicle.control_period} must be a whole number of "
+                                  f"sim_dt={self.vehicle.sim_dt} steps")
+
+
+def _number(name: str, value: Any, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0 \
+            or (positive and value == 0):
+        raise InvalidArgument(f"{name} must be a finite number {'>' if positive else '>='} 0, got {name}={value!r}")
+    return float(value)
+
+
+# -- loading ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Mission:
+    """A navigation model ready to fly: the compiled tables and the `NavPlan` they were compiled from."""
+
+    path: str
+    program: CompiledProgram
+    plan: Any  # nav_bthreads.plan.NavPlan
+    params: dict
+
+
+_LOADED: dict[tuple, Mission] = {}
+
+
+def load_mission(path: str | os.PathLike, params: dict | None = None) -> Mission:
+    """Load and compile a navigation model file (memoised per process by file, contents' time and params).
+
+    Raises `ModelError` when the model is not a navigation model (its b-program has no ``meta["plan"]``).
+    """
+    from nav_bthreads.plan import NavPlan
+
+    p = Path(path)
+    if p.suffix == ".json":
+        raise ModelError(f"{p}: a JSON model has no world to fly; run a navigation model (.py)")
+    if not p.is_file():
+        raise ModelError(f"{p}: no such model file")
+    params = dict(params or {})
+    key = (str(p.resolve()), p.stat().st_mtime_ns, json.dumps(params, sort_keys=True, default=repr))
+    if key not in _LOADED:
+        bprogram, decl, used = load_bprogram(p, params)
+        plan = bprogram.meta.get("plan")
+        if not isinstance(plan, NavPlan):
+            raise ModelError(f"{p}: not a navigation model: its b-program has no NavPlan in meta['plan'] "
+                             f"(build it with nav_bthreads.program.navigation_program)")
+        program = compile_program(bprogram, strategy=decl.strategy)
+        _LOADED[key] = Mission(str(path), program, plan, used)
+    return _LOADED[key]
+
+
+# -- the refinement, before flying -------------------------------------------------------------------------
+class UnsafeParameters(BPError):
+    """The discrete model does not provably refine the flight for these parameters."""
+
+
+@dataclass(frozen=True)
+class Preflight:
+    """The facts that make the verified discrete run a safe flight, and whether each was proved."""
+
+    ok: bool
+    facts: list[tuple[str, bool, str]]
+    counterexample: dict | None
+    params: RefinementParams
+    notes: list[str]
+
+
+def vehicle_for(plan, params: VehicleParams) -> VehicleParams:
+    """The vehicle's parameters for `plan`'s world: 3D worlds take off to the centre of the flight start cell."""
+    if plan.world.grid.dims == 3:
+        return replace(params, takeoff_height=(plan.flight_start[2] + 0.5) * plan.world.grid.cell_size)
+    return params
+
+
+def preflight(plan, config: MissionConfig) -> Preflight:
+    """Prove, for the vehicle, the cell size and the obstacles of `config`, that the discrete model refines
+    the flight.
+
+    Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the tracking error bound
+    plus the estimation allowance of the position noise; ``obstacle-in-swept-cells`` (an obstacle moving
+    between cell centres keeps its body in the box of the two cells iff its radius is below half a cell,
+    and the track monitor alarms before it leaves); ``takeoff-fits`` (the climb ends within a period);
+    ``landing-leaves-the-level`` (the model forgets the UAV once it lands, but keeps its last cell clear for
+    one more round with look-ahead 2: within that round the descent must take the UAV's ball below the
+    obstacles' balls at the flight level).
+    """
+    vp = vehicle_for(plan, config.vehicle)
+    grid = plan.world.grid
+    c, dims, period = grid.cell_size, grid.dims, vp.control_period
+    allowance = estimation_allowance(config.position_noise, dims)
+    # The UAV's facts read neither obstacle parameter; a still obstacle of a quarter cell keeps prove_refinement's
+    # (first) counterexample one of them. The obstacle facts of this world are added below.
+    rp = RefinementParams.from_vehicle(vp, cell_size=c, obstacle_speed=0.0, obstacle_radius=c / 4, dims=dims)
+    rp = replace(rp, tracking_error=rp.tracking_error + allowance)
+    proof = _prove(rp)
+    uav = ("uav-in-swept-cells", "move-feasible")
+    facts = [f for f in proof.facts if f[0].startswith(uav)]
+    cex = proof.counterexample
+    r, half = config.obstacle_radius, c / 2
+    if r < half:
+        facts.append(("obstacle-in-swept-cells", True,
+                      f"proved: from centre to centre, a body of radius {r:g} m keeps {half - r:.4g} m inside the "
+                      f"box of the two cells (half a cell is {half:g} m); the track monitor alarms beyond that"))
+    else:
+        facts.append(("obstacle-in-swept-cells", False,
+                      f"an obstacle of radius {r:g} m reaches {r - half:.4g} m beyond the cells it moves between, "
+                      f"even on its route: radius must be below half a cell ({half:g} m)"))
+        cex = cex or {"fact": "obstacle-in-swept-cells", "obstacle_radius": r, "half_cell": half}
+    climb = move_time(vp, vp.takeoff_height, vp.climb_rate)
+    if climb <= period:
+        facts.append(("takeoff-fits", True, f"proved: the climb to {vp.takeoff_height:g} m takes {climb:.3f} s "
+                                            f"<= {period:g} s"))
+    else:
+        facts.append(("takeoff-fits", False, f"the climb to {vp.takeoff_height:g} m takes {climb:.3f} s > the "
+                                             f"control period {period:g} s"))
+        cex = cex or {"fact": "takeoff-fits", "climb_time": climb, "period": period}
+    lookahead = plan.options.lookahead
+    drop = vp.radius + config.obstacle_radius + tracking_error_bound(vp)
+    descent = _descent_time(vp, drop)
+    if lookahead >= 2 and descent <= period:
+        facts.append(("landing-leaves-the-level", True,
+                      f"proved: descending {drop:.3f} m (both radii and the tracking error) takes {descent:.3f} s "
+                      f"<= {period:g} s, the round the model's look-ahead {lookahead} keeps the landing cell clear"))
+    else:
+        why = (f"the model keeps the landing cell clear for no round after the UAV's last action (look-ahead "
+               f"{lookahead})" if lookahead < 2 else
+               f"descending {drop:.3f} m below the obstacles at the flight level takes {descent:.3f} s > {period:g} s")
+        facts.append(("landing-leaves-the-level", False, why))
+        cex = cex or {"fact": "landing-leaves-the-level", "descent": drop, "descent_time": descent,
+                      "period": period, "lookahead": lookahead}
+    notes = [f"tracking error {rp.tracking_error:.4g} m = the vehicle's bound {tracking_error_bound(vp):.4g} m in "
+             f"gusts up to {vp.max_gust:g} m/s + estimation allowance {allowance:.4g} m "
+             f"(position noise {config.position_noise:g} m)",
+             "prove_refinement's obstacle facts are not used: they let an obstacle start anywhere in its cell and "
+             "move less than a cell per period, while the model's obstacles step one cell per period between cell "
+             "centres (obstacle-in-swept-cells is the fact for them)"]
+    return Preflight(all(ok for _, ok, _ in facts), facts, cex, rp, notes)
+
+
+def _descent_time(vp: VehicleParams, drop: float) -> float:
+    """Time (s) the landing reference needs to descend `drop` metres from rest (land_rate, plan_accel)."""
+    v, a = min(vp.land_rate, vp.plan_speed), vp.plan_accel
+    if drop <= v * v / (2 * a):
+        return math.sqrt(2 * drop / a)
+    return v / a + (drop - v * v / (2 * a)) / v
+
+
+@functools.lru_cache(maxsize=64)
+def _prove(params: RefinementParams):
+    """`prove_refinement`, once per parameters (missions of one world and vehicle share the proof)."""
+    return prove_refinement(params)
+
+
+def format_preflight(p: Preflight) -> str:
+    """A readable report of `preflight`: the verdict, one line per fact, notes, the counterexample."""
+    failed = sum(not ok for _, ok, _ in p.facts)
+    verdict = "PROVED" if p.ok else f"NOT PROVED ({failed} of {len(p.facts)} facts fail)"
+    lines = [f"refinement of the discrete model to the flight: {verdict}"]
+    lines += [f"  [{'ok' if ok else 'FAIL'}] {name}: {detail}" for name, ok, detail in p.facts]
+    lines += [f"  note: {n}" for n in p.notes]
+    if p.counterexample is not None:
+        cex = dict(p.counterexample)
+        lines.append(f"  counterexample ({cex.pop('fact')}):")
+        lines += [f"    {k} = {_rounded(v)}" for k, v in cex.items()]
+    return "\n".join(lines)
+
+
+def _rounded(v: Any) -> Any:
+    if isinstance(v, float):
+        return round(v, 4)
+    if isinstance(v, list | tuple):
+        return type(v)(_rounded(x) for x in v)
+    return v
+
+
+# -- the flight log ------------------------------------------------------------------------------------------
+class FlightLog:
+    """A JSON Lines flight log, one object a line, each flushed as it is written (crash-safe)."""
+
+    def __init__(self, path: str | os.PathLike):
+        try:
+            self._file = open(path, "w", encoding="utf-8", buffering=1)
+        except OSError as exc:
+            raise InvalidArgument(f"cannot write the flight log {path}: {exc.strerror}") from None
+        self.path = Path(path)
+
+    def write(self, obj: dict) -> None:
+        self._file.write(json.dumps(obj, separators=(",", ":")) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _xyz(p: np.ndarray | None) -> list[float] | None:
+    return None if p is None else [round(float(x), 4) for x in p]
+
+
+# -- the result ------------------------------------------------------------------------------------------------
+@dataclass
+class MissionResult:
+    """What a flight did: the outcome and metrics of ``bpverify run``, and the trace for plots.
+
+    ``navigation_time`` runs from take-off to the touchdown of a landed mission (None otherwise);
+    ``sim_time`` is all simulated time; ``min_clearance`` the least distance (m) between the UAV's body and
+    any obstacle's (static cells included) while airborne; ``replans`` counts the events after which the
+    planner's costs change (``replan``, ``seen``, ``battery_low``, operator ``home`` and ``land``);
+    ``landing_site`` is ``goal``, ``home`` or ``elsewhere`` and ``sent_to`` where the mission logic wanted
+    it (``goal``, ``home``, or ``anywhere`` after "land now"). The trace: ``times`` (N,), ``trajectory``
+    (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
+    ``references`` (time, event, reference point) per UAV action.
+    """
+
+    outcome: str
+    reason: str
+    navigation_time: float | None
+    sim_time: float
+    wall_time: float
+    odometry: float
+    min_clearance: float | None
+    replans: int
+    bp_steps: int
+    alarms: list[Alarm]
+    landed_at: tuple[int, ...] | None = None
+    landing_site: str | None = None
+    sent_to: str = "goal"
+    collision: dict | None = None
+    seed: int = 0
+    model: str = ""
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    obstacle_tracks: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)), repr=False)
+    references: list[tuple[float, str, list[float]]] = field(default_factory=list, repr=False)
+    world: NavWorld | None = field(default=None, repr=False)
+
+    @property
+    def monitor_alarms(self) -> int:
+        return len(self.alarms)
+
+    def to_json(self) -> dict:
+        """The object ``bpverify run --format json`` prints."""
+        def r(x):
+            return None if x is None else round(float(x), 6)
+        return {"outcome": self.outcome, "navigation_time": r(self.navigation_time), "sim_time": r(self.sim_time),
+                "wall_time": r(self.wall_time), "odometry": r(self.odometry), "min_clearance": r(self.min_clearance),
+                "replans": self.replans, "bp_steps": self.bp_steps, "monitor_alarms": self.monitor_alarms,
+                "reason": self.reason, "landed_at": None if self.landed_at is None else list(self.landed_at),
+                "landing_site": self.landing_site, "sent_to": self.sent_to, "collision": self.collision,
+                "alarms": [a.to_json() for a in self.alarms], "seed": self.seed, "model": self.model}
+
+
+# -- the flight ------------------------------------------------------------------------------------------------
+def fly(mission: Mission, config: MissionConfig | None = None, record: str | os.PathLike | None = None,
+        vehicle: VehiclePort | None = None) -> MissionResult:
+    """Fly `mission` and return what happened.
+
+    `vehicle` is the vehicle to command (default: the simulated `SimVehicle` with `config`'s wind and GPS
+    faults; `bpverify.runtime.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
+    (with `format_preflight`'s report) when the refinement is not proved, and `InvalidArgument` for faults
+    that do not fit the world. `record` names a JSON Lines flight log.
+    """
+    config = config or MissionConfig()
+    check = preflight(mission.plan, config)
+    if not check.ok:
+        raise UnsafeParameters(f"{mission.path}: refusing to fly, the model is not proved to refine the flight "
+                               f"for these parameters\n{format_preflight(check)}")
+    flight = _Flight(mission, config, vehicle)
+    log = FlightLog(record) if record is not None else None
+    flight.log = log
+    try:
+        return flight.run()
+    finally:
+        if log is not None:
+            log.close()
+
+
+class _Flight:
+    """The state of one flight; `run` is the loop of rounds."""
+
+    def __init__(self, mission: Mission, config: MissionConfig, vehicle: VehiclePort | None):
+        self.mission, self.config = mission, config
+        plan = self.plan = mission.plan
+        self.vp = vp = vehicle_for(plan, config.vehicle)
+        self.world = NavWorld(plan, vp.takeoff_height)
+        self.period = vp.control_period
+        self.steps_per_period = round(self.period / vp.sim_dt)
+        self.tick_steps = max(1, round(_TICK / vp.sim_dt))
+        seeds = np.random.SeedSequence(config.seed).spawn(4)
+        rng_obs, rng_wind, rng_gps, self.rng_lidar = (np.random.default_rng(s) for s in seeds)
+        self.max_time = config.max_time if config.max_time is not None else (plan.battery + 10) * self.period
+        rounds = math.ceil(self.max_time / self.period) + 2
+        self.tracks = [ObstacleTrack(k, kind, cells, self.world, config.obstacle_radius, self.period, rounds,
+                                     rng_obs) for k, (kind, cells) in enumerate(plan.obstacle_routes())]
+        for k, _, _ in config.deviations:
+            if k >= len(self.tracks):
+                raise InvalidArgument(f"deviation of obstacle {k}: the world has {len(self.tracks)} dynamic "
+                                      f"obstacles (0..{len(self.tracks) - 1})" if self.tracks else
+                                      f"deviation of obstacle {k}: the world has no dynamic obstacles")
+        self.pending_deviations = sorted(config.deviations, key=lambda d: d[1])
+        self.pending_operator = sorted(config.operator, key=lambda o: o[1])
+        estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump)
+        wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
+        self.port: VehiclePort = vehicle or SimVehicle(vp, self.world.ground(plan.flight_start), estimator, wind)
+        self.lidar = Lidar(config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout)
+        self.engine = Engine(mission.program, config.strategy, config.seed)
+        self.monitor = Monitor(self.engine, describe_event)
+        objects = mission.program.event_objects
+        if objects is None:
+            raise ModelError(f"{mission.path}: the compiled program has no event objects to fly")
+        self.objects: tuple[Event, ...] = objects
+        self.state = self.engine.initial
+        self.cell = plan.flight_start  # the UAV's cell as the model knows it
+        self.reference: np.ndarray | None = None
+        self.detected: set = set()
+        self.reported: frozenset = frozenset()
+        self.sent_to = "goal"
+        self.bp_steps = self.replans = 0
+        self.alarm: Alarm | None = None
+        self.collision: dict | None = None
+        self.min_clearance = math.inf
+        self.log: FlightLog | None = None
+        self.times: list[float] = []
+        self.trajectory: list[np.ndarray] = []
+        self.obstacle_tracks: list[np.ndarray] = []
+        self.references: list[tuple[float, str, list[float]]] = []
+        self.takeoff_time: float | None = None
+        self.touchdown: float | None = None
+        self.landed: tuple[tuple[int, ...], str] | None = None
+        self.idle = 0  # system events since the last UAV action
+
+    # -- the loop -------------------------------------------------------------------------------------------
+    def run(self) -> MissionResult:
+        wall = time.perf_counter()
+        if self.log:
+            self.log.write({"type": "start", "model": self.mission.path, "name": self.mission.program.name,
+                            "fingerprint": self.mission.program.fingerprint(), "params": self.mission.params,
+                            "seed": self.config.seed, "strategy": self.config.strategy,
+                            "bthreads": [b.name for b in self.mission.program.bthreads],
+                            "cell_size": self.world.cell_size, "period": self.period})
+        outcome, reason = self._fly()
+        result = self._result(outcome, reason, time.perf_counter() - wall)
+        if self.log:
+            self.log.write({"type": "end", **result.to_json()})
+        return result
+
+    def _fly(self) -> tuple[str, str]:
+        while self.alarm is None:
+            if self.port.time >= self.max_time:
+                return "timeout", f"no landing within {self.max_time:g} s"
+            e = self.engine.choose(self.state)
+            if e is None:
+                self._stuck()
+                break
+            ev = self.objects[e]
+            self._step(e, ev, "system")
+            if self.alarm is not None:
+                break
+            if ev.name not in UAV_ACTIONS:
+                self._count(ev)
+                self.idle += 1
+                if self.idle > _LIVELOCK:
+                    self._raise("livelock", f"{_LIVELOCK} system events without a UAV action (the last: {ev})", "")
+                continue
+            self.idle = 0
+            self._command(ev)
+            if ev.name == "land":
+                return self._land(ev)
+            if self._run(self.steps_per_period, watch=True):
+                return "collision", self._collision_reason()
+            if self.alarm is None:
+                self._end_of_round()
+        return self._failsafe()
+
+    def _stuck(self) -> None:
+        """No system event is enabled: the model waits for the world, or is deadlocked (unverified)."""
+        waiting = self.engine.allowed_env(self.state)
+        if waiting:
+            events = ", ".join(str(self.objects[e]) for e in bits(waiting))
+            self._raise("waiting", f"no system event is enabled and the world did not report what the model waits "
+                                   f"for: {events}",
+                        "; ".join(f"{n} [{lab}]" for n, lab in
+                                  self.engine.labels(self.state, self.engine.env_ids).items()))
+        elif not self.engine.requested(self.state):
+            self._raise("deadlock", "the program ended before the UAV landed", "")
+        else:
+            self._raise("deadlock", f"no system event is enabled: {self.engine.describe(self.state)}", "")
+
+    def _count(self, ev: Event) -> None:
+        text = str(ev)
+        if ev.name in _REPLANS or text in _REPLANS:
+            self.replans += 1
+        if ev.name == "battery_low" or text == "operator('home')":
+            self.sent_to = "home" if self.sent_to != "anywhere" else self.sent_to
+        elif text == "operator('land')":
+            self.sent_to = "anywhere"
+
+    def _step(self, e: int, ev: Event, source: str) -> None:
+        """Step the engine on `ev` and log it; a failed b-thread (possible only in unverified models) is an alarm."""
+        self.state = self.engine.step(self.state, e)
+        self.bp_steps += 1
+        self._log_step(ev, source)
+        failed = self.engine.failed(self.state)
+        if failed is not None:
+            self._raise("failure", f"b-thread {failed[0]} failed after {ev}: {failed[1]}", failed[0], str(ev))
+
+    def _log_step(self, ev: Event, source: str) -> None:
+        """One line per BP step: time, state, event, pose, the reference commanded (by `ev` if it is a UAV
+        action), the obstacles and the hidden obstacles reported."""
+        if self.log:
+            t = self.port.time
+            ref = self._target(ev)
+            self.log.write({"type": "step", "n": self.bp_steps, "t": round(t, 6), "event": str(ev), "source": source,
+                            "state": list(self.state), "pose": _xyz(self.port.estimate()),
+                            "truth": _xyz(self.port.truth()), "reference": _xyz(self.reference if ref is None else ref),
+                            "obstacles": [{"k": tr.k, "cell": list(tr.cell(t)), "position": _xyz(tr.position(t))}
+                                          for tr in self.tracks],
+                            "seen": [list(c) for c in sorted(self.reported)]})
+
+    def _target(self, ev: Event) -> np.ndarray | None:
+        """The reference a UAV action commands: the centre of the cell it names (the ground for a landing)."""
+        if ev.name == "takeoff":
+            return self.world.centre(self.plan.flight_start)
+        if ev.name in ("move", "hover"):
+            return self.world.centre(ev.data[-1])
+        if ev.name == "land":
+            return self.world.ground(ev.data[0])
+        return None
+
+    def _command(self, ev: Event) -> None:
+        port = self.port
+        self.reference = self._target(ev)
+        if ev.name == "takeoff":
+            port.takeoff()
+            self.takeoff_time = port.time
+        elif ev.name in ("move", "hover"):
+            self.cell = tuple(ev.data[-1])
+            port.goto(self.reference)
+        elif ev.name == "land":
+            port.land()
+        self.references.append((port.time, str(ev), _xyz(self.reference)))
+
+    # -- the continuous world --------------------------------------------------------------------------
+    def _run(self, steps: int, watch: bool, until=None) -> bool:
+        """Fly `steps` integration steps (fewer once `until()` holds, or, with `watch`, once an alarm is
+        raised); True on a collision."""
+        done = 0
+        while done < steps:
+            if until is not None and until():
+                return False
+            self._deviations()
+            n = min(self.tick_steps, steps - done)
+            samples = self.port.advance(n)
+            done += n
+            if self._physics(samples, watch):
+                return True
+            if watch and self.alarm is not None:
+                return False
+        return False
+
+    def _deviations(self) -> None:
+        t = self.port.time
+        while self.pending_deviations and self.pending_deviations[0][1] <= t + 1e-9:
+            k, _, cell = self.pending_deviations.pop(0)
+            self.tracks[k].deviate(t, cell if cell is not None else self.world.cell_of(self.port.truth()))
+
+    def _physics(self, s: Samples, watch: bool) -> bool:
+        """Record a stretch of flight, measure clearances, check the continuous assumptions; True on a collision."""
+        obstacles = np.array([tr.positions(s.t) for tr in self.tracks]).reshape(len(self.tracks), len(s.t), 3)
+        self.times.append(float(s.t[-1]))
+        self.trajectory.append(s.truth[-1])
+        self.obstacle_tracks.append(obstacles[:, -1] if len(self.tracks) else np.zeros((0, 3)))
+        air = s.airborne
+        if air.any():
+            pts = s.truth[air]
+            gaps = np.empty((1 + len(self.tracks), len(pts)))
+            gaps[0] = self.world.static_clearance(pts) - self.vp.radius
+            for j, (tr, ob) in enumerate(zip(self.tracks, obstacles, strict=True)):
+                gaps[1 + j] = np.linalg.norm(pts - ob[air], axis=1) - self.vp.radius - tr.radius
+            who, i = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+            self.min_clearance = min(self.min_clearance, float(gaps[who, i]))
+            if gaps[who, i] < 0:
+                self.collision = {"time": round(float(s.t[air][i]), 6),
+                                  "with": f"obstacle {who - 1}" if who else "a static obstacle",
+                                  "position": _xyz(pts[i]), "depth": round(-float(gaps[who, i]), 6)}
+                if self.log:
+                    self.log.write({"type": "collision", **self.collision})
+                return True
+        for t, kind, message in s.alarms:
+            if self.alarm is None:
+                self._raise(kind, message, _ASSUMPTIONS[kind], time_=t)
+        if watch and self.alarm is None:
+            for tr, ob in zip(self.tracks, obstacles, strict=True):
+                excess, i = tr.corridor_excess(ob)
+                if excess > 0:
+                    p = ob[i]
+                    w = self.world.cell_size / 2 - tr.radius
+                    self._raise("obstacle-track",
+                                f"obstacle {tr.k} at ({', '.join(f'{x:.2f}' for x in p[:self.world.dims])}) is "
+                                f"{w + excess:.2f} m off its modelled step from {fmt_cell(tr.here)} to "
+                                f"{' or '.join(fmt_cell(c) for c in tr.options())}: beyond {w:.2f} m its body leaves "
+                                f"the cells the model lets it sweep",
+                                f"obstacle {tr.k} follows its modelled route, one cell per control period",
+                                time_=float(s.t[i]))
+                    break
+        return False
+
+    def _collision_reason(self) -> str:
+        c = self.collision or {}
+        return f"the UAV hit {c.get('with')} at t={c.get('time', 0):.2f} s"
+
+    # -- the discrete world ---------------------------------------------------------------------------
+    def _end_of_round(self) -> None:
+        t = self.port.time
+        if self.port.busy or self.port.phase == Phase.TAKING_OFF:
+            self._raise("timing", f"the vehicle had not reached {fmt_cell(self.cell)} when the control period ended",
+                        "every UAV action ends within its control period")
+            return
+        e = self.engine.choose(self.state)
+        if e is not None and self.objects[e] == TICK:  # the round's clock, before the world's steps
+            self._step(e, TICK, "system")
+        for tr in self.tracks:
+            cell = tr.cell(t)
+            if not self._world_event(Event("obstacle", (tr.k, cell)), t):
+                return
+            tr.here, tr.steps = cell, tr.steps + 1
+        if self.world.hidden and not self._sense(t):
+            return
+        while self.pending_operator and self.pending_operator[0][1] <= t + 1e-9:
+            cmd, _ = self.pending_operator.pop(0)
+            if not self._world_event(Event("operator", (cmd,)), t):
+                return
+
+    def _sense(self, t: float) -> bool:
+        """Scan; report hidden obstacles found within the model's lidar range (rescanning while one in range
+        is missing). False on an alarm."""
+        due: list = []
+        for _ in range(1 + self.config.rescans):
+            self._scan(t)
+            due = self.plan.due_sightings(self.cell, self.reported)
+            if all(c in self.detected for c in due):
+                break
+        for c in due:
+            if c in self.detected:
+                if not self._world_event(Event("seen", (c,)), t):
+                    return False
+                self.reported = self.reported | {c}
+        return True
+
+    def _scan(self, t: float) -> None:
+        truth = self.port.truth()
+        centres = np.array([tr.position(t) for tr in self.tracks]).reshape(len(self.tracks), 3)
+        radii = np.array([tr.radius for tr in self.tracks])
+        ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, centres, radii, self.rng_lidar)
+        cells = self.lidar.detections(self.port.estimate(), ranges, self.world.cell_size, self.world.shape)
+        self.detected |= cells & self.world.hidden
+
+    def _world_event(self, ev: Event, t: float) -> bool:
+        """Check `ev` with the monitor and step it; False (and the alarm raised) if the model does not allow it."""
+        alarm = self.monitor.check(self.state, ev, t)
+        if alarm is not None:
+            self._alarm(alarm)
+            return False
+        self._step(self.engine.index(str(ev)), ev, "world")
+        self._count(ev)
+        return self.alarm is None
+
+    # -- alarms and the fail-safe --------------------------------------------------------------------------
+    def _raise(self, kind: str, message: str, assumption: str, event: str | None = None,
+               time_: float | None = None) -> None:
+        t = self.port.time if time_ is None else time_
+        alarm = Alarm(t, kind, message, assumption, event, self.state)
+        self.monitor.alarms.append(alarm)
+        self._alarm(alarm)
+
+    def _alarm(self, alarm: Alarm) -> None:
+        if self.alarm is None:
+            self.alarm = alarm
+        if self.log:
+            self.log.write({"type": "alarm", **alarm.to_json()})
+
+    def _failsafe(self) -> tuple[str, str]:
+        """Hover at the end of the current move (finishing a take-off), then land there."""
+        alarm = self.alarm
+        reason = f"{alarm.kind} alarm at t={alarm.time:.2f} s: {alarm.message}"
+        port = self.port
+        if port.phase == Phase.GROUNDED:
+            return "failsafe", reason + " (still on the ground)"
+        start = port.time
+        if self.log:
+            self.log.write({"type": "failsafe", "t": round(start, 6), "reason": reason,
+                            "position": _xyz(port.truth())})
+        cap = self.steps_per_period * 3
+        if self._run(cap, watch=False, until=lambda: not port.busy and port.phase == Phase.FLYING):
+            return "collision", self._collision_reason()
+        if port.phase == Phase.FLYING:
+            port.land()
+            self.references.append((port.time, "failsafe land", _xyz(self.world.ground(self.cell))))
+        if self._run(self._landing_steps(), watch=False, until=lambda: port.phase == Phase.LANDED):
+            return "collision", self._collision_reason()
+        self.touchdown = port.time if port.phase == Phase.LANDED else None
+        return "failsafe", reason
+
+    def _landing_steps(self) -> int:
+        return round((self.vp.takeoff_height / self.vp.land_rate + 2 * self.period) / self.vp.sim_dt) + \
+            self.steps_per_period
+
+    def _land(self, ev: Event) -> tuple[str, str]:
+        port = self.port
+        if self._run(self._landing_steps(), watch=False, until=lambda: port.phase == Phase.LANDED):
+            return "collision", self._collision_reason()
+        if port.phase != Phase.LANDED:
+            return "timeout", "the vehicle did not touch down"
+        self.touchdown = port.time
+        cell = tuple(ev.data[0])
+        site = "goal" if cell == self.plan.flight_goal else "home" if cell == self.plan.flight_home else "elsewhere"
+        self.landed = (cell, site)
+        where = f"the {site} {fmt_cell(cell)}" if site != "elsewhere" else f"{fmt_cell(cell)}, neither goal nor home"
+        return "landed", f"landed at {where}" + (" as the operator ordered" if self.sent_to == "anywhere" else "")
+
+    def _result(self, outcome: str, reason: str, wall: float) -> MissionResult:
+        landed = self.landed
+        nav = None
+        if outcome == "landed" and self.takeoff_time is not None and self.touchdown is not None:
+            nav = self.touchdown - self.takeoff_time
+        tracks = np.array(self.obstacle_tracks).reshape(len(self.times), len(self.tracks), 3).transpose(1, 0, 2)
+        return MissionResult(
+            outcome, reason, nav, self.port.time, wall, self.port.odometry,
+            None if math.isinf(self.min_clearance) else self.min_clearance, self.replans, self.bp_steps,
+            list(self.monitor.alarms), landed[0] if landed else None, landed[1] if landed else None, self.sent_to,
+            self.collision, self.config.seed, self.mission.path, np.array(self.times),
+            np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references, self.world)

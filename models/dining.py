@@ -1,0 +1,43 @@
+"""Dining philosophers as b-threads: the table that philosophers.py, philosophers_fixed.py and
+philosophers_hungry.py check (this file defines no model() of its own)."""
+
+from bpverify import BProgram, Event, bthread, sync
+
+
+def take(i: int, f: int) -> Event:
+    return Event("take", (i, f))
+
+
+def put(i: int, f: int) -> Event:
+    return Event("put", (i, f))
+
+
+@bthread
+def philosopher(i: int, first: int, second: int, hungry_is_hot: bool = False):
+    while True:
+        yield sync(request=take(i, first))
+        yield sync(request=take(i, second), hot=hungry_is_hot)
+        yield sync(request=put(i, first))
+        yield sync(request=put(i, second))
+
+
+@bthread
+def fork(j: int, n: int):
+    users = (j, (j - 1) % n)
+    takes = [take(u, j) for u in users]
+    while True:
+        holder = (yield sync(wait_for=takes)).data[0]
+        yield sync(wait_for=put(holder, j), block=takes)
+        del holder  # a dead local would be state: a free fork remembering its last holder
+
+
+def table(n: int, fixed: bool, hungry_is_hot: bool = False) -> BProgram:
+    """n philosophers taking left (i) then right (i+1); with `fixed` the last one takes right first."""
+    phils = []
+    for i in range(n):
+        first, second = i, (i + 1) % n
+        if fixed and i == n - 1:
+            first, second = second, first
+        phils.append(philosopher(i, first, second, hungry_is_hot))
+    name = f"philosophers{'-fixed' if fixed else ''}{'-hungry' if hungry_is_hot else ''}-{n}"
+    return BProgram(phils + [fork(j, n) for j in range(n)], name=name)

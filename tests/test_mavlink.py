@@ -1,0 +1,88 @@
+"""MAVLink: a mission flown against the MAVLink vehicle server over 127.0.0.1 UDP lands at its goal."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from bpverify.runtime.adapter import NavWorld  # noqa: E402
+from bpverify.runtime.mavlink import (  # noqa: E402
+    MavlinkError,
+    MavlinkVehicle,
+    VehicleServer,
+    fly_mavlink,
+    ned_to_world,
+    world_to_ned,
+)
+from bpverify.runtime.mission import MissionConfig, load_mission, vehicle_for  # noqa: E402
+from bpverify.runtime.vehicle import Phase, VehicleParams  # noqa: E402
+
+WORLD = '''"""One patrol, for the MAVLink test."""
+from nav_bthreads.plan import NavOptions
+from nav_bthreads.program import navigation_program
+from nav_bthreads.worlds import parse_world
+
+STRATEGY = "priority"
+WORLD = """
+world small
+map
+########
+#S.....#
+#......#
+#..#...#
+#.....G#
+########
+patrol 1,2 6,2
+"""
+
+
+def model():
+    return navigation_program(parse_world(WORLD, "small"), NavOptions(), name="nav-small")
+'''
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mavlink") / "small_nav.py"
+    path.write_text(WORLD)
+    return load_mission(path, {})
+
+
+def start_of(mission, params):
+    return NavWorld(mission.plan, params.takeoff_height).ground(mission.plan.flight_start)
+
+
+def test_frames_round_trip():
+    origin = (1.5, 1.5, 0.0)
+    ned = world_to_ned((2.5, 4.5, 1.5), origin)
+    assert ned == (3.0, 1.0, -1.5)
+    assert np.allclose(ned_to_world(ned, origin), (2.5, 4.5, 1.5))
+
+
+def test_a_mission_over_mavlink_lands_at_the_goal(mission, tmp_path):
+    config = MissionConfig()
+    params = vehicle_for(mission.plan, config.vehicle)
+    with VehicleServer(params, start_of(mission, params), time_scale=20.0) as server:
+        result = fly_mavlink(mission, server.url, config, record=tmp_path / "mavlink.jsonl")
+        assert server.vehicle.phase == Phase.LANDED and not server.armed
+        goal = NavWorld(mission.plan, params.takeoff_height).centre(mission.plan.flight_goal)
+        assert np.linalg.norm(server.vehicle.position[:2] - goal[:2]) < 0.1
+    assert result.outcome == "landed" and result.landing_site == "goal", result.reason
+    assert result.collision is None and result.alarms == [] and result.min_clearance > 0.1
+    assert result.odometry > 5 and len(result.trajectory) > 100
+
+
+def test_refusals_and_silence_are_errors(mission):
+    params = vehicle_for(mission.plan, VehicleParams())
+    with VehicleServer(params, start_of(mission, params), time_scale=20.0) as server:
+        client = MavlinkVehicle(server.url, replace(params, takeoff_height=3.0), start_of(mission, params))
+        with pytest.raises(MavlinkError, match="refused command 22"):  # MAV_CMD_NAV_TAKEOFF to another height
+            client.takeoff()
+        with pytest.raises(MavlinkError, match="refused command 21"):  # MAV_CMD_NAV_LAND on the ground
+            client.land()
+        client.close()
+        port = server.port
+    with pytest.raises(MavlinkError, match="no heartbeat"):
+        MavlinkVehicle(f"udpout:127.0.0.1:{port}", params, (0, 0, 0), timeout=0.5)

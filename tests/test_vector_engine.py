@@ -1,0 +1,230 @@
+"""The vector engine gives exactly the reference engine's results: counts, verdicts, traces, cycles, stops.
+
+Cheap tests first: the conformance table, closed-form families, multi-word keys, limits; then the
+hypothesis comparisons with the reference engine and the naive search; the two-process run last.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from helpers import summary
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from programs import lts_docs, naive_explore, shuffled
+
+from bpverify.explorer import ENGINES, Settings, StopReason, reference, vector
+from bpverify.kernel import Kernel
+from bpverify.lts_json import program_from_json
+from bpverify.models import load_model
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from philosophers import philosophers_json  # noqa: E402
+
+CONFORMANCE = ROOT.parent / "shared" / "conformance"
+EXPECTED = json.loads((CONFORMANCE / "expected.json").read_text())
+CASES = [(name, exp) for name, e in EXPECTED.items() for exp in (e if isinstance(e, list) else [e])]
+HYPOTHESIS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def outcome(ex) -> tuple:
+    """Everything an exploration reports except timings and the memory estimate."""
+    return (ex.states, ex.transitions, ex.stop, ex.depth, ex.strategy,
+            tuple((v.kind, v.trace, v.message, v.bthread, v.cycle_start) for v in ex.violations))
+
+
+def same_as_reference(program, s: Settings, processes: int = 1):
+    """Run both engines, compare everything, re-check every counterexample with the kernel."""
+    got = vector.explore(program, s, processes=processes)
+    assert outcome(got) == outcome(reference.explore(program, s))
+    kernel = Kernel(program)
+    for v in got.violations:
+        kernel.recheck(v, s.strategy)
+    return got
+
+
+def independent(n: int, hot: int | None = None, frozen: int = 0) -> dict:
+    """n two-state b-threads flipping on their own events (2**n states), plus `frozen` two-state
+    b-threads that never move; b-thread `hot` is hot in its second state."""
+    events = [f"f{i:02}" for i in range(n)]
+    threads = [{"name": f"bit{i}", "states": [{"request": [e], "next": {e: 1}},
+                                              {"request": [e], "next": {e: 0}, "hot": i == hot}]}
+               for i, e in enumerate(events)]
+    still = [{}, {"wait_for": ["never"], "next": {"never": 0}}]
+    threads += [{"name": f"still{k}", "initial": k % 2, "states": still} for k in range(frozen)]
+    return {"format": "bpverify-lts/1", "name": f"independent-{n}", "events": events + ["never"],
+            "bthreads": threads}
+
+
+def test_registered():
+    assert ENGINES["vector"] is vector.explore
+
+
+@pytest.mark.parametrize("name,exp", CASES, ids=[f"{n}-{e['strategy']}" for n, e in CASES])
+def test_conformance(name, exp):
+    program, _, _ = load_model(CONFORMANCE / name, {})
+    got = same_as_reference(program, Settings(strategy=exp["strategy"]))
+    assert got.complete and got.engine == "vector"
+    assert (got.states, got.transitions) == (exp["states"], exp["transitions"])
+    assert sorted(v.kind for v in got.violations) == sorted(exp["kinds"])
+    assert (not got.violations) == (exp["verdict"] == "verified")
+    traces = {v.kind: [program.events[e] for e in v.trace] for v in got.violations}
+    for kind, trace in exp.get("traces", {}).items():
+        assert traces[kind] == trace
+    if "cycle_start" in exp:
+        v = next(v for v in got.violations if v.kind == "hot-cycle")
+        assert (v.cycle_start, v.bthread) == (exp["cycle_start"], exp["bthread"])
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12])
+def test_independent_bits(n):
+    got = vector.explore(program_from_json(independent(n)), Settings())
+    assert (got.states, got.transitions, got.violations, got.depth) == (2**n, n * 2**n, (), n)
+
+
+@pytest.mark.parametrize("n", [3, 4, 6])
+def test_philosophers(n):
+    for hot in (False, True):
+        got = same_as_reference(program_from_json(philosophers_json(n, hot)), Settings())
+        assert got.states == 3**n - 1
+        liveness = ["hot-cycle", "hot-terminal"] if hot else []
+        assert [v.kind for v in got.violations] == ["deadlock"] + liveness
+
+
+def test_multi_word_keys_small_reachable_part():
+    """70 frozen two-state b-threads: the product exceeds 2**63, so keys take two words."""
+    doc = independent(4, hot=3, frozen=70)
+    bts = doc["bthreads"]
+    doc["bthreads"] = bts[:2] + bts[4:40] + bts[2:4] + bts[40:]  # the moving ones in both key words
+    program = program_from_json(doc)
+    assert vector._Tables(program).width == 2
+    got = same_as_reference(program, Settings())
+    assert got.states == 16 and [v.kind for v in got.violations] == ["hot-cycle"]
+    same_as_reference(program, Settings(strategy="priority"))
+
+
+def test_multi_word_keys_limited_by_max_states():
+    """70 independent bits (2**70 states) explored until max_states stops the search."""
+    program = program_from_json(independent(70))
+    assert vector._Tables(program).width == 2
+    got = same_as_reference(program, Settings(max_states=3000))
+    assert got.stop is StopReason.MAX_STATES and got.states == 1 + 70 + 70 * 69 // 2
+    doc = independent(70)
+    for i, t in enumerate(doc["bthreads"]):
+        t["states"][i % 2]["cost"] = {f"f{i:02}": (i * 7 % 10) / 10}
+    same_as_reference(program_from_json(doc), Settings(strategy="priority", max_states=300))
+
+
+def test_max_states_is_level_atomic():
+    program = program_from_json(independent(6))
+    for limit in (0, 1, 7, 22, 63, 64):
+        got = same_as_reference(program, Settings(max_states=limit))
+        assert got.complete == (limit >= 64)
+
+
+def test_max_memory_gives_incomplete():
+    program = program_from_json(philosophers_json(9))
+    tiny = vector.explore(program, Settings(max_memory=1))
+    assert tiny.stop is StopReason.MAX_MEMORY and not tiny.complete and tiny.transitions == 0
+    full = vector.explore(program, Settings())
+    some = vector.explore(program, Settings(max_memory=full.peak_bytes // 2))
+    assert some.stop is StopReason.MAX_MEMORY and 1 < some.states < full.states
+    assert some.peak_bytes <= full.peak_bytes // 2
+
+
+def test_fail_fast_and_liveness_only():
+    program = program_from_json(philosophers_json(4, hot=True))
+    for props in (frozenset({"deadlock"}), frozenset({"liveness"}), frozenset({"safety", "liveness"})):
+        same_as_reference(program, Settings(properties=props))
+        same_as_reference(program, Settings(properties=props, fail_fast=True))
+
+
+def test_priority_costs_tie_exactly():
+    """0.1 + 0.2 + 0.3 is 0.6 under math.fsum but not in left-to-right floats: a tie, so `a` wins."""
+    payers = [{"name": f"pay{k}", "states": [{"wait_for": ["a", "b"], "next": {"a": 0, "b": 0},
+                                              "cost": {"a": c, "b": 0.6 if k == 0 else 0.0}}]}
+              for k, c in enumerate((0.1, 0.2, 0.3))]
+    chooser = {"name": "chooser",
+               "states": [{"request": ["a", "b"], "next": {"a": 1, "b": 2}}, {}, {"fail": "took b"}]}
+    doc = {"format": "bpverify-lts/1", "name": "tie", "events": ["a", "b"], "bthreads": [chooser] + payers}
+    got = same_as_reference(program_from_json(doc), Settings(strategy="priority"))
+    assert (got.states, got.violations) == (2, ())
+
+
+@HYPOTHESIS
+@given(lts_docs(max_threads=5, max_states=5), st.sampled_from(["all", "priority"]))
+def test_random_programs_match_reference_and_naive_search(doc, strategy):
+    program = program_from_json(doc)
+    got = same_as_reference(program, Settings(strategy=strategy))
+    naive = naive_explore(doc, strategy)
+    assert (got.states, got.transitions) == (naive["states"], naive["transitions"])
+    assert sorted(v.kind for v in got.violations) == naive["kinds"]
+    for v in got.violations:
+        if v.kind != "hot-cycle":
+            assert [program.events[e] for e in v.trace] == naive["traces"][v.kind]
+
+
+@HYPOTHESIS
+@given(lts_docs(), st.integers(0, 2**16), st.sampled_from(["all", "priority"]), st.booleans(),
+       st.sampled_from([None, 1, 2, 4, 9]), st.sampled_from(sorted(["deadlock", "safety", "liveness"])))
+def test_random_programs_under_limits(doc, seed, strategy, fail_fast, max_states, prop):
+    program = program_from_json(shuffled(doc, seed))
+    for props in (frozenset({"deadlock", "safety", "liveness"}), frozenset({prop})):
+        same_as_reference(program, Settings(strategy=strategy, properties=props, fail_fast=fail_fast,
+                                            max_states=max_states))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lts_docs(max_threads=3), st.sampled_from(["all", "priority"]))
+def test_random_programs_with_multi_word_keys(doc, strategy):
+    """The same program padded with 64 frozen two-state b-threads (two key words) gives the same result."""
+    padded = independent(0, frozen=64)
+    padded["events"] = doc["events"] + ["never"]
+    padded["bthreads"] = doc["bthreads"][:1] + padded["bthreads"] + doc["bthreads"][1:]
+    a = vector.explore(program_from_json(doc), Settings(strategy=strategy))
+    b = same_as_reference(program_from_json(padded), Settings(strategy=strategy))
+    assert vector._Tables(program_from_json(padded)).width == 2
+    assert (a.states, a.transitions, [v.kind for v in a.violations]) == \
+        (b.states, b.transitions, [v.kind for v in b.violations])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@given(lts_docs(max_threads=6, max_states=5), st.sampled_from(["all", "priority"]), st.booleans())
+def test_random_programs_in_one_state_chunks(monkeypatch, doc, strategy, fork):
+    """Every level split into one-state chunks (merged across chunks; forked when possible)."""
+    monkeypatch.setattr(vector, "_CHUNK_BYTES", 1)
+    monkeypatch.setattr(vector, "_MIN_CHUNK", 1)
+    monkeypatch.setattr(vector, "_PARALLEL_MIN", 2)
+    same_as_reference(program_from_json(doc), Settings(strategy=strategy),
+                      processes=2 if fork and vector._can_fork() else 1)
+
+
+@pytest.mark.skipif(not vector._can_fork(), reason="needs fork and two cores")
+@pytest.mark.parametrize("strategy", ["all", "priority"])
+def test_two_processes_give_identical_results(monkeypatch, strategy):
+    """Small chunks and a low threshold, so that most levels are split between two processes."""
+    monkeypatch.setattr(vector, "_CHUNK_BYTES", 1 << 16)
+    monkeypatch.setattr(vector, "_PARALLEL_MIN", 2048)
+    forks = []
+    real_fork = vector.os.fork
+    monkeypatch.setattr(vector.os, "fork", lambda: forks.append(1) or real_fork())
+    program = program_from_json(philosophers_json(9, hot=True))
+    one = vector.explore(program, Settings(strategy=strategy), processes=1)
+    assert not forks
+    two = same_as_reference(program, Settings(strategy=strategy), processes=2)
+    assert outcome(one) == outcome(two)
+    assert forks or strategy == "priority"
+
+
+def test_costs_of_single_state_bthreads_under_priority():
+    """Regression: a one-state b-thread's costs were gathered with its local state as an array index."""
+    doc = {"format": "bpverify-lts/1", "events": ["a", "b"], "bthreads": [
+        {"name": "t1", "initial": 1, "states": [{}, {"request": ["a"], "next": {"a": 0}}]},
+        {"name": "t2", "states": [{"request": ["b"], "next": {"b": 0}, "cost": {"b": 0.5}}]},
+        {"name": "t3", "env": True, "states": [{"request": ["a", "b"], "next": {"a": 0, "b": 1}}, {}]}]}
+    program = program_from_json(doc)
+    assert summary(program, "vector", "priority") == summary(program, "reference", "priority")
