@@ -105,9 +105,11 @@ def mission(plan: NavPlan):
 
 @bthread
 def rounds(plan: NavPlan, n_obstacles: int):
-    """One UAV action, then one step of each dynamic obstacle in index order: a control period."""
-    while (yield sync(wait_for=UAV_ACTIONS)).name != "land":
-        yield sync(request=TICK, block=UAV_ACTIONS)
+    """One UAV action, the tick, then one step of each dynamic obstacle in index order: a control period."""
+    landed = False
+    while not landed:
+        landed = (yield sync(wait_for=UAV_ACTIONS)).name == "land"
+        yield sync(request=TICK, block=UAV_ACTIONS)  # a landing takes its round too: the battery pays it
         for k in range(n_obstacles):
             yield sync(wait_for=steps_of(k), block=UAV_ACTIONS)
 

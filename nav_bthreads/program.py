@@ -42,8 +42,7 @@ def navigation_program(world: World, options: NavOptions | None = None, name: st
     if world.grid.dims == 3:
         bts.append(_named(min_height(plan), "min_height"))
     routes = plan.obstacle_routes()
-    if routes:
-        bts.append(_named(rounds(plan, len(routes)), "rounds"))
+    bts.append(_named(rounds(plan, len(routes)), "rounds"))  # the clock, with or without obstacles
     for k, (kind, _) in enumerate(routes):
         bts.append(_named((patrol if kind == "patrol" else roamer)(plan, k), f"{kind}({k})"))
         bts.append(_named(no_collision(plan, k), f"no_collision({k})"))
