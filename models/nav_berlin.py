@@ -18,8 +18,8 @@ MAP = Path(__file__).resolve().parent.parent / "nav_bthreads" / "maps" / "Berlin
 
 def berlin_world(size: int = 32) -> World:
     grid = load_movingai_map(MAP).crop((0, 0), (size, size))
-    street = [(9, y) for y in range(12, size - 1)] + [(9, y) for y in range(size - 3, 12, -1)]
-    avenue = [(x, 5) for x in range(4, size - 4)] + [(x, 5) for x in range(size - 6, 4, -1)]
+    street = [(9, y) for y in range(14, 25)] + [(9, y) for y in range(23, 14, -1)]  # between two blocks
+    avenue = [(x, 5) for x in range(8, 20)] + [(x, 5) for x in range(18, 8, -1)]  # across the open north
     return World.from_grid(grid, (2, 2), (size - 3, size - 3), patrols=[street, avenue])
 
 

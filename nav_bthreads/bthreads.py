@@ -160,7 +160,6 @@ def min_height(plan: NavPlan):
 @bthread
 def no_collision(plan: NavPlan, k: int):
     """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet."""
-    zone = plan.zone(k)
     first = sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
     tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
     here = plan.obstacle_routes()[k][1][0]
@@ -170,7 +169,7 @@ def no_collision(plan: NavPlan, k: int):
         if e != TICK:  # an action near the obstacle's cells: the round's tick follows
             if e.name == "land":
                 return
-            mine = swept(e, plan.flight_start) & zone
+            mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep
             yield tick
         del e
         there = (yield steps).data[1]

@@ -338,6 +338,16 @@ class NavPlan:
         r = self.options.lidar_range
         return [h for h in sorted(self.hidden - found) if max(abs(a - b) for a, b in zip(h, cell, strict=True)) <= r]
 
+    def around(self, t: Cell) -> frozenset[Cell]:
+        """The cells within one step of `t` (Chebyshev distance 1), `t` included."""
+        key = ("around", t)
+        if key not in self._syncs:
+            out = [()]
+            for x in t:
+                out = [c + (x + d,) for c in out for d in (-1, 0, 1)]
+            self._syncs[key] = frozenset(out)
+        return self._syncs[key]
+
     def _around(self, t: Cell) -> list[Cell]:
         g = self.world.grid
         out = [()]

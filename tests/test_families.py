@@ -29,3 +29,16 @@ def test_philosophers_left_first_deadlock(n, engine):
 def test_philosophers_fixed(n, engine):
     got = summary(from_doc(philosophers(n, fixed=True)), engine)
     assert got["states"] == 3**n and got["kinds"] == []
+
+
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_bpjs_dining_philosophers_counts(engine):
+    """BPjs's model (sticks wait/block, right stick first) gives 10 / 35 / 118 / 392 / 1297 states, one deadlock."""
+    from helpers import ROOT
+
+    from bpverify.models import load_model
+
+    for n, states in zip(range(2, 7), [10, 35, 118, 392, 1297], strict=True):
+        program, _, _ = load_model(ROOT / "models" / "bpjs_philosophers.py", {"n": n})
+        got = summary(program, engine)
+        assert got["states"] == states and got["kinds"] == ["deadlock"]

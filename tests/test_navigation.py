@@ -44,3 +44,34 @@ def test_liveness_is_checked_under_the_runtime_strategy():
     r = check(CROSSING)
     assert [(p["strategy"], p["properties"]) for p in r.passes] == [("all", ["deadlock", "safety"]),
                                                                    ("priority", ["liveness"])]
+
+
+def _crossing(**options):
+    from bpverify.check import check_program
+    from bpverify.compiler import compile_program
+    from nav_bthreads.plan import NavOptions
+    from nav_bthreads.program import navigation_program
+    from nav_bthreads.worlds import load_world
+
+    world = load_world(ROOT / "nav_bthreads" / "worlds" / "crossing.world")
+    program = compile_program(navigation_program(world, NavOptions(**options)), strategy="priority")
+    _, violations = check_program(program, CheckOptions())
+    return program, violations
+
+
+def test_partial_knowledge_every_order_of_discovery():
+    """Two static obstacles unknown until the lidar sees them: the planner replans, nothing collides."""
+    program, violations = _crossing(hidden=((4, 3), (5, 3)))
+    assert violations == []
+    assert any(b.name == "lidar" for b in program.bthreads)
+    assert {"seen((4,3))", "seen((5,3))"} <= set(program.events)
+
+
+def test_local_minimum_replanning_is_checked():
+    program, violations = _crossing(replan=True)
+    assert violations == []
+    assert any(e.startswith("replan(") for e in program.events)
+    # a much stronger field makes the replan send the UAV where it must land short of the goal: the
+    # checker finds it (docs/NAVIGATION.md)
+    _, violations = _crossing(replan=True, repulsion=40.0)
+    assert [(v["kind"], v["strategy"]) for v in violations] == [("hot-terminal", "priority")]
