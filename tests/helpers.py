@@ -9,8 +9,13 @@ from bpverify.explorer import PROPERTIES
 from bpverify.lts_json import program_from_json
 
 ROOT = Path(__file__).resolve().parent.parent
+# ../shared is the authority; tests/data holds byte-identical copies (test_shared_copies) for checkouts
+# that have no ../shared beside them.
 SHARED = ROOT.parent / "shared"
-CONFORMANCE = SHARED / "conformance"
+DATA = Path(__file__).resolve().parent / "data"
+CONFORMANCE = SHARED / "conformance" if (SHARED / "conformance").is_dir() else DATA / "conformance"
+MOVINGAI = (SHARED / "benchmarks" / "movingai" if (SHARED / "benchmarks" / "movingai").is_dir()
+            else DATA / "movingai")
 
 
 def summary(program, engine: str = "reference", strategy: str | None = "all", **kw) -> dict:

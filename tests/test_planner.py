@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import MOVINGAI  # noqa: E402
 
 from bpverify.errors import InvalidArgument, ModelError
 from nav_bthreads.planner import astar, format_plan_text, neighbors, plan_scenarios
@@ -21,7 +22,6 @@ from nav_bthreads.worlds import (
     parse_world,
 )
 
-MOVINGAI = Path(__file__).resolve().parent.parent.parent / "shared" / "benchmarks" / "movingai"
 WORLDS = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds"
 SQRT2, SQRT3 = math.sqrt(2), math.sqrt(3)
 

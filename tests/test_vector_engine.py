@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import summary
+from helpers import CONFORMANCE, summary
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from programs import lts_docs, naive_explore, shuffled
@@ -25,7 +25,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from philosophers import philosophers_json  # noqa: E402
 
-CONFORMANCE = ROOT.parent / "shared" / "conformance"
 EXPECTED = json.loads((CONFORMANCE / "expected.json").read_text())
 CASES = [(name, exp) for name, e in EXPECTED.items() for exp in (e if isinstance(e, list) else [e])]
 HYPOTHESIS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

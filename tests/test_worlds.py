@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import MOVINGAI  # noqa: E402
 
 from bpverify.errors import InvalidArgument, ModelError
 from nav_bthreads.worlds import (
@@ -22,7 +23,6 @@ from nav_bthreads.worlds import (
     parse_world,
 )
 
-MOVINGAI = Path(__file__).resolve().parent.parent.parent / "shared" / "benchmarks" / "movingai"
 WORLDS = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds"
 MAPS = sorted(MOVINGAI.glob("*/*.map"))
 SCENARIO_COUNTS = {"empty-8-8-even-10.scen": 32, "random-32-32-10-even-10.scen": 90,
