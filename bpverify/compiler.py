@@ -172,7 +172,7 @@ class _ThreadCompiler:
             "function of its arguments and the events it is given")
 
     def _keys(self, gen) -> tuple[Any, Any, str]:
-        """(true key, DESIGN key, label) of a suspended generator."""
+        """(true key, DESIGN key, the yield's line) of a suspended generator."""
         frame = gen.gi_frame
         code = frame.f_code
         lasti = frame.f_lasti
@@ -205,20 +205,20 @@ class _ThreadCompiler:
             inner_key = self._keys(gen.gi_yieldfrom)[1]
         key = (code.co_filename, line, col, frozen_locals, inner_key)
         true_key = (code, lasti, frozen_locals, tuple(stack))
-        shown = {k: _short(v) for k, v in frame.f_locals.items()}
-        return true_key, key, (f"line {line}", shown)
+        return true_key, key, f"line {line}"
 
     # -- exploring ------------------------------------------------------------------------------------
     def _add(self, outcome, prefix) -> int:
         if outcome[0] == "sync":
             _, gen, y = outcome
-            true_key, key, (label, shown) = self._keys(gen)
+            true_key, key, label = self._keys(gen)
         elif outcome[0] == "done":
             true_key = key = ("done",)
-            y, label, shown = None, "done", {}
+            y, label = None, "done"
         else:
             true_key = key = ("fail", outcome[1], outcome[2])
-            y, label, shown = None, f"failed at line {outcome[1]}: {outcome[2]}", {}
+            y, label = None, f"failed at line {outcome[1]}: {outcome[2]}"
+        shown: dict[str, str] = {}
         if true_key in self.by_true:
             k = self.by_true[true_key]
             if y is not None and not _same_sync(y, self.nodes[k].sync):
@@ -227,6 +227,8 @@ class _ThreadCompiler:
         if len(self.nodes) >= self.limit:
             raise CompileError(f"b-thread {self.spec.name} ({self.where}) has more than {self.limit} states; "
                                "raise the limit with --max-bthread-states, or abstract its locals")
+        if outcome[0] == "sync":  # a new state: its locals, for its label
+            shown = {name: _short(v) for name, v in outcome[1].gi_frame.f_locals.items()}
         n = _Node(prefix, true_key, key, y, None if outcome[0] != "fail" else outcome[2], label, shown)
         self.by_true[true_key] = len(self.nodes)
         self.nodes.append(n)
