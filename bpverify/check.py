@@ -12,6 +12,7 @@ from .explorer import ENGINES, PROPERTIES, Exploration, Settings
 from .kernel import Kernel
 from .models import load_model
 from .program import CompiledProgram
+from .reduce import minimise_program
 
 __all__ = ["CheckOptions", "CheckResult", "check_model", "check_program", "passes_for"]
 
@@ -28,6 +29,7 @@ class CheckOptions:
     fail_fast: bool = False
     engine: str = "vector"
     max_bthread_states: int | None = None
+    reduce: bool = False  # minimise each b-thread (bisimulation) before the product
     progress: Any = field(default=None, compare=False)
 
 
@@ -82,6 +84,8 @@ def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[st
 def check_program(program: CompiledProgram, options: CheckOptions) -> tuple[list[Exploration], list[dict]]:
     """Explore `program` pass by pass; every counterexample is re-checked by the kernel before it is returned."""
     engine = ENGINES[options.engine]
+    if options.reduce:
+        program = minimise_program(program)
     kernel = Kernel(program)
     t0 = time.perf_counter()
     explorations, violations = [], []
@@ -173,7 +177,8 @@ def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
     first = explorations[0] if explorations else None
     passes = tuple({"strategy": ex.strategy, "properties": sorted(ex.properties), "states": ex.states,
                     "transitions": ex.transitions, "depth": ex.depth, "seconds": round(ex.seconds, 6),
-                    "engine": ex.engine, "stop": ex.stop.name.lower(), "peak_bytes": ex.peak_bytes}
+                    "engine": ex.engine, "stop": ex.stop.name.lower(), "peak_bytes": ex.peak_bytes,
+                    "reduction": "bisimulation" if options.reduce else None}
                    for ex in explorations)
     return CheckResult(model, program.name, used, verdict, complete,
                        first.states if first else 0, first.transitions if first else 0,

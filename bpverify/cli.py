@@ -76,7 +76,7 @@ def _cmd_check(args) -> int:
     for path in paths:
         progress = Progress(str(path)) if tty else None
         options = CheckOptions(args.strategy, args.check, args.max_states, args.max_seconds, args.max_memory,
-                               args.fail_fast, args.engine, args.max_bthread_states, progress)
+                               args.fail_fast, args.engine, args.max_bthread_states, args.reduce, progress)
         results.append(check_model(path, params if path.suffix == ".py" else {}, options))
         if results[-1].program is not None:  # every check is recorded: a failing re-check withdraws a pass
             record_verified(results[-1].program, results[-1].to_json())
@@ -144,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-bthread-states", type=int, default=None, metavar="N",
                    help="per-b-thread state limit while compiling Python b-threads")
     c.add_argument("--fail-fast", action="store_true", help="stop at the first violation")
+    c.add_argument("--reduce", action="store_true",
+                   help="minimise each b-thread (bisimulation) before the product: same verdicts and traces, "
+                        "fewer states (counted on the reduced product)")
     c.add_argument("--engine", choices=sorted(ENGINES), default="vector",
                    help="vector: the numpy engine (default); reference: the readable breadth-first search")
     c.set_defaults(func=_cmd_check)

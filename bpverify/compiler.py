@@ -341,7 +341,7 @@ class _ThreadCompiler:
             block = frozenset(index[e] for e in self._members(s.block, alphabet, "block", n))
             cost = frozenset((index[e], c) for e, c in s.cost.items() if e in index and c != 0.0)
             labels.append((n.key, req, wait, block, s.hot, cost))
-        block_of = _refine(labels, [sorted((index[e], t) for e, t in n.edges.items()) for n in self.nodes])
+        block_of = refine(labels, [sorted((index[e], t) for e, t in n.edges.items()) for n in self.nodes])
         # number the classes breadth-first from the initial state, events in string order
         order = {block_of[0]: 0}
         queue = deque([0])
@@ -394,7 +394,7 @@ def _same_sync(a: Sync, b: Sync) -> bool:
             and (isinstance(a.block, EventSet) or a.block == b.block))
 
 
-def _refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:
+def refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:
     """Moore refinement: the coarsest partition finer than `labels` where equal blocks have equal successors."""
     ids: dict[Any, int] = {}
     block = [ids.setdefault(lab, len(ids)) for lab in labels]

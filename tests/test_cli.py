@@ -153,3 +153,11 @@ def test_warns_when_system_blocks_environment(tmp_path, capsys):
     assert any("uav blocks environment event(s) gust" in w for w in res[0]["warnings"])
     code, out, _ = run(capsys, "check", tmp_path / "waits.py")
     assert "warning: system b-thread uav blocks" in out
+
+
+def test_reduce_flag_names_the_reduction(capsys):
+    _, full = results(capsys, "check", MODELS / "nav_crossing.py")
+    code, red = results(capsys, "check", MODELS / "nav_crossing.py", "--reduce")
+    assert code == 0 and red[0]["verdict"] == "verified" and red[0]["states"] < full[0]["states"]
+    assert {p["reduction"] for p in red[0]["passes"]} == {"bisimulation"}
+    assert {p["reduction"] for p in full[0]["passes"]} == {None}

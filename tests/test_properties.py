@@ -53,3 +53,14 @@ def test_max_states_is_incomplete_or_exact(doc, limit):
         assert cut["complete"] and cut["states"] == full["states"]
     else:
         assert not cut["complete"] and cut["states"] <= limit
+
+
+@SETTINGS
+@given(lts_docs(), st.sampled_from(["all", "priority"]))
+def test_reduction_keeps_verdicts_and_traces(doc, strategy):
+    program = from_doc(doc)
+    full = summary(program, "reference", strategy)
+    reduced = summary(program, "reference", strategy, reduce=True)
+    assert reduced["kinds"] == full["kinds"] and reduced["states"] <= full["states"]
+    assert {k: v for k, v in reduced["traces"].items() if k != "hot-cycle"} == \
+        {k: v for k, v in full["traces"].items() if k != "hot-cycle"}
