@@ -95,7 +95,12 @@ def _cmd_export(args) -> int:
     try:
         params = parse_params(args.param)
         program, decl, _ = load_model(Path(args.model), params)
-        text = json.dumps(program_to_json(program, decl.expect), indent=1)
+        if args.to == "json":
+            text = json.dumps(program_to_json(program, decl.expect), indent=1)
+        else:
+            from .promela import program_to_promela
+
+            text = program_to_promela(program)
     except BPError as exc:
         print(f"bpverify export: {exc}", file=sys.stderr)
         return 2
@@ -151,10 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vector: the numpy engine (default); reference: the readable breadth-first search")
     c.set_defaults(func=_cmd_check)
 
-    e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file")
+    e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file, or as Promela for SPIN")
     e.add_argument("model")
     e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE")
-    e.add_argument("--to", choices=["json"], default="json")
+    e.add_argument("--to", choices=["json", "promela"], default="json")
     e.add_argument("-o", "--output", default=None, help="file to write (default: standard output)")
     e.set_defaults(func=_cmd_export)
 

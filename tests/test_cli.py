@@ -161,3 +161,18 @@ def test_reduce_flag_names_the_reduction(capsys):
     assert code == 0 and red[0]["verdict"] == "verified" and red[0]["states"] < full[0]["states"]
     assert {p["reduction"] for p in red[0]["passes"]} == {"bisimulation"}
     assert {p["reduction"] for p in full[0]["passes"]} == {None}
+
+
+def test_promela_export_has_one_step_per_requested_event(tmp_path, capsys):
+    import shutil
+    import subprocess
+
+    out = tmp_path / "p.pml"
+    assert main(["export", str(MODELS / "philosophers.py"), "-p", "n=3", "--to", "promela", "-o", str(out)]) == 0
+    text = out.read_text()
+    assert text.count(":: d_step") == 12 and "active proctype product()" in text  # 6 takes, 6 puts
+    if shutil.which("spin") and shutil.which("gcc"):  # SPIN stores exactly the product's states
+        subprocess.run(["spin", "-a", "p.pml"], cwd=tmp_path, check=True, capture_output=True)
+        subprocess.run(["gcc", "-O2", "-DSAFETY", "-DNOREDUCE", "-o", "pan", "pan.c"], cwd=tmp_path, check=True)
+        res = subprocess.run(["./pan", "-E", "-A"], cwd=tmp_path, capture_output=True, text=True).stdout
+        assert " 26 states, stored" in res
