@@ -81,8 +81,7 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
     if isinstance(value, np.ndarray):
         return ("ndarray", value.dtype.str, value.shape, value.tobytes())
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return (type(value), tuple(freeze(getattr(value, f.name), external, d)
-                                   for f in dataclasses.fields(value)))
+        return _freeze_fields(value, external, d)
     if isinstance(value, types.FunctionType):
         cells = tuple(freeze(c.cell_contents, external, d) for c in value.__closure__ or ())
         return ("function", value.__code__, freeze(value.__defaults__, external, d), cells)
@@ -106,6 +105,11 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
 def _freeze_immutable(value: Any, external: dict[int, str] | None, d: int) -> Any:
     if isinstance(value, frozenset):
         return frozenset(freeze(x, external, d) for x in value)
+    return _freeze_fields(value, external, d)
+
+
+def _freeze_fields(value: Any, external: dict[int, str] | None, d: int) -> Any:
+    """A dataclass instance by its type and its frozen fields."""
     return (type(value), tuple(freeze(getattr(value, f.name), external, d) for f in dataclasses.fields(value)))
 
 

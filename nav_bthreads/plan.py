@@ -212,7 +212,7 @@ class NavPlan:
         """The UAV actions whose swept cells meet `cells` (moves, hovers; landing leaves the level)."""
         out = set()
         for t in cells:
-            for c in self._around(t):
+            for c in filter(self._free, self._near(t, 1)):
                 for n, _ in self.steps(c, frozenset(), frozenset()):
                     if t in box(c, n):
                         out.add(move(c, n))
@@ -286,7 +286,7 @@ class NavPlan:
 
         out: dict[Event, float] = {}
         reach = int(math.ceil(rho))
-        for c in self._box_around(o, reach):
+        for c in (c for c in self._near(o, reach) if self._free(c) and self.flyable(c)):
             to_o = [a - b for a, b in zip(o, c, strict=True)]
             dist = math.hypot(*to_o)
             if dist == 0 or dist >= rho:
@@ -303,12 +303,15 @@ class NavPlan:
         self._syncs[key] = out
         return out
 
-    def _box_around(self, t: Cell, r: int) -> list[Cell]:
-        g = self.world.grid
+    def _near(self, t: Cell, r: int) -> list[Cell]:
+        """Every coordinate within Chebyshev distance r of `t` (`t` included), inside the grid or not."""
         out = [()]
         for x in t:
             out = [c + (x + d,) for c in out for d in range(-r, r + 1)]
-        return [c for c in out if g.in_bounds(c) and g.passable(c) and self.flyable(c)]
+        return out
+
+    def _free(self, c: Cell) -> bool:
+        return self.world.grid.in_bounds(c) and self.world.grid.passable(c)
 
     def battery_sync(self, reserve: bool):
         """The battery's wait for the next tick; on the reserve it blocks every move and hover."""
@@ -342,16 +345,6 @@ class NavPlan:
         """The cells within one step of `t` (Chebyshev distance 1), `t` included."""
         key = ("around", t)
         if key not in self._syncs:
-            out = [()]
-            for x in t:
-                out = [c + (x + d,) for c in out for d in (-1, 0, 1)]
-            self._syncs[key] = frozenset(out)
+            self._syncs[key] = frozenset(self._near(t, 1))
         return self._syncs[key]
-
-    def _around(self, t: Cell) -> list[Cell]:
-        g = self.world.grid
-        out = [()]
-        for x in t:
-            out = [c + (x + d,) for c in out for d in (-1, 0, 1)]
-        return [c for c in out if g.in_bounds(c) and g.passable(c)]
 

@@ -18,6 +18,34 @@ MOVINGAI = (SHARED / "benchmarks" / "movingai" if (SHARED / "benchmarks" / "movi
             else DATA / "movingai")
 
 
+# A small navigation model (one patrol; optionally a hidden wall and the operator link) for runtime tests.
+SMALL_NAV_MODEL = '''"""A small navigation world: a patrol, a hidden wall, optionally the operator link."""
+from nav_bthreads.plan import NavOptions
+from nav_bthreads.program import navigation_program
+from nav_bthreads.worlds import parse_world
+
+EXPECT = "verified"
+STRATEGY = "priority"
+WORLD = """
+world small
+map
+########
+#S.#...#
+#......#
+#..#...#
+#.....G#
+########
+patrol 1,2 6,2
+"""
+
+
+def model(operator: bool = False, hidden: bool = False):
+    text = WORLD if hidden else WORLD.replace("#S.#...#", "#S.....#")
+    options = NavOptions(operator=operator, hidden=((3, 1),) if hidden else ())
+    return navigation_program(parse_world(text, "small"), options, name="nav-small")
+'''
+
+
 def summary(program, engine: str = "reference", strategy: str | None = "all", **kw) -> dict:
     """Explore with one engine (every counterexample re-checked by the kernel) and summarise."""
     options = CheckOptions(strategy=strategy, engine=engine, properties=kw.pop("properties", frozenset(PROPERTIES)),

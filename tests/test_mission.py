@@ -9,7 +9,7 @@ import textwrap
 from dataclasses import replace
 
 import pytest
-from helpers import ROOT
+from helpers import ROOT, SMALL_NAV_MODEL
 
 from bpverify.check import CheckOptions, check_model
 from bpverify.kernel import Kernel
@@ -20,31 +20,6 @@ from bpverify.runtime.monitor import record_verified
 from bpverify.runtime.vehicle import VehicleParams
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
-SMALL_WORLD = '''"""A small navigation world: a patrol, a hidden wall, optionally the operator link."""
-from nav_bthreads.plan import NavOptions
-from nav_bthreads.program import navigation_program
-from nav_bthreads.worlds import parse_world
-
-EXPECT = "verified"
-STRATEGY = "priority"
-WORLD = """
-world small
-map
-########
-#S.#...#
-#......#
-#..#...#
-#.....G#
-########
-patrol 1,2 6,2
-"""
-
-
-def model(operator: bool = False, hidden: bool = False):
-    text = WORLD if hidden else WORLD.replace("#S.#...#", "#S.....#")
-    options = NavOptions(operator=operator, hidden=((3, 1),) if hidden else ())
-    return navigation_program(parse_world(text, "small"), options, name="nav-small")
-'''
 FIELDS = {"outcome", "navigation_time", "sim_time", "wall_time", "odometry", "min_clearance", "replans", "bp_steps",
           "monitor_alarms"}
 
@@ -57,7 +32,7 @@ def crossing():
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     path = tmp_path_factory.mktemp("mission") / "small_nav.py"
-    path.write_text(SMALL_WORLD)
+    path.write_text(SMALL_NAV_MODEL)
     return path
 
 

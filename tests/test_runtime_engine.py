@@ -6,7 +6,7 @@ import statistics
 import time
 
 import pytest
-from helpers import CONFORMANCE, from_doc
+from helpers import CONFORMANCE, SMALL_NAV_MODEL, from_doc
 from hypothesis import given, settings
 from programs import lts_docs
 
@@ -21,35 +21,12 @@ from bpverify.runtime.mission import load_mission
 from bpverify.runtime.monitor import Alarm, Monitor, UnverifiedModel, record_verified, require_verified, verified_record
 
 CONFORMANCE_MODELS = sorted(p for p in CONFORMANCE.iterdir() if p.suffix == ".py" or p.name.endswith("fields.json"))
-SMALL_WORLD = '''"""A small navigation world for the runtime tests: one patrol."""
-from nav_bthreads.plan import NavOptions
-from nav_bthreads.program import navigation_program
-from nav_bthreads.worlds import parse_world
-
-EXPECT = "verified"
-STRATEGY = "priority"
-WORLD = """
-world small
-map
-########
-#S.....#
-#......#
-#..#...#
-#.....G#
-########
-patrol 1,2 6,2
-"""
-
-
-def model(operator: bool = False):
-    return navigation_program(parse_world(WORLD, "small"), NavOptions(operator=operator), name="nav-small")
-'''
 
 
 @pytest.fixture(scope="module")
 def small_nav(tmp_path_factory):
     path = tmp_path_factory.mktemp("runtime") / "small_nav.py"
-    path.write_text(SMALL_WORLD)
+    path.write_text(SMALL_NAV_MODEL)
     return path
 
 
