@@ -45,49 +45,53 @@ def navigator(plan: NavPlan):
     """Path planning and navigation control: take off, then each round request every legal move with the
     planner's cost f = g + h (step cost plus exact cost-to-go), hovering, and landing (free at the target);
     obey operator commands and the battery, replan when a hidden obstacle is seen or when the potential
-    field holds the UAV in a local minimum."""
-    opts = plan.options
+    field holds the UAV in a local minimum: `stall_rounds` rounds without a new least cost-to-go (hovering
+    or oscillating in front of the field) make it request ``replan(c)`` and plan on with the trapping cells
+    (`NavPlan.trap_cells`) blocked, once per mission."""
     yield sync(request=TAKEOFF)
-    cell, target, known, trap, hold, stall = plan.flight_start, plan.flight_goal, frozenset(), frozenset(), 0, 0
+    cell, target, known, trap, hold = plan.flight_start, plan.flight_goal, frozenset(), frozenset(), 0
+    best, stall = math.inf, 0  # the least cost-to-go reached since the plan last changed, rounds since then
     while True:
-        if stall >= opts.stall_rounds and not trap:
+        if stall >= plan.options.stall_rounds:
             yield sync(request=replan(cell), block=UAV_ACTIONS)
-            trap, stall = frozenset((cell,)), 0
+            trap, best, stall = plan.trap_cells(cell, target, known), math.inf, 0
             continue
-        e = yield plan.nav_sync(cell, target, known, trap, hold > 0, plan.nav_waits)
+        e = yield plan.nav_sync(cell, target, known, trap, hold > 0)
         if e.name == "land":
             return
         if e.name in ("move", "hover"):
-            before = math.inf if target is None else plan.distances(target, known, trap).get(cell, math.inf)
             if e.name == "move":
                 cell = e.data[1]
             hold = max(0, hold - 1)
-            after = math.inf if target is None else plan.distances(target, known, trap).get(cell, math.inf)
-            stall = 0 if after < before or not opts.replan or hold or trap else stall + 1
-            del before, after
+            if plan.options.replan and not trap and not hold and target is not None:  # watch for a local minimum
+                here = plan.distances(target, known).get(cell, math.inf)
+                best, stall = (here, 0) if here < best - 1e-9 else (best, stall + 1)
+                del here
         elif e.name == "operator":
             cmd = e.data[0]
             if cmd == "hold":
-                hold = opts.hold_rounds
+                hold = plan.options.hold_rounds
             elif cmd == "home" and target is not None:
                 target = plan.flight_home
             elif cmd == "land":
                 target = None
+            best, stall = math.inf, 0
             del cmd
         elif e == BATTERY_LOW and target is not None:
-            target = plan.flight_home
+            target, best, stall = plan.flight_home, math.inf, 0
         elif e.name == "seen":
-            known = known | {e.data[0]}
+            known, best, stall = known | {e.data[0]}, math.inf, 0
         del e
 
 
 @bthread
 def mission(plan: NavPlan):
     """The liveness goal: hot from take-off until the UAV lands where it should — at the goal, at home once
-    the operator or the battery sent it home, anywhere after "land now"."""
+    the operator or (unless `goal_required`) the battery sent it home, anywhere after "land now"."""
     yield sync(wait_for=TAKEOFF)
     allowed = plan.flight_goal
-    waits = [BATTERY_LOW] + ([operator(c) for c in COMMANDS] if plan.options.operator else [])
+    waits = ([] if plan.options.goal_required else [BATTERY_LOW]) + (
+        [operator(c) for c in COMMANDS] if plan.options.operator else [])
     while True:
         e = yield sync(wait_for=EventSet(lambda ev: ev.name == "land" or ev in waits, "landing-or-orders"),
                        hot=True)

@@ -15,7 +15,7 @@ from functools import cached_property
 
 from bpverify import Event, Sync, sync
 
-from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, replan, seen
+from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, seen
 from .planner import neighbors
 from .worlds import Grid, World
 
@@ -42,6 +42,7 @@ class NavOptions:
     battery_margin: int = 6  # rounds kept, beyond the longest way home, when the return starts
     replan: bool = False  # detect local minima of the field and replan around them (one replan)
     stall_rounds: int = 3  # rounds without progress that count as a local minimum
+    goal_required: bool = False  # a return home on a low battery fails the mission: reach the goal in budget
     hold_rounds: int = 2  # rounds a "hold" command hovers
     influence: float = 2.5  # potential field: radius of influence rho, in cells
     obstacle_radius: float = 1.0  # r in the critical angle sin(xi) = r / D
@@ -111,6 +112,17 @@ class NavPlan:
             self._dist[key] = dist
         return self._dist[key]
 
+    def trap_cells(self, cell: Cell, target: Cell | None, known: frozenset[Cell]) -> frozenset[Cell]:
+        """The cells a local minimum at `cell` blocks for the replan: every cell of a shortest route from
+        `cell` to `target` within the field's reach (Chebyshev ``ceil(influence)``), the target excepted."""
+        if target is None:
+            return frozenset()
+        to_target, from_cell = self.distances(target, known), self.distances(cell, known)
+        here, reach = to_target.get(cell, math.inf), math.ceil(self.options.influence)
+        return frozenset(n for n in self._near(cell, reach)
+                         if n not in (cell, target) and n in to_target and n in from_cell
+                         and abs(from_cell[n] + to_target[n] - here) < 1e-9)
+
     @cached_property
     def rounds_home(self) -> int:
         """The most moves the way home can take from any cell the UAV can reach (all hidden cells known)."""
@@ -150,13 +162,13 @@ class NavPlan:
 
     # -- the navigation b-thread's sync statements --------------------------------------------------
     def nav_sync(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
-                 holding: bool, waiting: tuple[Event, ...]) -> Sync:
+                 holding: bool) -> Sync:
         """What the navigator requests at `cell`: every legal move (cost g + h), hover, and landing.
 
-        `target` None means "land now". Costs: a move c -> n costs step(c, n) + h(n); hovering
+        It waits for `nav_waits`. `target` None means "land now". Costs: a move c -> n costs step(c, n) + h(n); hovering
         HOVER_COST + h(c); landing at the target 0, anywhere else DETOUR_LAND_COST (a fail-safe).
         """
-        key = (cell, target, known, trap, holding, waiting)
+        key = (cell, target, known, trap, holding)
         s = self._syncs.get(key)
         if s is not None:
             return s
@@ -165,6 +177,8 @@ class NavPlan:
             h = {cell: 0.0}
         else:
             h = self.distances(target, known, trap - {cell})
+            if cell not in h:  # the trap cuts the UAV off the target: plan without it
+                h = self.distances(target, known)
         here = h.get(cell, math.inf)
         for n, step in self.steps(cell, known, trap - {cell}):
             if n in h:
@@ -172,7 +186,7 @@ class NavPlan:
         base = 0.0 if math.isinf(here) else here
         cost[hover(cell)] = (0.0 if holding else HOVER_COST) + base
         cost[land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
-        s = sync(request=list(cost), wait_for=waiting, cost=cost)
+        s = sync(request=list(cost), wait_for=self.nav_waits, cost=cost)
         self._syncs[key] = s
         return s
 
@@ -182,15 +196,7 @@ class NavPlan:
         out = [BATTERY_LOW] + [seen(c) for c in sorted(self.hidden)]
         if self.options.operator:
             out += [operator(c) for c in COMMANDS]
-        if self.options.replan:
-            out += [replan(c) for c in self.cells()]
         return tuple(out)
-
-    def cells(self) -> list[Cell]:
-        """Every flyable free cell."""
-        g = self.world.grid
-        return [c for c in map(tuple, zip(*(a.tolist() for a in (~g.occupied).nonzero()), strict=True))
-                if self.flyable(c)]
 
     # -- obstacles -------------------------------------------------------------------------------------
     def obstacle_routes(self) -> list[tuple[str, tuple[Cell, ...]]]:

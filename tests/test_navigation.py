@@ -6,6 +6,7 @@ from helpers import ROOT
 from bpverify.check import CheckOptions, check_model
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
+TRAP = ROOT / "models" / "nav_trap.py"
 
 
 def check(path, **params):
@@ -75,3 +76,29 @@ def test_local_minimum_replanning_is_checked():
     # checker finds it (docs/NAVIGATION.md)
     _, violations = _crossing(replan=True, repulsion=40.0)
     assert [(v["kind"], v["strategy"]) for v in violations] == [("hot-terminal", "priority")]
+
+
+def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
+    """nav_trap: a drone beside the short gap; its field holds the UAV in front of the gap. Without the
+    replan the UAV oscillates there until the battery sends it home, which the strict mission rejects."""
+    r = check(TRAP, replan=False)
+    (v,) = r.violations
+    assert (v["kind"], v["bthread"], v["strategy"]) == ("hot-terminal", "mission", "priority")
+    trace = v["trace"]
+    low = trace.index("battery_low")
+    stuck = [e for e in trace[:low] if e.startswith("move")][-6:]
+    assert len(set(stuck)) == 2  # back and forth in front of the gap, no progress
+    assert trace[-3] == "land((1,1))"  # home, not the goal
+    r = check(TRAP)
+    assert r.verdict == "verified" and r.complete and r.expected
+    assert "replan((5,3))" in r.program.events or "replan((5,2))" in r.program.events
+
+
+def test_the_replanned_flight_lands_at_the_goal():
+    from bpverify.runtime.mission import fly, load_mission
+
+    freed = fly(load_mission(TRAP, {}))
+    assert (freed.outcome, freed.landed_at) == ("landed", (2, 6))
+    assert freed.sent_to == "goal" and freed.replans == 1
+    trapped = fly(load_mission(TRAP, {"replan": False}))
+    assert (trapped.outcome, trapped.landed_at, trapped.sent_to) == ("landed", (1, 1), "home")

@@ -663,6 +663,12 @@ class _Flight:
                         "every UAV action ends within its control period")
             return
         e = self.engine.choose(self.state)
+        while e is not None and self.objects[e] != TICK and self.objects[e].name not in UAV_ACTIONS:
+            self._step(e, self.objects[e], "system")  # a system event the strategy takes first (a replan)
+            self._count(self.objects[e])
+            if self.alarm is not None:
+                return
+            e = self.engine.choose(self.state)
         if e is not None and self.objects[e] == TICK:  # the round's clock, before the world's steps
             self._step(e, TICK, "system")
         for tr in self.tracks:
