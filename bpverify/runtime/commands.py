@@ -1,24 +1,30 @@
-"""``bpverify run``: fly a verified navigation model in the simulator (registered by `add_commands`)."""
+"""``bpverify run`` (fly a verified navigation model in the simulator) and ``bpverify experiment`` (many
+missions per arm, with and without the b-threads), registered by `add_commands`."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from bpverify.errors import BPError
 
 from ..models import parse_params
 from .engine import STRATEGIES
+from .experiment import BASELINE, FAULTS, Arm, check_arm, run_experiment
 from .monitor import VERIFIED_PATH, require_verified
 from .vehicle import VehicleParams
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_crossing.py"
 
 if TYPE_CHECKING:
     from .mission import MissionConfig, MissionResult
 
-__all__ = ["add_commands", "config_from_args", "format_run_text", "run_command"]
+__all__ = ["add_commands", "config_from_args", "experiment_command", "format_run_text", "run_command"]
 
 
 def _probability(text: str) -> float:
@@ -137,6 +143,26 @@ def add_commands(subparsers) -> None:
     w.add_argument("--max-time", type=_positive, default=None, metavar="S",
                    help="simulated seconds before a timeout (default: the battery's rounds and a margin)")
     r.set_defaults(func=run_command)
+    x = subparsers.add_parser(
+        "experiment", help="fly many seeded missions with and without the b-threads and compare the arms",
+        description="Verify MODEL (arm 'bp'), then fly --runs missions of it and of its ablation without the safety "
+                    "and avoidance b-threads (arm 'baseline', -p safety=false -p avoidance=false, flown unverified) "
+                    "on the same seeds, which draw the gusts, sensor noise, lidar dropout and roamers. Exit code: 0 "
+                    "done and the bp arm never collided, 1 a bp-arm collision, 2 an error.")
+    x.add_argument("--model", default=str(DEFAULT_MODEL), help="a navigation model with safety and avoidance "
+                   "parameters (default: the shipped models/nav_crossing.py)")
+    x.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a model() parameter for both arms, as a JSON literal (repeatable)")
+    x.add_argument("--runs", type=int, default=100, help="missions per arm (default 100)")
+    x.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: the cores)")
+    x.add_argument("--seed", type=int, default=0, help="the first run's seed (default 0)")
+    x.add_argument("--faults", choices=sorted(FAULTS), default="moderate",
+                   help="sensor and weather faults: moderate = 10%% lidar dropout, 0.1 m position noise, 2 m/s gusts "
+                        "(default); strong = 30%%, 0.15 m, 2 m/s")
+    x.add_argument("--out", metavar="DIR",
+                   help="write runs.jsonl (one row per mission, as it ends) and experiment.json")
+    x.add_argument("--format", choices=["text", "json"], default="text")
+    x.set_defaults(func=experiment_command)
 
 
 def config_from_args(args: argparse.Namespace) -> MissionConfig:
@@ -209,3 +235,46 @@ def run_command(args: argparse.Namespace) -> int:
     else:
         print(format_run_text(result, mission.program.name))
     return 0 if result.outcome == "landed" else 1
+
+
+def experiment_command(args: argparse.Namespace) -> int:
+    """``bpverify experiment``: 0 done with no collision in the bp arm, 1 a bp-arm collision, 2 an error."""
+    from .mission import MissionConfig
+
+    try:
+        params = parse_params(args.param)
+        arms = [Arm("bp", params), Arm("baseline", {**params, **BASELINE})]
+        check_arm(args.model, arms[0])
+        out = Path(args.out) if args.out else None
+        summaries = run_experiment(args.model, arms, args.runs, args.seed, args.jobs,
+                                   MissionConfig(**FAULTS[args.faults]), out, progress=sys.stderr.isatty())
+    except BPError as exc:
+        print(f"bpverify experiment: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"bpverify experiment: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
+        return 2
+    report = {"model": args.model, "faults": args.faults, "seeds": [args.seed, args.seed + args.runs - 1],
+              "arms": [s.to_json() for s in summaries]}
+    if out is not None:
+        (out / "experiment.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    if args.format == "json":
+        print(json.dumps(report, indent=1))
+    else:
+        print(format_experiment_text(report))
+    return 1 if summaries[0].collisions else 0
+
+
+def format_experiment_text(report: dict) -> str:
+    """The arms side by side."""
+    def f(x, unit=""):
+        return "—" if x is None else f"{x:.2f}{unit}"
+
+    lines = [f"{report['model']}: seeds {report['seeds'][0]}..{report['seeds'][1]}, {report['faults']} faults",
+             f"{'arm':<10}{'runs':>6}{'landed':>8}{'collisions':>11}{'failsafe':>9}{'timeouts':>9}"
+             f"{'nav time':>10}{'odometry':>10}{'sim time':>10}{'cpu':>7}"]
+    for a in report["arms"]:
+        lines.append(f"{a['name']:<10}{a['runs']:>6}{a['landed']:>8}{a['collisions']:>11}{a['failsafe']:>9}"
+                     f"{a['timeouts']:>9}{f(a['mean_navigation_time'], ' s'):>10}{f(a['mean_odometry'], ' m'):>10}"
+                     f"{f(a['mean_sim_time'], ' s'):>10}{f(a['mean_cpu_percent'], '%'):>7}")
+    return "\n".join(lines)
