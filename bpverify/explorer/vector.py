@@ -116,6 +116,14 @@ class _Tables:
                     self.costers[g].append((i, c))
                     self.finite_costs &= bool(np.isfinite(c).all())
         self.movers = [sorted(m.items()) for m in movers]
+        self.moves = []  # per b-thread: its word, and its state-changing (state * E + event) keys with deltas
+        for i, b in enumerate(bts):
+            nxt = b.next.astype(np.int64)
+            s, j = np.nonzero((nxt >= 0) & (nxt != np.arange(b.n_states)[:, None])) if self.word[i] >= 0 else ((), ())
+            key = np.asarray(s, np.int64) * E + np.asarray(b.events, np.int64)[np.asarray(j, np.int64)]
+            order = np.argsort(key, kind="stable")
+            self.moves.append((self.word[i], key[order], ((nxt[s, j] - s) * self.radix[i])[order] if len(key)
+                               else np.zeros(0, np.int64)))
         self.n_costers = np.array([len(c) for c in self.costers] or [0], np.int64)
         self.event_dtype = np.uint8 if E <= 256 else np.uint16 if E <= 65536 else np.int32
 
@@ -294,9 +302,16 @@ class _Run:
         return out
 
     def successors(self, keys: np.ndarray, locs: list, explored: np.ndarray, a: int, generate: bool):
-        """The explored (state rank, event) pairs, grouped by event, and (if `generate`) successor keys."""
+        """The explored (state rank, event) pairs, grouped by event, and (if `generate`) successor keys.
+
+        Few distinct events: one pass per event over its states and the b-threads it moves. Many (wide
+        alphabets, narrow levels, as in navigation models): one pass per b-thread over all pairs, looking
+        each (local state, event) up in the b-thread's sorted moves. Both give the same arrays.
+        """
         tb = self.tables
         present = np.bitwise_or.reduce(explored, axis=1)
+        if _popcount(present) > BULK_EVENTS * len(tb.sizes):
+            return self._successors_bulk(keys, locs, explored, a, generate)
         octets = explored.view(np.uint8).reshape(explored.shape[0], -1, 8)
         ps_, es_, ss_ = [], [], []
         for k in np.flatnonzero(present):
@@ -325,6 +340,23 @@ class _Run:
         p = np.concatenate(ps_)
         p += a
         return p, np.concatenate(es_), (np.concatenate(ss_) if generate else None)
+
+    def _successors_bulk(self, keys: np.ndarray, locs: list, explored: np.ndarray, a: int, generate: bool):
+        tb = self.tables
+        p, e = _bits(explored)
+        order = np.lexsort((p, e))
+        p, e = p[order], e[order]
+        succ = None
+        if generate:
+            succ = np.take(keys, p, axis=0)
+            for i, (w, mk, md) in enumerate(tb.moves):
+                if not len(mk):
+                    continue
+                q = _gather(locs[i], p) * tb.n_events + e
+                j = np.minimum(np.searchsorted(mk, q), len(mk) - 1)
+                hit = mk[j] == q
+                succ[hit, w] += md[j[hit]]
+        return p + a, e, succ
 
     def priority(self, enabled: np.ndarray, locs: list, C: int) -> np.ndarray:
         """The explored events: enabled environment events plus the enabled system event of least cost."""
@@ -394,6 +426,9 @@ class _Run:
 
     def exact_cost(self, locs: list, q: int, ev: int) -> float:
         return math.fsum(float(c[_at(locs[i], q)]) for i, c in self.tables.costers[ev])
+
+
+BULK_EVENTS = 4  # per b-thread: more distinct explored events in a chunk switch `successors` to its bulk pass
 
 
 def _popcount(words: np.ndarray) -> int:
