@@ -3,7 +3,7 @@
 Each b-thread's state is one global variable; each event is one guarded ``d_step`` that fires when some
 b-thread requests the event, none blocks it and none has failed, and moves every b-thread that requests
 or waits for it. Only the loop head is a stored state, so SPIN's state count is the product's (checked by
-benchmarks/spin.py). Fail states have no successors; run ``pan -E -A`` to count the whole space (the
+benchmarks/peers.py). Fail states have no successors; run ``pan -E -A`` to count the whole space (the
 verdicts are bpverify's job).
 """
 
@@ -42,9 +42,11 @@ def program_to_promela(program: CompiledProgram) -> str:
                 blk.append(_any(f"s{i}", [int(s) for s in b.block[:, j].nonzero()[0]]))
             steps = [(int(s), int(b.next[s, j])) for s in (b.request[:, j] | b.wait_for[:, j]).nonzero()[0]
                      if int(b.next[s, j]) != int(s)]
-            if steps:
-                arms = " ".join(f":: s{i} == {s} -> s{i} = {t}" for s, t in steps)
-                moves.append(f"if {arms} :: else -> skip fi")
+            if steps:  # a conditional expression, not an if: a d_step takes at most 2048 jumps
+                expr = f"s{i}"
+                for s, t in reversed(steps):
+                    expr = f"(s{i} == {s} -> {t} : {expr})"
+                moves.append(f"s{i} = {expr}")
         if not req:
             continue
         guard = f"({' || '.join(req)}) && {alive}" + (f" && !({' || '.join(blk)})" if blk else "")
