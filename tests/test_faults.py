@@ -1,11 +1,15 @@
 """Faults: the vehicle never collides; it completes the mission or fails safe, and the log says why."""
 
 import json
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 from helpers import ROOT
 
+from bpverify.runtime.adapter import NavWorld, PoseEstimator, ScanMatcher, estimation_allowance
 from bpverify.runtime.mission import MissionConfig, fly, load_mission
+from bpverify.runtime.sensors import Lidar
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
 HIDDEN_WORLD = '''"""A patrol, a roaming bird and a wall the map does not show."""
@@ -104,14 +108,101 @@ def test_gusts_within_the_envelope_never_raise_the_tracking_alarm(crossing):
     assert all(r.outcome == "landed" and not r.alarms for r in results)
 
 
-@pytest.mark.parametrize("jump", [(10.0, (1.5, 0.0)), (6.0, (0.0, -0.4)), (14.0, (3.0, 3.0, 0.5))])
-def test_gps_jumps_are_detected_and_fail_safe(crossing, jump, tmp_path):
+JUMPS = [(10.0, (1.5, 0.0)), (6.0, (0.0, -0.4)), (14.0, (3.0, 3.0, 0.5))]
+
+
+@pytest.mark.parametrize("jump", JUMPS)
+def test_gps_jumps_are_detected_and_the_lidar_stands_in(crossing, jump, tmp_path):
+    """A jump the GPS gates or the lidar catch: the GPS is ignored, the exact lidar's fixes on the map keep the
+    estimate within the allowance, and the mission goes on to the goal; the log says why."""
     log = tmp_path / "gps.jsonl"
     result = fly(crossing, MissionConfig(seed=2, position_noise=0.05, gps_jump=jump), record=log)
-    assert result.outcome == "failsafe" and result.collision is None
-    assert result.alarms[0].kind == "gps" and "GPS jump" in result.alarms[0].message
-    assert jump[0] <= result.alarms[0].time < jump[0] + 1.0
-    assert any(x["type"] == "alarm" and x["kind"] == "gps" for x in log_of(log))
+    assert result.outcome == "landed" and result.landing_site == "goal" and result.collision is None
+    assert result.alarms == [] and len(result.notices) == 1
+    t, kind, message = result.notices[0]
+    assert kind == "gps" and "GPS jump" in message and "the estimate follows the lidar's fixes" in message
+    assert jump[0] <= t < jump[0] + 1.0
+    notices = [x for x in log_of(log) if x["type"] == "notice"]
+    assert [(x["kind"], x["message"]) for x in notices] == [("gps", message)]
+    assert log_of(log)[-1]["notices"][0]["message"] == message
+
+
+@pytest.mark.parametrize("jump", JUMPS)
+def test_gps_jumps_fail_safe_when_the_lidar_cannot_stand_in(crossing, jump, tmp_path):
+    """With 0.1 m range noise the lidar fixes the position less precisely than the 0.05 m GPS's blend: the
+    vehicle fails safe, on the lidar-corrected estimate."""
+    log = tmp_path / "gps.jsonl"
+    result = fly(crossing, MissionConfig(seed=2, position_noise=0.05, lidar_noise=0.1, gps_jump=jump), record=log)
+    assert result.outcome == "failsafe" and result.collision is None and result.min_clearance > 0
+    alarm = result.alarms[0]
+    assert alarm.kind == "gps" and "GPS jump" in alarm.message and "the lidar cannot stand in" in alarm.message
+    assert jump[0] <= alarm.time < jump[0] + 1.0
+    kinds = [x["type"] for x in log_of(log)]
+    assert kinds.index("alarm") < kinds.index("failsafe") and log_of(log)[kinds.index("alarm")]["kind"] == "gps"
+
+
+@pytest.mark.parametrize("size", [0.15, 0.2, 0.3])
+def test_small_gps_jumps_are_caught_by_the_lidar_before_they_matter(crossing, size, tmp_path):
+    """Jumps below the GPS gates, which the slow blend used to carry into the estimate (and into a wall): the
+    lidar catches them as the error passes the estimation allowance (the logged poses never exceed it by more
+    than the gate's millimetre and the log's rounding)."""
+    for seed, (dx, dy) in enumerate([(0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-0.6, 0.8)]):
+        log = tmp_path / f"jump{seed}.jsonl"
+        jump = (4.0 + 3 * seed, (size * dx, size * dy))
+        result = fly(crossing, MissionConfig(seed=seed, position_noise=0.1, gps_jump=jump), record=log)
+        assert result.outcome in ("landed", "failsafe") and result.collision is None and result.min_clearance > 0
+        records = [(t, m) for t, k, m in result.notices if k == "gps"] + \
+            [(a.time, a.message) for a in result.alarms if a.kind == "gps"]
+        assert records and "lidar" in records[0][1] and records[0][0] >= jump[0]
+        steps = [x for x in log_of(log) if x["type"] == "step"]
+        error = max(abs(p - q) for x in steps for p, q in zip(x["pose"][:2], x["truth"][:2], strict=True))
+        assert error <= estimation_allowance(0.1, 2) + 0.002
+
+
+def test_no_false_alarm_from_the_lidar_under_moderate_faults(crossing):
+    """10 % dropout, 0.1 m range noise, 0.1 m position noise, 2 m/s gusts: the lidar never doubts the GPS."""
+    results = [fly(crossing, MissionConfig(seed=seed, lidar_noise=0.1, **MODERATE)) for seed in range(20)]
+    assert all(r.outcome == "landed" and r.landing_site == "goal" for r in results)
+    assert not [r for r in results if r.alarms or r.notices]
+
+
+def scan_world(rows: list[str]) -> NavWorld:
+    """A `NavWorld` of a map drawn as rows of ``#`` and ``.`` (row j is y = j), cell size 1 m, flown at 1.5 m."""
+    occupied = np.array([[ch == "#" for ch in row] for row in rows]).T
+    grid = SimpleNamespace(dims=2, cell_size=1.0, shape=occupied.shape, occupied=occupied)
+    return NavWorld(SimpleNamespace(world=SimpleNamespace(grid=grid), hidden=()), 1.5)
+
+
+def test_scan_matching_finds_the_offset_through_occlusion_dropout_and_noise():
+    world = scan_world(["##########", "#........#", "#...##...#", "#........#", "#........#", "##########"])
+    truth, error = np.array([2.3, 1.6, 1.5]), np.array([0.07, -0.04, 0.0])
+    bird = ([[3.2, 3.3, 1.5]], [0.3])  # a dynamic obstacle between the UAV and the wall
+    exact = Lidar(180, 10.0, dropout=0.3)
+    ranges = exact.scan(truth, world.occupied, 1.0, *bird, rng=np.random.default_rng(0))
+    fix = ScanMatcher(world, exact).match(truth + error, ranges)
+    assert fix.offset == pytest.approx(error[:2], abs=1e-9) and np.all(fix.rays >= 8)
+    noisy = Lidar(180, 10.0, noise_std=0.1, dropout=0.1)
+    matcher = ScanMatcher(world, noisy)
+    rng = np.random.default_rng(1)
+    z = [(f.offset - error[:2]) / f.std for f in (matcher.match(truth + error, noisy.scan(truth, world.occupied,
+                                                  1.0, *bird, rng=rng)) for _ in range(50))]
+    assert np.abs(z).max() < 5 and 0.6 < np.std(z) < 1.4  # honest standard errors
+
+
+def test_without_mapped_structure_in_range_the_lidar_cannot_stand_in():
+    """An open field: no lidar fix; a GPS jump then fails safe (the lidar has nothing to check against)."""
+    world = scan_world(["." * 30] * 30)
+    lidar = Lidar(180, 10.0)
+    matcher = ScanMatcher(world, lidar)
+    fix = matcher.match(np.array([15.5, 15.5, 1.5]), lidar.scan((15.5, 15.5, 1.5), world.occupied, 1.0))
+    assert np.isnan(fix.offset).all() and not fix.rays.any()
+    estimator = PoseEstimator(0.05, np.random.default_rng(0), jump=(1.0, (1.0, 0.0)), dims=2,
+                              locate=lambda t, truth, estimate: matcher.match(
+                                  estimate, lidar.scan(truth, world.occupied, 1.0)))
+    reports = [estimator.update(0.1 * i, np.array([15.5, 15.5, 1.5])) for i in range(20)]
+    assert reports[:10] == [None] * 10
+    message, fatal = reports[10]
+    assert fatal and "GPS jump" in message and "sees too little mapped structure across x" in message
 
 
 def test_any_strategy_is_safe(crossing, hidden):

@@ -71,6 +71,24 @@ def test_ray_casting_never_misses_a_blocked_cell_dense_sampling_finds(dims):
                 assert occ[tuple(inner)] and not occ[tuple(outer)]
 
 
+@pytest.mark.parametrize("dims", [2, 3])
+def test_rays_from_cell_boundaries_and_corners_enter_the_cells_they_move_into(dims):
+    rng = np.random.default_rng(10 + dims)
+    shape = (14, 14) if dims == 2 else (10, 10, 10)
+    occ = rng.random(shape) < 0.15
+    lidar = Lidar(72, 8.0, elevations=(0.0,) if dims == 2 else (-0.5, 0.3))
+    for _ in range(6):
+        origin = rng.integers(2, np.array(shape) - 2).astype(float)  # a cell corner
+        origin[rng.random(dims) < 0.5] += 0.5  # or the middle of a face or an edge
+        origin = np.append(origin, 1.0) if dims == 2 else origin
+        ranges = lidar.cast(origin, occ, 1.0)
+        for direction, r in zip(lidar.directions, ranges, strict=True):
+            if np.abs(direction[:dims]).min() < 1e-9:
+                continue  # along a boundary plane: it grazes the cells on both sides
+            start = origin + 1e-7 * direction  # the cell the ray moves into, not the one behind it
+            assert r <= dense_first_hit(start, direction, occ, 1.0, 8.0) + 1e-6
+
+
 def test_rays_starting_inside_a_blocked_cell_or_an_obstacle_read_zero():
     occ = wall_world()
     assert np.all(Lidar(12).cast((20.5, 3.5, 1.0), occ, 1.0) == 0)

@@ -192,6 +192,8 @@ def format_run_text(result: MissionResult, name: str = "") -> str:
              f"  navigation time {nav}, simulated {result.sim_time:.2f} s in {result.wall_time:.2f} s of wall time",
              f"  odometry {result.odometry:.2f} m, min clearance {clear}, {result.replans} replans, "
              f"{result.bp_steps} BP steps, {result.monitor_alarms} monitor alarms"]
+    for t, kind, message in result.notices:
+        lines.append(f"  notice ({kind}, t={t:.2f} s): {message}")
     for a in result.alarms:
         lines.append(f"  alarm ({a.kind}, t={a.time:.2f} s): {a.message}")
         if a.assumption:

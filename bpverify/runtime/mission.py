@@ -10,12 +10,16 @@ no time.
 
 Assumptions the proof needs of the continuous world are watched as well: each obstacle's body stays in the
 cells the model lets it sweep this round (its track), the tracking error stays within the proved bound,
-GPS fixes stay plausible, every move ends within its period, and the lidar reports every hidden
-obstacle the model says it sees. Any broken assumption is an alarm: the engine stops, the vehicle hovers
-at the end of its current move and lands there at once (outcome ``failsafe``): the model keeps that cell
-clear of the modelled obstacles for the next round too (look-ahead 2), the time the descent needs to leave
-the flight level. ``collision`` means the simulated bodies actually met: the UAV's ball and an obstacle's
-(balls; a 2D world's obstacles fly at the flight altitude), or the UAV's ball and an occupied cell.
+the position estimate stays within the estimation allowance (the GPS fixes are plausible and agree with
+the lidar's fixes on the static map; once the GPS is found faulty, the lidar's fixes stand in for it while
+they are precise enough, a fault handled that the log records as a notice), every move ends within its
+period, and the lidar reports every hidden obstacle the model says it sees. Where the lidar sees no mapped
+structure it cannot check the estimate, and only the GPS's own gates do. Any broken assumption is an
+alarm: the engine stops, the vehicle hovers at the end of its current move and lands there at once
+(outcome ``failsafe``): the model keeps that cell clear of the modelled obstacles for the next round too
+(look-ahead 2), the time the descent needs to leave the flight level. ``collision`` means the simulated
+bodies actually met: the UAV's ball and an obstacle's (balls; a 2D world's obstacles fly at the flight
+altitude), or the UAV's ball and an occupied cell.
 
 Before flying, `preflight` proves that the discrete model refines the flight for these parameters
 (`prove_refinement` for the vehicle, plus the obstacle and take-off facts of the simulated world), and
@@ -44,10 +48,12 @@ from ..models import load_bprogram
 from ..program import CompiledProgram
 from .adapter import (
     UAV_ACTIONS,
+    MapFix,
     NavWorld,
     ObstacleTrack,
     PoseEstimator,
     Samples,
+    ScanMatcher,
     SimVehicle,
     VehiclePort,
     describe_event,
@@ -68,7 +74,8 @@ _TICK = 0.1  # s between the checks of the continuous assumptions
 _REPLANS = frozenset({"replan", "seen", "battery_low", "operator('home')", "operator('land')"})
 _LIVELOCK = 10_000  # system events without a UAV action before the flight counts as stuck
 _ASSUMPTIONS = {"tracking": "gusts stay within the vehicle's max_gust, so the tracking error stays within its bound",
-                "gps": "the position estimate errs only by GPS noise (the estimation allowance), never by a jump"}
+                "gps": "the position estimate errs by no more than the estimation allowance: GPS noise, or the "
+                       "lidar's fixes on the map once the GPS is faulty"}
 
 
 @dataclass(frozen=True)
@@ -85,7 +92,8 @@ class MissionConfig:
     obstacle_radius : float
         Radius of the dynamic obstacles' bodies (m).
     lidar_rays, lidar_range, lidar_noise, lidar_dropout
-        The lidar (`Lidar`): rays, range (m), range noise (m), probability a ray gives no return.
+        The lidar (`Lidar`): rays, range (m), range noise (m), probability a ray gives no return. Its scans
+        find hidden obstacles and check the position estimate against the map (`ScanMatcher`).
     position_noise : float
         Standard deviation of the GPS and barometer fixes (m).
     gust : float
@@ -353,8 +361,9 @@ class MissionResult:
     any obstacle's (static cells included) while airborne; ``replans`` counts the events after which the
     planner's costs change (``replan``, ``seen``, ``battery_low``, operator ``home`` and ``land``);
     ``landing_site`` is ``goal``, ``home`` or ``elsewhere`` and ``sent_to`` where the mission logic wanted
-    it (``goal``, ``home``, or ``anywhere`` after "land now"). The trace: ``times`` (N,), ``trajectory``
-    (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
+    it (``goal``, ``home``, or ``anywhere`` after "land now"). ``notices`` are the faults handled without
+    failing safe (time, kind, message): a GPS jump the lidar stands in for. The trace: ``times`` (N,),
+    ``trajectory`` (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
     ``references`` (time, event, reference point) per UAV action.
     """
 
@@ -374,6 +383,7 @@ class MissionResult:
     collision: dict | None = None
     seed: int = 0
     model: str = ""
+    notices: list[tuple[float, str, str]] = field(default_factory=list)
     times: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     obstacle_tracks: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)), repr=False)
@@ -393,7 +403,9 @@ class MissionResult:
                 "replans": self.replans, "bp_steps": self.bp_steps, "monitor_alarms": self.monitor_alarms,
                 "reason": self.reason, "landed_at": None if self.landed_at is None else list(self.landed_at),
                 "landing_site": self.landing_site, "sent_to": self.sent_to, "collision": self.collision,
-                "alarms": [a.to_json() for a in self.alarms], "seed": self.seed, "model": self.model}
+                "alarms": [a.to_json() for a in self.alarms],
+                "notices": [{"time": round(t, 6), "kind": k, "message": m} for t, k, m in self.notices],
+                "seed": self.seed, "model": self.model}
 
 
 # -- the flight ------------------------------------------------------------------------------------------------
@@ -432,8 +444,8 @@ class _Flight:
         self.period = vp.control_period
         self.steps_per_period = round(self.period / vp.sim_dt)
         self.tick_steps = max(1, round(_TICK / vp.sim_dt))
-        seeds = np.random.SeedSequence(config.seed).spawn(4)
-        rng_obs, rng_wind, rng_gps, self.rng_lidar = (np.random.default_rng(s) for s in seeds)
+        seeds = np.random.SeedSequence(config.seed).spawn(5)
+        rng_obs, rng_wind, rng_gps, self.rng_lidar, rng_fix = (np.random.default_rng(s) for s in seeds)
         self.max_time = config.max_time if config.max_time is not None else (plan.battery + 10) * self.period
         rounds = math.ceil(self.max_time / self.period) + 2
         self.tracks = [ObstacleTrack(k, kind, cells, self.world, config.obstacle_radius, self.period, rounds,
@@ -445,10 +457,17 @@ class _Flight:
                                       f"deviation of obstacle {k}: the world has no dynamic obstacles")
         self.pending_deviations = sorted(config.deviations, key=lambda d: d[1])
         self.pending_operator = sorted(config.operator, key=lambda o: o[1])
-        estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump)
+        self.lidar = Lidar(config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout)
+        matcher = ScanMatcher(self.world, self.lidar)
+
+        def locate(t: float, truth: np.ndarray, estimate: np.ndarray) -> MapFix:
+            return matcher.match(estimate, self.lidar.scan(truth, self.world.occupied, self.world.cell_size,
+                                                           *self._bodies(t), rng_fix))
+
+        estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump, dims=self.world.dims,
+                                  locate=locate)
         wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
         self.port: VehiclePort = vehicle or SimVehicle(vp, self.world.ground(plan.flight_start), estimator, wind)
-        self.lidar = Lidar(config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout)
         self.engine = Engine(mission.program, config.strategy, config.seed)
         self.monitor = Monitor(self.engine, describe_event)
         objects = mission.program.event_objects
@@ -463,6 +482,7 @@ class _Flight:
         self.sent_to = "goal"
         self.bp_steps = self.replans = 0
         self.alarm: Alarm | None = None
+        self.notices: list[tuple[float, str, str]] = []
         self.collision: dict | None = None
         self.min_clearance = math.inf
         self.log: FlightLog | None = None
@@ -632,6 +652,10 @@ class _Flight:
                 if self.log:
                     self.log.write({"type": "collision", **self.collision})
                 return True
+        for t, kind, message in s.notices:
+            self.notices.append((t, kind, message))
+            if self.log:
+                self.log.write({"type": "notice", "t": round(t, 6), "kind": kind, "message": message})
         for t, kind, message in s.alarms:
             if self.alarm is None:
                 self._raise(kind, message, _ASSUMPTIONS[kind], time_=t)
@@ -699,11 +723,14 @@ class _Flight:
                 self.reported = self.reported | {c}
         return True
 
+    def _bodies(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The dynamic obstacles' centres (K, 3) and radii (K,) at time `t`."""
+        centres = np.array([tr.position(t) for tr in self.tracks]).reshape(len(self.tracks), 3)
+        return centres, np.array([tr.radius for tr in self.tracks])
+
     def _scan(self, t: float) -> None:
         truth = self.port.truth()
-        centres = np.array([tr.position(t) for tr in self.tracks]).reshape(len(self.tracks), 3)
-        radii = np.array([tr.radius for tr in self.tracks])
-        ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, centres, radii, self.rng_lidar)
+        ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, *self._bodies(t), self.rng_lidar)
         cells = self.lidar.detections(self.port.estimate(), ranges, self.world.cell_size, self.world.shape)
         self.detected |= cells & self.world.hidden
 
@@ -780,5 +807,5 @@ class _Flight:
             outcome, reason, nav, self.port.time, wall, self.port.odometry,
             None if math.isinf(self.min_clearance) else self.min_clearance, self.replans, self.bp_steps,
             list(self.monitor.alarms), landed[0] if landed else None, landed[1] if landed else None, self.sent_to,
-            self.collision, self.config.seed, self.mission.path, np.array(self.times),
+            self.collision, self.config.seed, self.mission.path, list(self.notices), np.array(self.times),
             np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references, self.world)

@@ -45,7 +45,8 @@ class Alarm:
     kind : str
         ``"environment"`` (an event the model does not allow); a physical assumption of the refinement:
         ``"obstacle-track"`` (an obstacle left the cells the model lets it sweep), ``"tracking"`` (the
-        tracking error bound), ``"gps"`` (a GPS jump), ``"timing"`` (an action outlasted its period);
+        tracking error bound), ``"gps"`` (a GPS jump the lidar cannot stand in for, or its fixes no longer
+        can), ``"timing"`` (an action outlasted its period);
         ``"waiting"`` (the world did not report what the model waits for, e.g. a hidden obstacle the lidar
         should see); ``"deadlock"``, ``"livelock"``, ``"failure"`` (possible only in unverified models).
     message : str

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -53,37 +54,62 @@ def _rng(rng: np.random.Generator | None, who: str) -> np.random.Generator:
     return rng
 
 
-def _cast_grid(origin: np.ndarray, dirs: np.ndarray, occupied: np.ndarray, cell: float,
-               max_range: float) -> np.ndarray:
+@dataclass(frozen=True)
+class _Rays:
+    """What `_cast_grid` needs of a lidar's ray directions in a grid: per ray (n), axis (nd) and boundary (K)."""
+
+    up: np.ndarray  # (n, nd) bool: the ray does not move down the axis
+    pace: np.ndarray  # (n, nd): time per unit of the axis, inf where the ray does not move along it
+    steps: np.ndarray  # (n, nd, K): time from the first crossing of the axis to the k-th
+    entered: np.ndarray  # (n, nd, K): the axis index of the cell entered at the k-th crossing, less the start's
+    scaled: np.ndarray  # (nd, n, 1, 1): the direction over the cell size
+    nudge: np.ndarray  # (n, nd): a billionth of a cell along the ray, in cells
+
+    @classmethod
+    def of(cls, dirs: np.ndarray, nd: int, cell: float, max_range: float) -> _Rays:
+        d = dirs[:, :nd]
+        k = np.arange(math.ceil(max_range / cell) + 1)
+        moving = d != 0
+        pace = np.full(d.shape, np.inf)
+        pace[moving] = 1.0 / np.abs(d[moving])
+        up = d >= 0
+        steps = k * np.where(moving, cell * pace, 0.0)[:, :, None]
+        entered = np.where(up[:, :, None], 1.0 + k, -1.0 - k)
+        return cls(up, pace, steps, entered, (d / cell).T[:, :, None, None], 1e-9 * d)
+
+
+def _cast_grid(origin: np.ndarray, rays: _Rays, occupied: np.ndarray, cell: float, max_range: float) -> np.ndarray:
     """Distance along each ray to the first blocked cell it enters (inf if none within `max_range`).
 
-    Every time a ray crosses a cell boundary is computed directly (no accumulation), the times are sorted,
-    and the cell of each interval between two crossings is found from the interval's midpoint, so every
-    cell whose interior a ray passes through is tested.
+    A ray enters each cell across the boundary of one axis, so its first blocked cell is the nearest of the
+    first blocked cells it enters across each axis. The boundaries of one axis are crossed at ``t0 + k c /
+    |d|``, computed directly (no accumulation), and the cell entered is found just past each crossing, so
+    every cell whose interior a ray passes through is tested. Outside the grid is free.
     """
     nd = occupied.ndim
-    o, d = origin[:nd], dirs[:, :nd]
-    n = len(d)
-    k = np.arange(math.ceil(max_range / cell) + 1)
+    o = origin[:nd]
     first = np.floor(o / cell)
-    up = (first[:, None] + 1 + k) * cell  # (nd, K) boundaries ahead for a positive direction
-    down = (first[:, None] - k) * cell
-    bounds = np.where(d[:, :, None] > 0, up[None], down[None])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cross = (bounds - o[None, :, None]) / d[:, :, None]
-    cross[~(cross > 0) | ~(cross < max_range)] = np.inf  # also drops nan and -inf (d == 0)
-    times = np.concatenate([np.zeros((n, 1)), cross.reshape(n, -1), np.full((n, 1), max_range)], axis=1)
-    times.sort(axis=1)
-    start, stop = times[:, :-1], times[:, 1:]
-    valid = np.isfinite(stop)
-    mid = np.where(valid, (start + stop) / 2, 0.0)
-    idx = np.floor((o[None, None, :] + mid[:, :, None] * d[:, None, :]) / cell).astype(np.int64)
-    inside = valid & np.all((idx >= 0) & (idx < np.array(occupied.shape)), axis=2)
-    blocked = np.zeros(inside.shape, dtype=bool)
-    blocked[inside] = occupied[tuple(idx[inside].T)]
-    hit = blocked.any(axis=1)
-    entry = start[np.arange(n), blocked.argmax(axis=1)]
-    return np.where(hit, entry, np.inf)
+    ahead = np.where(rays.up, (first + 1) * cell - o, o - first * cell)  # to the first boundary: >= 0 but for rounding
+    t0 = np.maximum(ahead, 1e-300) * rays.pace  # inf where the ray does not move along the axis
+    cross = t0[:, :, None] + rays.steps  # (n, nd, K), increasing in K
+    past = np.minimum(cross, max_range) + 1e-9 * cell  # just past each crossing
+    sizes = [n + 2 for n in occupied.shape]
+    grid = np.zeros(sizes, dtype=bool)  # a free border: indices beyond the grid are clipped into it
+    grid[(slice(1, -1),) * nd] = occupied
+    strides = [math.prod(sizes[m + 1:]) for m in range(nd)]
+    flat = np.zeros(cross.shape)
+    for m in range(nd):
+        idx = past * rays.scaled[m]
+        idx += o[m] / cell + 1
+        np.floor(idx, out=idx)  # the padded index of the cell entered
+        idx[:, m] = first[m] + 1 + rays.entered[:, m]
+        np.clip(idx, 0, sizes[m] - 1, out=idx)
+        flat += idx * strides[m]
+    grid = grid.ravel()
+    hit = np.where(grid[flat.astype(np.int64)], cross, np.inf).min(axis=(1, 2))
+    hit[hit >= max_range] = np.inf
+    start = np.clip(np.floor(o / cell + 1 + rays.nudge), 0, np.array(sizes) - 1)  # the padded cells the rays start in
+    return np.where(grid[start.astype(np.int64) @ np.array(strides)], 0.0, hit)  # 0 from inside a blocked cell
 
 
 def _cast_bodies(origin: np.ndarray, dirs: np.ndarray, centres: np.ndarray, radii: np.ndarray,
@@ -163,6 +189,13 @@ class Lidar:
         self.directions = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)],
                                    axis=-1).reshape(-1, 3)
         self.directions.setflags(write=False)
+        self._grid_rays: dict[tuple[int, float], _Rays] = {}
+
+    def _rays(self, nd: int, cell: float) -> _Rays:
+        key = (nd, cell)
+        if key not in self._grid_rays:
+            self._grid_rays[key] = _Rays.of(self.directions, nd, cell, self.max_range)
+        return self._grid_rays[key]
 
     def cast(self, pos: ArrayLike, occupied: ArrayLike, cell_size: float,
              obstacle_centres: ArrayLike | None = None,
@@ -185,7 +218,7 @@ class Lidar:
                 or not (np.all(np.isfinite(centres)) and np.all(np.isfinite(radii)) and np.all(radii > 0)):
             raise InvalidArgument(f"obstacle_centres must be a (K, 3) array and obstacle_radii K positive "
                                   f"radii, got shapes {centres.shape} and {radii.shape}")
-        ranges = np.minimum(_cast_grid(origin, self.directions, occ, cell, self.max_range),
+        ranges = np.minimum(_cast_grid(origin, self._rays(occ.ndim, cell), occ, cell, self.max_range),
                             _cast_bodies(origin, self.directions, centres, radii, cylinders=occ.ndim == 2))
         ranges[ranges > self.max_range] = np.inf
         return ranges

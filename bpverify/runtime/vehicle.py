@@ -23,7 +23,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -53,8 +53,9 @@ def _vector(name: str, value: ArrayLike) -> np.ndarray:
     return arr
 
 
+@lru_cache(maxsize=64)
 def _error_gains(bandwidth: float, dt: float) -> np.ndarray:
-    """L1 norms of the discrete tracking-error impulse responses.
+    """L1 norms of the discrete tracking-error impulse responses (memoised, read-only).
 
     Returns the 2x3 array ``g`` with ``g[i, j]`` the gain from input i (0: disturbance acceleration held
     over a step, 1: a position error injected once) to output j (0: position error, 1: velocity error,
@@ -71,7 +72,9 @@ def _error_gains(bandwidth: float, dt: float) -> np.ndarray:
     while np.abs(state).max() > 1e-18:
         gains += np.abs(out @ state).T
         state = step @ state
-    return gains * (1 + 1e-9)
+    gains *= 1 + 1e-9
+    gains.setflags(write=False)
+    return gains
 
 
 @dataclass(frozen=True)
