@@ -139,6 +139,18 @@ def test_unsafe_parameters_are_refused_with_a_counterexample(crossing):
                                                            "obstacle-in-swept-cells", "move-feasible diagonal"}
 
 
+def test_a_control_period_too_long_for_the_obstacles_speed_is_refused(crossing):
+    """At 0.5 m/s an obstacle crosses one 1 m cell in a 2 s period, two in a 4 s one (z3's counterexample)."""
+    slow = MissionConfig(vehicle=VehicleParams(control_period=4.0), obstacle_speed=0.5)
+    check = mission_module.preflight(crossing.plan, slow)
+    assert [name for name, ok, _ in check.facts if not ok] == ["obstacle-one-cell-per-period"]
+    assert check.counterexample["fact"] == "obstacle-one-cell-per-period"
+    assert abs(check.counterexample["end_cell"]) >= 2
+    with pytest.raises(UnsafeParameters, match="2 cells in one step"):
+        fly(crossing, slow)
+    assert mission_module.preflight(crossing.plan, MissionConfig(obstacle_speed=0.5)).ok
+
+
 # -- bpverify run ----------------------------------------------------------------------------------------------
 def run(*argv: str) -> int:
     parser = argparse.ArgumentParser(prog="bpverify")

@@ -140,6 +140,9 @@ def add_commands(subparsers) -> None:
                    help="the take-off's climb rate (default 1; the climb must fit in a control period)")
     w.add_argument("--obstacle-radius", type=_positive, default=0.3, metavar="M",
                    help="the dynamic obstacles' radius (default 0.3)")
+    w.add_argument("--obstacle-speed", type=_positive, default=None, metavar="M/S",
+                   help="the world's obstacles' top speed: refuse a control period in which they could cross "
+                        "more than one cell")
     w.add_argument("--max-time", type=_positive, default=None, metavar="S",
                    help="simulated seconds before a timeout (default: the battery's rounds and a margin)")
     r.set_defaults(func=run_command)
@@ -177,7 +180,8 @@ def config_from_args(args: argparse.Namespace) -> MissionConfig:
     if args.climb_rate is not None:
         vehicle = replace(vehicle, climb_rate=args.climb_rate)
     return MissionConfig(seed=args.seed, vehicle=vehicle, strategy=args.strategy,
-                         obstacle_radius=args.obstacle_radius, lidar_noise=args.lidar_noise,
+                         obstacle_radius=args.obstacle_radius, obstacle_speed=args.obstacle_speed,
+                         lidar_noise=args.lidar_noise,
                          lidar_dropout=args.lidar_dropout, position_noise=args.position_noise, gust=args.gust,
                          deviations=tuple(args.deviate), gps_jump=args.gps_jump, operator=tuple(args.operator),
                          max_time=args.max_time)

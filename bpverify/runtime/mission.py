@@ -91,6 +91,11 @@ class MissionConfig:
         ``"priority"`` (the verified one) or ``"random"``.
     obstacle_radius : float
         Radius of the dynamic obstacles' bodies (m).
+    obstacle_speed : float, optional
+        The top speed (m/s) of the obstacles in the world being flown, where known: the preflight then
+        proves with z3 that at this speed no obstacle crosses more than one cell per control period (the
+        steps the model lets it take), and refuses a control period too long for it. The simulated
+        obstacles step exactly one cell per period, the model's worst case.
     lidar_rays, lidar_range, lidar_noise, lidar_dropout
         The lidar (`Lidar`): rays, range (m), range noise (m), probability a ray gives no return. Its scans
         find hidden obstacles and check the position estimate against the map (`ScanMatcher`).
@@ -114,6 +119,7 @@ class MissionConfig:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     strategy: str = "priority"
     obstacle_radius: float = 0.3
+    obstacle_speed: float | None = None
     lidar_rays: int = 180
     lidar_range: float = 10.0
     lidar_noise: float = 0.0
@@ -137,8 +143,9 @@ class MissionConfig:
             _number(name, getattr(self, name))
         if not 0 <= self.lidar_dropout < 1:
             raise InvalidArgument(f"lidar_dropout must be a probability in [0, 1), got {self.lidar_dropout!r}")
-        if self.max_time is not None:
-            _number("max_time", self.max_time, positive=True)
+        for name in ("max_time", "obstacle_speed"):
+            if getattr(self, name) is not None:
+                _number(name, getattr(self, name), positive=True)
         for cmd, t in self.operator:
             if cmd not in ("hold", "home", "land"):
                 raise InvalidArgument(f"operator command must be hold, home or land, got {cmd!r}")
@@ -234,7 +241,8 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the tracking error bound
     plus the estimation allowance of the position noise; ``obstacle-in-swept-cells`` (an obstacle moving
     between cell centres keeps its body in the box of the two cells iff its radius is below half a cell,
-    and the track monitor alarms before it leaves); ``takeoff-fits`` (the climb ends within a period);
+    and the track monitor alarms before it leaves); with `MissionConfig.obstacle_speed`, `prove_refinement`'s
+    ``obstacle-one-cell-per-period`` at that speed; ``takeoff-fits`` (the climb ends within a period);
     ``landing-leaves-the-level`` (the model forgets the UAV once it lands, but keeps its last cell clear for
     one more round with look-ahead 2: within that round the descent must take the UAV's ball below the
     obstacles' balls at the flight level).
@@ -261,6 +269,11 @@ def preflight(plan, config: MissionConfig) -> Preflight:
                       f"an obstacle of radius {r:g} m reaches {r - half:.4g} m beyond the cells it moves between, "
                       f"even on its route: radius must be below half a cell ({half:g} m)"))
         cex = cex or {"fact": "obstacle-in-swept-cells", "obstacle_radius": r, "half_cell": half}
+    if config.obstacle_speed is not None:
+        step = _prove(replace(rp, obstacle_speed=config.obstacle_speed, obstacle_radius=r))
+        facts += [f for f in step.facts if f[0] == "obstacle-one-cell-per-period"]
+        if not facts[-1][1] and step.counterexample and step.counterexample["fact"] == facts[-1][0]:
+            cex = cex or step.counterexample
     climb = move_time(vp, vp.takeoff_height, vp.climb_rate)
     if climb <= period:
         facts.append(("takeoff-fits", True, f"proved: the climb to {vp.takeoff_height:g} m takes {climb:.3f} s "
@@ -286,9 +299,8 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     notes = [f"tracking error {rp.tracking_error:.4g} m = the vehicle's bound {tracking_error_bound(vp):.4g} m in "
              f"gusts up to {vp.max_gust:g} m/s + estimation allowance {allowance:.4g} m "
              f"(position noise {config.position_noise:g} m)",
-             "prove_refinement's obstacle facts are not used: they let an obstacle start anywhere in its cell and "
-             "move less than a cell per period, while the model's obstacles step one cell per period between cell "
-             "centres (obstacle-in-swept-cells is the fact for them)"]
+             "the simulated obstacles step one cell per period between cell centres (obstacle-in-swept-cells); "
+             "with obstacle_speed, obstacle-one-cell-per-period proves that the world's obstacles are no faster"]
     return Preflight(all(ok for _, ok, _ in facts), facts, cex, rp, notes)
 
 
