@@ -114,13 +114,9 @@ def run_experiment(model: str | os.PathLike, arms: list[Arm], runs: int, seed: i
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         log = (out / "runs.jsonl").open("w", encoding="utf-8")
+    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else None
     try:
-        if jobs == 1:
-            results = map(_fly_one, tasks)
-            pool = None
-        else:
-            pool = multiprocessing.get_context("fork").Pool(jobs)
-            results = pool.imap_unordered(_fly_one, tasks, chunksize=4)
+        results = pool.imap_unordered(_fly_one, tasks, chunksize=4) if pool else map(_fly_one, tasks)
         for done, row in enumerate(results, 1):
             rows[row["arm"]].append(row)
             if log:
@@ -128,10 +124,9 @@ def run_experiment(model: str | os.PathLike, arms: list[Arm], runs: int, seed: i
                 log.flush()
             if progress:
                 print(f"\rexperiment: {done}/{len(tasks)} missions", end="", file=sys.stderr, flush=True)
-        if pool is not None:
-            pool.close()
-            pool.join()
     finally:
+        if pool:
+            pool.terminate()
         if log:
             log.close()
         if progress:
