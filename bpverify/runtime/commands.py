@@ -209,6 +209,13 @@ def format_run_text(result: MissionResult, name: str = "") -> str:
     return "\n".join(lines)
 
 
+def _error(command: str, exc: BPError | OSError) -> int:
+    """Print a command's error as one line (no traceback) and return exit code 2."""
+    text = str(exc) if isinstance(exc, BPError) else f"{exc.filename or ''}: {exc.strerror}"
+    print(f"bpverify {command}: {text}", file=sys.stderr)
+    return 2
+
+
 def run_command(args: argparse.Namespace) -> int:
     """``bpverify run``: 0 landed, 1 failsafe, collision or timeout, 2 an error (one message, no traceback)."""
     from .mission import fly, load_mission  # the simulator loads only when a mission flies
@@ -230,12 +237,8 @@ def run_command(args: argparse.Namespace) -> int:
             from .plot import plot_mission
 
             plot_mission(result, args.plot)
-    except BPError as exc:
-        print(f"bpverify run: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"bpverify run: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
-        return 2
+    except (BPError, OSError) as exc:
+        return _error("run", exc)
     if args.format == "json":
         print(json.dumps(result.to_json(), indent=1))
     else:
@@ -254,12 +257,8 @@ def experiment_command(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else None
         summaries = run_experiment(args.model, arms, args.runs, args.seed, args.jobs,
                                    MissionConfig(**FAULTS[args.faults]), out, progress=sys.stderr.isatty())
-    except BPError as exc:
-        print(f"bpverify experiment: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"bpverify experiment: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
-        return 2
+    except (BPError, OSError) as exc:
+        return _error("experiment", exc)
     report = {"model": args.model, "faults": args.faults, "seeds": [args.seed, args.seed + args.runs - 1],
               "arms": [s.to_json() for s in summaries]}
     if out is not None:
