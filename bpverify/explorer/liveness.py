@@ -8,8 +8,6 @@ shortest cycle back to it.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
 
 __all__ = ["HotEdges", "find_hot_cycle"]
 
@@ -55,6 +53,9 @@ def find_hot_cycle(edges: HotEdges, hot_ids: list[int], n_states: int) -> tuple[
     del mark
     src, dst = label[src], label[dst]
     del label
+    from scipy.sparse import csr_matrix  # imported when a liveness search needs it (~40 MB, 0.2 s)
+    from scipy.sparse.csgraph import connected_components
+
     octets = bits.view(np.uint8).reshape(bits.shape[0], -1, 8)
     best = None
     for k, bt in enumerate(hot_ids):

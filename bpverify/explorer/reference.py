@@ -16,8 +16,6 @@ import math
 import time
 from collections import deque
 
-import networkx as nx
-
 from ..program import CompiledProgram
 from .result import Exploration, Settings, StopReason, Violation
 
@@ -167,6 +165,8 @@ def explore(program: CompiledProgram, settings: Settings) -> Exploration:
 
 
 def _hot_cycle(program, tb, order, edges, trace):
+    import networkx as nx  # imported when a liveness search needs it
+
     best = None
     for i in range(tb.n):
         hot = [k for k, st in enumerate(order) if tb.hot[i][st[i]]]

@@ -18,10 +18,13 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bpverify.errors import BPError, ModelError
 
-from .mission import Mission, MissionConfig, MissionResult, fly, load_mission
+if TYPE_CHECKING:  # the simulator loads only when a mission flies
+    from .mission import Mission, MissionConfig
+
 
 __all__ = ["BASELINE", "FAULTS", "Arm", "ArmSummary", "check_arm", "run_experiment", "summarise"]
 
@@ -86,9 +89,11 @@ _MISSIONS: dict[str, Mission] = {}  # the arms' compiled missions, shared with f
 
 
 def _fly_one(task: tuple[str, int, MissionConfig]) -> dict:
+    from .mission import fly
+
     arm, seed, config = task
     wall, cpu = time.perf_counter(), time.process_time()
-    result: MissionResult = fly(_MISSIONS[arm], replace(config, seed=seed))
+    result = fly(_MISSIONS[arm], replace(config, seed=seed))
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     return {"arm": arm, "seed": seed, **result.to_json(),
             "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0}
@@ -102,6 +107,8 @@ def run_experiment(model: str | os.PathLike, arms: list[Arm], runs: int, seed: i
     Raises `BPError` (`ModelError` for a model or parameters that do not load) before anything flies.
     With `out`, each run's row is appended to ``out/runs.jsonl`` as it finishes.
     """
+    from .mission import MissionConfig, load_mission
+
     if runs < 1 or jobs < 1:
         raise ModelError(f"experiment: --runs and --jobs must be at least 1, got runs={runs}, jobs={jobs}")
     config = config or MissionConfig()
