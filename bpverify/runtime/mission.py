@@ -62,7 +62,7 @@ from .adapter import (
 )
 from .engine import STRATEGIES, Engine, bits
 from .monitor import Alarm, Monitor
-from .refinement import RefinementParams, prove_refinement
+from .refinement import RefinementParams, RefinementResult, format_refinement, prove_refinement
 from .sensors import Lidar, WindGusts
 from .vehicle import Phase, VehicleParams, move_time, tracking_error_bound
 
@@ -320,24 +320,7 @@ def _prove(params: RefinementParams):
 
 def format_preflight(p: Preflight) -> str:
     """A readable report of `preflight`: the verdict, one line per fact, notes, the counterexample."""
-    failed = sum(not ok for _, ok, _ in p.facts)
-    verdict = "PROVED" if p.ok else f"NOT PROVED ({failed} of {len(p.facts)} facts fail)"
-    lines = [f"refinement of the discrete model to the flight: {verdict}"]
-    lines += [f"  [{'ok' if ok else 'FAIL'}] {name}: {detail}" for name, ok, detail in p.facts]
-    lines += [f"  note: {n}" for n in p.notes]
-    if p.counterexample is not None:
-        cex = dict(p.counterexample)
-        lines.append(f"  counterexample ({cex.pop('fact')}):")
-        lines += [f"    {k} = {_rounded(v)}" for k, v in cex.items()]
-    return "\n".join(lines)
-
-
-def _rounded(v: Any) -> Any:
-    if isinstance(v, float):
-        return round(v, 4)
-    if isinstance(v, list | tuple):
-        return type(v)(_rounded(x) for x in v)
-    return v
+    return format_refinement(RefinementResult(p.ok, p.facts, p.counterexample), p.notes)
 
 
 # -- the flight log ------------------------------------------------------------------------------------------

@@ -35,6 +35,7 @@ that is ``2 sqrt(D / A)`` when ``D <= V² / A`` (so the move fits iff ``D <= A T
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from itertools import product
@@ -327,12 +328,13 @@ def prove_refinement(params: RefinementParams | None = None) -> RefinementResult
     return RefinementResult(all(ok for _, ok, _ in facts), facts, counterexample)
 
 
-def format_refinement(result: RefinementResult) -> str:
-    """A readable report: the verdict, one line per fact, and the counterexample's numbers."""
+def format_refinement(result: RefinementResult, notes: Sequence[str] = ()) -> str:
+    """A readable report: the verdict, one line per fact, the `notes`, and the counterexample's numbers."""
     failed = sum(not ok for _, ok, _ in result.facts)
     verdict = "PROVED" if result.ok else f"NOT PROVED ({failed} of {len(result.facts)} facts fail)"
     lines = [f"refinement of the discrete model to the flight: {verdict}"]
     lines += [f"  [{'ok' if ok else 'FAIL'}] {name}: {detail}" for name, ok, detail in result.facts]
+    lines += [f"  note: {n}" for n in notes]
     if result.counterexample is not None:
         cex = dict(result.counterexample)
         lines.append(f"  counterexample ({cex.pop('fact')}):")
