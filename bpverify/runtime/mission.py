@@ -518,10 +518,7 @@ class _Flight:
             if self.alarm is not None:
                 break
             if ev.name not in UAV_ACTIONS:
-                self._count(ev)
-                self.idle += 1
-                if self.idle > _LIVELOCK:
-                    self._raise("livelock", f"{_LIVELOCK} system events without a UAV action (the last: {ev})", "")
+                self._other_system_event(ev)
                 continue
             self.idle = 0
             self._command(ev)
@@ -546,6 +543,13 @@ class _Flight:
             self._raise("deadlock", "the program ended before the UAV landed", "")
         else:
             self._raise("deadlock", f"no system event is enabled: {self.engine.describe(self.state)}", "")
+
+    def _other_system_event(self, ev: Event) -> None:
+        """Book a stepped system event that is not a UAV action; too many in a row are a livelock."""
+        self._count(ev)
+        self.idle += 1
+        if self.idle > _LIVELOCK:
+            self._raise("livelock", f"{_LIVELOCK} system events without a UAV action (the last: {ev})", "")
 
     def _count(self, ev: Event) -> None:
         text = str(ev)
@@ -684,7 +688,8 @@ class _Flight:
         e = self.engine.choose(self.state)
         while e is not None and self.objects[e] != TICK and self.objects[e].name not in UAV_ACTIONS:
             self._step(e, self.objects[e], "system")  # a system event the strategy takes first (a replan)
-            self._count(self.objects[e])
+            if self.alarm is None:
+                self._other_system_event(self.objects[e])
             if self.alarm is not None:
                 return
             e = self.engine.choose(self.state)
