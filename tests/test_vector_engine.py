@@ -202,12 +202,15 @@ def test_random_programs_in_one_state_chunks(monkeypatch, doc, strategy, fork):
                       processes=2 if fork and vector._can_fork() else 1)
 
 
-@settings(max_examples=150, deadline=None,
+@settings(max_examples=100, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(lts_docs(max_threads=5, max_states=5), st.sampled_from(["all", "priority"]), st.sampled_from([0, 10**9]))
-def test_random_programs_with_either_successor_pass(monkeypatch, doc, strategy, bulk_events):
-    """The per-b-thread bulk pass (always, 0) and the per-event pass (never, 10**9) match the reference."""
-    monkeypatch.setattr(vector, "BULK_EVENTS", bulk_events)
+@given(lts_docs(max_threads=5, max_states=5), st.sampled_from(["all", "priority"]))
+def test_random_programs_with_division_keys_and_sorted_moves(monkeypatch, doc, strategy):
+    """Mixed-radix keys (decoded by division) and moves looked up in sorted keys match the reference."""
+    monkeypatch.setattr(vector, "PACK_BITS", False)
+    monkeypatch.setattr(vector, "DENSE_MOVES", -1)
+    tables = vector._Tables(program_from_json(doc))
+    assert not tables.packed and tables.slot_base is None
     same_as_reference(program_from_json(doc), Settings(strategy=strategy))
 
 

@@ -43,6 +43,7 @@ DEFAULT_MEMORY_FRACTION = 0.6
 _CODE_LIMIT = 1 << 63
 _EPS = 2.0 ** -52
 _ONE = np.uint64(1)
+_NO_KEY = np.iinfo(np.int64).max
 _CHUNK_BYTES = 16 << 20  # working set of one chunk
 _MIN_CHUNK = 1024  # states
 _PARALLEL_MIN = 1 << 16  # levels at least this large are expanded by two processes
@@ -61,111 +62,166 @@ def available_memory() -> int:
 
 
 class _Tables:
-    """The program as arrays: key layout, per b-thread state bitmasks, per event who moves or costs."""
+    """The program as flat arrays over all b-threads: key layout, per-state masks, sorted moves."""
 
     def __init__(self, program: CompiledProgram):
         bts = program.bthreads
         self.names = [b.name for b in bts]
         self.sizes = [b.n_states for b in bts]
-        self.n_events = program.n_events
-        self.event_words = max(1, (self.n_events + 63) // 64)
-        self.word, self.radix, self.top = [], [], []
-        w, prod, last = 0, 1, {}
-        for i, s in enumerate(self.sizes):
-            if s == 1:
-                self.word.append(-1)
-                self.radix.append(0)
-                continue
-            if prod * s >= _CODE_LIMIT:
-                w, prod = w + 1, 1
-            self.word.append(w)
-            self.radix.append(prod)
-            prod *= s
-            last[w] = i
-        self.width = w + 1
-        self.top = [self.word[i] >= 0 and last[self.word[i]] == i for i in range(len(bts))]
+        self.n_events = E = program.n_events
+        self.event_words = EW = max(1, (E + 63) // 64)
+        # Key layout: bit fields (decoded by shift and mask) where they take no more words than mixed radix
+        # codes (decoded by division); a one-state b-thread is decoded as word 0 // 1 % 1 = 0.
+        fields = _layout(self.sizes, [1 << (s - 1).bit_length() for s in self.sizes])
+        codes = _layout(self.sizes, self.sizes)
+        self.packed = PACK_BITS and max(fields[0], default=0) == max(codes[0], default=0)
+        word, radix = fields if self.packed else codes
+        self.width = max(word, default=0) + 1
+        self.word = np.array(word, np.int64)
+        self.radix = np.array(radix, np.int64)
+        self.size = np.array(self.sizes, np.int64)
+        self.shift = np.array([r.bit_length() - 1 for r in radix], np.int64)
+        self.mask = np.array([(1 << (s - 1).bit_length()) - 1 for s in self.sizes], np.int64)
+        self.offset = np.cumsum([0] + self.sizes[:-1]).astype(np.int64)  # global state = offset + local
         self.initial = np.zeros((1, self.width), np.int64)
         for i, b in enumerate(bts):
-            if self.word[i] >= 0:
-                self.initial[0, self.word[i]] += b.initial * self.radix[i]
+            self.initial[0, word[i]] += b.initial * radix[i]
 
-        self.req = [self._masks(b, b.request) for b in bts]
-        self.blk = [self._masks(b, b.block) for b in bts]
-        self.env_ids = [i for i, b in enumerate(bts) if b.env and self.req[i]]
-        self.fail = [np.array([f is not None for f in b.fail]) for b in bts]
-        self.failers = [i for i in range(len(bts)) if self.fail[i].any()]
+        self.req = _Columns(bts, [b.request for b in bts], EW)
+        self.blk = _Columns(bts, [b.block for b in bts], EW)
+        self.env = _Columns(bts, [b.request if b.env else None for b in bts], EW)
+        self.fail_of = np.concatenate([[f is not None for f in b.fail] for b in bts]).astype(bool)
+        self.failers = np.array([i for i, b in enumerate(bts) if any(f is not None for f in b.fail)], np.int64)
         self.messages = [b.fail for b in bts]
-        self.hot = [np.asarray(b.hot, bool) for b in bts]
-        self.hot_ids = [i for i in range(len(bts)) if self.hot[i].any()]
+        self.hot_of = np.concatenate([np.asarray(b.hot, bool) for b in bts])
+        self.hot_ids = np.array([i for i, b in enumerate(bts) if np.any(b.hot)], np.int64)
         self.hot_words = max(1, (len(self.hot_ids) + 63) // 64)
 
-        E = self.n_events
-        movers: list[dict[int, list[tuple[int, np.ndarray]]]] = [{} for _ in range(E)]
+        # Per event, its mover slots: the b-threads that can change state on it. A slot's delta over its
+        # b-thread's local states (what the key word gains) is kept densely while that is small, otherwise
+        # as the sorted keys (global state * E + event) of the state-changing transitions.
+        movers: list[dict[int, np.ndarray]] = [{} for _ in range(E)]
         self.costers: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(E)]
         self.finite_costs = True
         for i, b in enumerate(bts):
-            here = np.arange(b.n_states, dtype=np.int64)
+            nxt = b.next.astype(np.int64)
+            here = np.arange(b.n_states)
             for j, g in enumerate(map(int, b.events)):
-                nxt = b.next[:, j].astype(np.int64)
-                if self.word[i] >= 0:
-                    delta = np.where(nxt >= 0, (nxt - here) * self.radix[i], 0)
-                    if delta.any():
-                        movers[g].setdefault(self.word[i], []).append((i, delta))
+                delta = np.where(nxt[:, j] >= 0, (nxt[:, j] - here) * radix[i], 0)
+                if delta.any():
+                    movers[g][i] = delta
                 if b.cost is not None and b.cost[:, j].any():
                     c = np.ascontiguousarray(b.cost[:, j], np.float64)
                     self.costers[g].append((i, c))
                     self.finite_costs &= bool(np.isfinite(c).all())
-        self.movers = [sorted(m.items()) for m in movers]
-        self.moves = []  # per b-thread: its word, and its state-changing (state * E + event) keys with deltas
-        for i, b in enumerate(bts):
-            nxt = b.next.astype(np.int64)
-            s, j = np.nonzero((nxt >= 0) & (nxt != np.arange(b.n_states)[:, None])) if self.word[i] >= 0 else ((), ())
-            key = np.asarray(s, np.int64) * E + np.asarray(b.events, np.int64)[np.asarray(j, np.int64)]
-            order = np.argsort(key, kind="stable")
-            self.moves.append((self.word[i], key[order], ((nxt[s, j] - s) * self.radix[i])[order] if len(key)
-                               else np.zeros(0, np.int64)))
+        slots = [(g, i, d) for g, m in enumerate(movers) for i, d in sorted(m.items())]
+        self.n_movers = np.array([len(m) for m in movers] or [0], np.int64)
+        self.max_movers = int(self.n_movers.max())
+        self.mover_ptr = np.cumsum(self.n_movers) - self.n_movers
+        self.slot_bthread = np.array([i for _, i, _ in slots], np.int64)
+        self.slot_word = self.word[self.slot_bthread]
+        if sum(len(d) for *_, d in slots) <= DENSE_MOVES:
+            self.slot_base = np.cumsum([0] + [len(d) for *_, d in slots[:-1]]).astype(np.int64)[:len(slots)]
+            self.slot_delta = np.concatenate([d for *_, d in slots] + [np.zeros(0, np.int64)])
+        else:
+            self.slot_base = None
+            self.slot_key = self.offset[self.slot_bthread] * E + np.array([g for g, *_ in slots], np.int64)
+            key = np.concatenate([(self.offset[i] + np.flatnonzero(d)) * E + g for g, i, d in slots]
+                                 + [np.zeros(0, np.int64)])
+            order = np.argsort(key)
+            self.move_key = np.append(key[order], _NO_KEY)  # a sentinel: searchsorted may land on it
+            self.move_delta = np.append(np.concatenate([d[d != 0] for *_, d in slots]
+                                                       + [np.zeros(0, np.int64)])[order], 0)
         self.n_costers = np.array([len(c) for c in self.costers] or [0], np.int64)
         self.event_dtype = np.uint8 if E <= 256 else np.uint16 if E <= 65536 else np.int32
 
-    def _masks(self, b, table: np.ndarray) -> list[tuple[int, np.ndarray]]:
-        masks = np.zeros((b.n_states, self.event_words), np.uint64)
-        for j, g in enumerate(map(int, b.events)):
-            masks[table[:, j], g >> 6] |= _ONE << np.uint64(g & 63)
-        return [(int(k), np.ascontiguousarray(masks[:, k])) for k in np.flatnonzero(masks.any(axis=0))]
+    def locals(self, keys: np.ndarray) -> np.ndarray:
+        """(n, B) the local state of every b-thread in each key."""
+        x = keys[:, :1] if self.width == 1 else keys[:, self.word]
+        return x >> self.shift & self.mask if self.packed else x // self.radix % self.size
 
-    def local(self, keys: np.ndarray, i: int):
-        """B-thread i's local state in each key (the int 0 for a one-state b-thread)."""
-        w = self.word[i]
-        if w < 0:
-            return 0
-        x = keys[:, w]
-        if self.radix[i] != 1:
-            x = x // self.radix[i]
-        if not self.top[i]:
-            x = x % self.sizes[i]
-        return x
-
-    def hot_bits(self, locs) -> np.ndarray:
+    def hot_bits(self, locs: np.ndarray) -> np.ndarray:
         """(hot_words, n) uint64: bit k set where b-thread hot_ids[k] is hot."""
-        n = next((len(x) for x in locs if not isinstance(x, int)), 1)
-        out = np.zeros((self.hot_words, n), np.uint64)
-        for k, i in enumerate(self.hot_ids):
-            out[k >> 6] |= np.take(self.hot[i], locs[i]).astype(np.uint64) << np.uint64(k & 63)
+        hot = self.hot_of[locs[:, self.hot_ids] + self.offset[self.hot_ids]]
+        octets = np.zeros((len(locs), 8 * self.hot_words), np.uint8)
+        packed = np.packbits(hot, axis=1, bitorder="little")
+        octets[:, :packed.shape[1]] = packed
+        return np.ascontiguousarray(octets.view(np.uint64).T)
+
+
+class _Columns:
+    """One bitmask table (requests, blocks or environment requests) as its non-zero (b-thread, word)
+    columns over each b-thread's local states, sorted by word."""
+
+    def __init__(self, bts, tables: list, event_words: int):
+        cols = []
+        for i, (b, table) in enumerate(zip(bts, tables, strict=True)):
+            if table is None:
+                continue
+            masks = np.zeros((b.n_states, event_words), np.uint64)
+            for j, g in enumerate(map(int, b.events)):
+                masks[table[:, j], g >> 6] |= _ONE << np.uint64(g & 63)
+            cols += [(int(k), i, masks[:, k]) for k in np.flatnonzero(masks.any(axis=0))]
+        cols.sort(key=lambda c: c[:2])
+        self.event_words = event_words
+        self.bthread = np.array([i for _, i, _ in cols], np.int64)
+        self.base = np.cumsum([0] + [len(v) for *_, v in cols[:-1]]).astype(np.int64)[:len(cols)]
+        self.values = np.concatenate([v for *_, v in cols] + [np.zeros(0, np.uint64)])
+        words = np.array([k for k, *_ in cols], np.int64)
+        first = np.flatnonzero(np.diff(words, prepend=-1)) if len(cols) else np.zeros(0, np.int64)
+        self.starts, self.words = first, words[first]
+        self.dense = np.array_equal(self.words, np.arange(event_words))
+
+    def masks(self, locs: np.ndarray) -> np.ndarray:
+        """(n, event_words) uint64: the OR of the columns' masks in each row of local states."""
+        if not len(self.bthread):
+            return np.zeros((len(locs), self.event_words), np.uint64)
+        v = self.values[locs[:, self.bthread] + self.base]
+        if len(self.starts) == 1:
+            red = np.bitwise_or.reduce(v, axis=1, keepdims=True)
+        else:
+            red = np.bitwise_or.reduceat(v, self.starts, axis=1)
+        if self.dense:
+            return red
+        out = np.zeros((len(locs), self.event_words), np.uint64)
+        out[:, self.words] = red
         return out
 
 
+def _layout(sizes: list[int], spans: list[int]) -> tuple[list[int], list[int]]:
+    """Each b-thread's key word and radix when b-thread i takes `spans[i]` codes (one-state: none)."""
+    word, radix, w, prod = [], [], 0, 1
+    for s, span in zip(sizes, spans, strict=True):
+        if s == 1:
+            word.append(0)
+            radix.append(1)
+            continue
+        if prod * span >= _CODE_LIMIT:
+            w, prod = w + 1, 1
+        word.append(w)
+        radix.append(prod)
+        prod *= span
+    return word, radix
+
+
 def _bits(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The set bits of (W, C) event words as (state, event) pairs in (state, event) order."""
-    if words.shape[0] == 1:
-        pw = np.flatnonzero(words[0])
-        vals, kw = words[0][pw], None
-    else:
-        pw, kw = np.nonzero(words.T)
-        vals = words[kw, pw]
-    bits = np.unpackbits(vals.astype("<u8", copy=False).view(np.uint8).reshape(-1, 8), axis=1,
-                         bitorder="little")
-    r, b = np.nonzero(bits)
-    return pw[r], (b if kw is None else kw[r] * 64 + b)
+    """The set bits of (C, W) event words as (state, event) pairs in (state, event) order."""
+    octets = words.astype("<u8", copy=False).view(np.uint8)
+    if words.shape[1] == 1:  # one word: unpack the octets that can hold events (1, 2, 4 or 8)
+        nb = 1 << ((int(words.max()).bit_length() + 7 >> 3) - 1).bit_length() if len(words) else 1
+        return _nonzero(np.unpackbits(octets[:, :nb], axis=1, bitorder="little"))
+    pw, kw = _nonzero(words)
+    r, b = _nonzero(np.unpackbits(octets.reshape(-1, 8)[pw * words.shape[1] + kw], axis=1, bitorder="little"))
+    return pw[r], kw[r] * 64 + b
+
+
+def _nonzero(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.nonzero of a 2-D array, through its flat index (several times faster)."""
+    flat = (a.view(bool) if a.dtype == np.uint8 else a).ravel().nonzero()[0]
+    w = a.shape[1]
+    if w & (w - 1) == 0:
+        return flat >> (w.bit_length() - 1), flat & (w - 1)
+    return np.divmod(flat, w)
 
 
 def _by_event(e: np.ndarray, n_events: int):
@@ -238,40 +294,32 @@ class _Run:
         tb, out = self.tables, _Chunk()
         keys = self.frontier[a:b]
         C = b - a
-        locs = [tb.local(keys, i) for i in range(len(tb.sizes))]
-        failed = np.zeros(C, bool)
-        for i in tb.failers:
-            failed |= np.take(tb.fail[i], locs[i])
-        req = np.zeros((tb.event_words, C), np.uint64)
-        blk = np.zeros((tb.event_words, C), np.uint64)
-        for masks, acc in ((tb.req, req), (tb.blk, blk)):
-            for i, ms in enumerate(masks):
-                for k, tab in ms:
-                    acc[k] |= np.take(tab, locs[i])
-        enabled = req & ~blk
-        del blk
-        if failed.any():
-            enabled[:, failed] = 0
+        locs = tb.locals(keys)
+        failed = tb.fail_of[locs[:, tb.failers] + tb.offset[tb.failers]].any(axis=1)
+        req = tb.req.masks(locs)
+        enabled = req & ~tb.blk.masks(locs)
+        some_failed = bool(failed.any())
+        if some_failed:
+            enabled[failed] = 0
         if self.settings.strategy == "priority":
             enabled = self.priority(enabled, locs, C)
-        if want & {"deadlock", "hot-terminal"}:
-            stuck = np.flatnonzero(~np.any(enabled != 0, axis=0) & ~failed)
-        if "assertion" in want and failed.any():
+        if "assertion" in want and some_failed:
             out.fail_at = int(np.argmax(failed))
-        if want & {"deadlock", "hot-terminal"} and len(stuck):
-            if "deadlock" in want:
-                asks = np.any(req[:, stuck] != 0, axis=0)
+        if want & {"deadlock", "hot-terminal"}:
+            stuck = np.flatnonzero(~enabled.any(axis=1) & ~failed)
+            if "deadlock" in want and len(stuck):
+                asks = req[stuck].any(axis=1)
                 if asks.any():
                     out.deadlock_at = int(stuck[np.argmax(asks)])
-            if "hot-terminal" in want and tb.hot_ids:
-                hot = tb.hot_bits([x if isinstance(x, int) else x[stuck] for x in locs]).any(axis=0)
+            if "hot-terminal" in want and len(tb.hot_ids) and len(stuck):
+                hot = tb.hot_bits(locs[stuck]).any(axis=0)
                 if hot.any():
-                    out.hot_at = int(stuck[np.argmax(hot)])
-                    out.hot_bthread = next(i for i in tb.hot_ids if tb.hot[i][_at(locs[i], out.hot_at)])
+                    out.hot_at = q = int(stuck[np.argmax(hot)])
+                    out.hot_bthread = next(int(i) for i in tb.hot_ids if tb.hot_of[tb.offset[i] + locs[q, i]])
         del req
         if generate and not self.fits(_popcount(enabled) * (64 + 24 * tb.width)):
             return out
-        p, e, succ = self.successors(keys, locs, enabled, a, generate)
+        p, e, succ = self.successors(keys, locs, enabled, generate)
         out.transitions = len(p)
         if not generate or not len(p):
             out.generated = generate
@@ -282,7 +330,7 @@ class _Run:
         starts = np.flatnonzero(groups)
         uniq = sk[starts]
         del sk
-        order = np.minimum.reduceat(np.take(p * max(1, tb.n_events) + e, perm), starts)
+        order = np.minimum.reduceat(np.take((p + a) * max(1, tb.n_events) + e, perm), starts)
         seen, index = self.visited.lookup(uniq)
         fresh = ~seen
         out.new_keys, out.new_order = uniq[fresh], order[fresh]
@@ -291,80 +339,50 @@ class _Run:
             inv = np.empty(len(perm), np.int64)
             inv[perm] = np.cumsum(groups) - 1
             src_bits = tb.hot_bits(locs)
-            dst_bits = tb.hot_bits([tb.local(uniq, i) for i in range(len(tb.sizes))])
-            bits = np.take(src_bits, p - a, axis=1) & np.take(dst_bits, inv, axis=1)
+            dst_bits = tb.hot_bits(tb.locals(uniq))
+            bits = np.take(src_bits, p, axis=1) & np.take(dst_bits, inv, axis=1)
             keep = np.flatnonzero(bits.any(axis=0))
             slot = np.cumsum(fresh) - 1
             u = inv[keep]
             dst = np.where(seen[u], index[u], -1 - slot[u])
-            out.edges = (self.offsets[-1] + p[keep], e[keep].astype(tb.event_dtype), dst, bits[:, keep])
+            out.edges = (self.offsets[-1] + a + p[keep], e[keep].astype(tb.event_dtype), dst, bits[:, keep])
         out.nbytes = out.new_keys.nbytes + out.new_order.nbytes + sum(x.nbytes for x in out.edges or ())
         return out
 
-    def successors(self, keys: np.ndarray, locs: list, explored: np.ndarray, a: int, generate: bool):
-        """The explored (state rank, event) pairs, grouped by event, and (if `generate`) successor keys.
-
-        Few distinct events: one pass per event over its states and the b-threads it moves. Many (wide
-        alphabets, narrow levels, as in navigation models): one pass per b-thread over all pairs, looking
-        each (local state, event) up in the b-thread's sorted moves. Both give the same arrays.
-        """
-        tb = self.tables
-        present = np.bitwise_or.reduce(explored, axis=1)
-        if _popcount(present) > BULK_EVENTS * len(tb.sizes):
-            return self._successors_bulk(keys, locs, explored, a, generate)
-        octets = explored.view(np.uint8).reshape(explored.shape[0], -1, 8)
-        ps_, es_, ss_ = [], [], []
-        for k in np.flatnonzero(present):
-            word = int(present[k])
-            while word:
-                low = word & -word
-                b = low.bit_length() - 1
-                word ^= low
-                ev = 64 * int(k) + b
-                ps = np.flatnonzero(octets[k, :, b >> 3] & (1 << (b & 7)))
-                ps_.append(ps)
-                es_.append(np.full(len(ps), ev, np.int64))
-                if not generate:
-                    continue
-                succ = np.take(keys, ps, axis=0)
-                for w, movers in tb.movers[ev]:
-                    i, delta = movers[0]
-                    d = np.take(delta, _gather(locs[i], ps))
-                    for i, delta in movers[1:]:
-                        d += np.take(delta, _gather(locs[i], ps))
-                    succ[:, w] += d
-                ss_.append(succ)
-        if not ps_:
-            z = np.zeros(0, np.int64)
-            return z, z, np.zeros((0, tb.width), np.int64)
-        p = np.concatenate(ps_)
-        p += a
-        return p, np.concatenate(es_), (np.concatenate(ss_) if generate else None)
-
-    def _successors_bulk(self, keys: np.ndarray, locs: list, explored: np.ndarray, a: int, generate: bool):
+    def successors(self, keys: np.ndarray, locs: np.ndarray, explored: np.ndarray, generate: bool):
+        """The explored (chunk position, event) pairs in that order and, if `generate`, their successors:
+        the key plus, for each mover slot of the pair's event, the slot's delta at its b-thread's state."""
         tb = self.tables
         p, e = _bits(explored)
-        order = np.lexsort((p, e))
-        p, e = p[order], e[order]
-        succ = None
-        if generate:
-            succ = np.take(keys, p, axis=0)
-            for i, (w, mk, md) in enumerate(tb.moves):
-                if not len(mk):
-                    continue
-                q = _gather(locs[i], p) * tb.n_events + e
-                j = np.minimum(np.searchsorted(mk, q), len(mk) - 1)
-                hit = mk[j] == q
-                succ[hit, w] += md[j[hit]]
-        return p + a, e, succ
+        if not generate or not len(p):
+            return p, e, None
+        succ = np.take(keys, p, axis=0)
+        cnt = tb.n_movers[e]
+        for r in range(tb.max_movers):
+            rows = None if r == 0 and cnt.min() > 0 else np.flatnonzero(cnt > r)
+            ps, slot = (p, tb.mover_ptr[e]) if rows is None else (p[rows], tb.mover_ptr[e[rows]])
+            if r:
+                slot += r
+            loc = locs[ps, tb.slot_bthread[slot]]
+            if tb.slot_base is not None:
+                d = tb.slot_delta[tb.slot_base[slot] + loc]
+            else:
+                q = loc * tb.n_events + tb.slot_key[slot]
+                pos = np.searchsorted(tb.move_key, q)
+                d = np.where(tb.move_key[pos] == q, tb.move_delta[pos], 0)
+            if tb.width == 1:
+                if rows is None:
+                    succ[:, 0] += d
+                else:
+                    succ[rows, 0] += d
+            else:
+                succ[np.arange(len(p)) if rows is None else rows, tb.slot_word[slot]] += d
+        return p, e, succ
 
-    def priority(self, enabled: np.ndarray, locs: list, C: int) -> np.ndarray:
+    def priority(self, enabled: np.ndarray, locs: np.ndarray, C: int) -> np.ndarray:
         """The explored events: enabled environment events plus the enabled system event of least cost."""
         tb = self.tables
-        env = np.zeros_like(enabled)
-        for i in tb.env_ids:
-            for k, tab in tb.req[i]:
-                env[k] |= np.take(tab, locs[i])
+        env = tb.env.masks(locs)
         chosen = enabled & env
         p, e = _bits(enabled & ~env)
         if not len(p):
@@ -401,10 +419,10 @@ class _Run:
                 best[q] = min(cands, key=lambda ev: (self.exact_cost(locs, q, ev), ev))
         st = np.flatnonzero(best >= 0)
         be = best[st]
-        chosen[be >> 6, st] |= _ONE << (be & 63).astype(np.uint64)
+        chosen[st, be >> 6] |= _ONE << (be & 63).astype(np.uint64)
         return chosen
 
-    def costs(self, locs: list, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def costs(self, locs: np.ndarray, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Approximate total costs of (state, event) pairs, and error bounds (None when they are exact)."""
         tb = self.tables
         cost = np.zeros(len(p))
@@ -414,7 +432,7 @@ class _Run:
             ps = p[pos]
             acc = np.zeros(len(pos))
             for i, c in tb.costers[ev]:
-                v = np.take(c, _gather(locs[i], ps))
+                v = c[locs[ps, i]]
                 acc += v
                 if absum is not None:
                     absum[pos] += np.abs(v)
@@ -424,26 +442,18 @@ class _Run:
         k = tb.n_costers[e]
         return cost, np.where(k >= 3, k * _EPS * absum, 0.0)
 
-    def exact_cost(self, locs: list, q: int, ev: int) -> float:
-        return math.fsum(float(c[_at(locs[i], q)]) for i, c in self.tables.costers[ev])
+    def exact_cost(self, locs: np.ndarray, q: int, ev: int) -> float:
+        return math.fsum(float(c[locs[q, i]]) for i, c in self.tables.costers[ev])
 
 
-BULK_EVENTS = 4  # per b-thread: more distinct explored events in a chunk switch `successors` to its bulk pass
+PACK_BITS = True  # key fields as bit fields where they take no more words (tests switch it off)
+DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
 
 
 def _popcount(words: np.ndarray) -> int:
     if hasattr(np, "bitwise_count"):
         return int(np.bitwise_count(words).sum())
     return int(np.unpackbits(words.view(np.uint8)).sum())
-
-
-def _gather(loc, ps: np.ndarray):
-    """The local states of the pairs `ps` (a single-state b-thread's local is the int 0)."""
-    return np.zeros(len(ps), np.int64) if isinstance(loc, int) else np.take(loc, ps)
-
-
-def _at(loc, q: int) -> int:
-    return 0 if isinstance(loc, int) else int(loc[q])
 
 
 def explore(program: CompiledProgram, settings: Settings, processes: int | None = None) -> Exploration:
@@ -454,7 +464,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     """
     tb = _Tables(program)
     kinds = settings.kinds()
-    live = bool(kinds & {"hot-cycle", "hot-terminal"}) and bool(tb.hot_ids)
+    live = bool(kinds & {"hot-cycle", "hot-terminal"}) and len(tb.hot_ids) > 0
     cycles = "hot-cycle" in kinds and live
     budget = settings.max_memory if settings.max_memory is not None else \
         int(DEFAULT_MEMORY_FRACTION * available_memory())
@@ -618,10 +628,10 @@ def _classify(run: _Run, chunks: list[_Chunk], bounds: list[tuple[int, int]], le
     for ch, (a, _) in zip(chunks, bounds, strict=True):
         if ch.fail_at >= 0 and "assertion" not in run.found:
             r = a + ch.fail_at
-            key = run.frontier[r:r + 1]
-            i = next(i for i in tb.failers if tb.fail[i][_at(tb.local(key, i), 0)])
-            run.found["assertion"] = Violation("assertion", run.trace(level, r),
-                                               tb.messages[i][_at(tb.local(key, i), 0)], tb.names[i])
+            loc = tb.locals(run.frontier[r:r + 1])[0]
+            i = next(int(i) for i in tb.failers if tb.fail_of[tb.offset[i] + loc[i]])
+            run.found["assertion"] = Violation("assertion", run.trace(level, r), tb.messages[i][loc[i]],
+                                               tb.names[i])
         if ch.deadlock_at >= 0 and "deadlock" not in run.found:
             run.found["deadlock"] = Violation("deadlock", run.trace(level, a + ch.deadlock_at),
                                               "no requested event is enabled")
