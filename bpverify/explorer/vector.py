@@ -47,6 +47,7 @@ _NO_KEY = np.iinfo(np.int64).max
 _CHUNK_BYTES = 16 << 20  # working set of one chunk
 _MIN_CHUNK = 1024  # states
 _PARALLEL_MIN = 1 << 16  # levels at least this large are expanded by two processes
+_UNGUARDED = 16 << 20  # the default memory budget is read from the system once this much is in use
 
 
 def available_memory() -> int:
@@ -259,10 +260,11 @@ class _Run:
     kinds: frozenset
     visited: SortedRuns
     edges: HotEdges | None
-    budget: int
+    budget: int | None  # None: DEFAULT_MEMORY_FRACTION of MemAvailable, read once 16 MB are in use
     t0: float = field(default_factory=time.perf_counter)
     frontier: np.ndarray | None = None
     links: list = field(default_factory=list)  # per level: parent rank * n_events + event, in rank order
+    link_bytes: int = 0
     offsets: list = field(default_factory=list)
     found: dict = field(default_factory=dict)
     peak: int = 0
@@ -270,13 +272,15 @@ class _Run:
     processes: int = 1
 
     def persistent(self) -> int:
-        return (self.visited.nbytes + sum(a.nbytes for a in self.links)
+        return (self.visited.nbytes + self.link_bytes
                 + self.frontier.nbytes + (self.edges.nbytes if self.edges is not None else 0))
 
     def fits(self, extra: int) -> bool:
         """Whether `extra` more bytes fit in the budget; records the peak of what was allowed."""
         need = self.persistent() + extra
-        if need > self.budget:
+        if self.budget is None and need > _UNGUARDED:
+            self.budget = int(DEFAULT_MEMORY_FRACTION * available_memory())
+        if self.budget is not None and need > self.budget:
             return False
         self.peak = max(self.peak, need)
         return True
@@ -295,18 +299,24 @@ class _Run:
         keys = self.frontier[a:b]
         C = b - a
         locs = tb.locals(keys)
-        failed = tb.fail_of[locs[:, tb.failers] + tb.offset[tb.failers]].any(axis=1)
         req = tb.req.masks(locs)
         enabled = req & ~tb.blk.masks(locs)
-        some_failed = bool(failed.any())
-        if some_failed:
-            enabled[failed] = 0
+        failed = None
+        if len(tb.failers):
+            failed = tb.fail_of[locs[:, tb.failers] + tb.offset[tb.failers]].any(axis=1)
+            if failed.any():
+                enabled[failed] = 0
+                if "assertion" in want:
+                    out.fail_at = int(np.argmax(failed))
+            else:
+                failed = None
         if self.settings.strategy == "priority":
             enabled = self.priority(enabled, locs, C)
-        if "assertion" in want and some_failed:
-            out.fail_at = int(np.argmax(failed))
         if want & {"deadlock", "hot-terminal"}:
-            stuck = np.flatnonzero(~enabled.any(axis=1) & ~failed)
+            done = enabled.any(axis=1)
+            if failed is not None:
+                done |= failed
+            stuck = (~done).nonzero()[0]
             if "deadlock" in want and len(stuck):
                 asks = req[stuck].any(axis=1)
                 if asks.any():
@@ -317,12 +327,15 @@ class _Run:
                     out.hot_at = q = int(stuck[np.argmax(hot)])
                     out.hot_bthread = next(int(i) for i in tb.hot_ids if tb.hot_of[tb.offset[i] + locs[q, i]])
         del req
-        if generate and not self.fits(_popcount(enabled) * (64 + 24 * tb.width)):
-            return out
-        p, e, succ = self.successors(keys, locs, enabled, generate)
+        p, e = _bits(enabled)
         out.transitions = len(p)
-        if not generate or not len(p):
-            out.generated = generate
+        if not generate:
+            return out
+        if not self.fits(len(p) * (40 + 24 * tb.width)):
+            return out
+        succ = self.successors(keys, locs, p, e)
+        out.generated = True
+        if succ is None:
             return out
         perm = argsort_keys(succ)
         sk = succ[perm]
@@ -334,7 +347,6 @@ class _Run:
         seen, index = self.visited.lookup(uniq)
         fresh = ~seen
         out.new_keys, out.new_order = uniq[fresh], order[fresh]
-        out.generated = True
         if self.edges is not None:
             inv = np.empty(len(perm), np.int64)
             inv[perm] = np.cumsum(groups) - 1
@@ -349,35 +361,46 @@ class _Run:
         out.nbytes = out.new_keys.nbytes + out.new_order.nbytes + sum(x.nbytes for x in out.edges or ())
         return out
 
-    def successors(self, keys: np.ndarray, locs: np.ndarray, explored: np.ndarray, generate: bool):
-        """The explored (chunk position, event) pairs in that order and, if `generate`, their successors:
-        the key plus, for each mover slot of the pair's event, the slot's delta at its b-thread's state."""
+    def successors(self, keys: np.ndarray, locs: np.ndarray, p: np.ndarray, e: np.ndarray):
+        """The successors of the (chunk position, event) pairs (None for no pairs): the key plus, for each
+        mover slot of the pair's event, the slot's delta at its b-thread's state."""
         tb = self.tables
-        p, e = _bits(explored)
-        if not generate or not len(p):
-            return p, e, None
+        if not len(p):
+            return None
         succ = np.take(keys, p, axis=0)
         cnt = tb.n_movers[e]
-        for r in range(tb.max_movers):
-            rows = None if r == 0 and cnt.min() > 0 else np.flatnonzero(cnt > r)
-            ps, slot = (p, tb.mover_ptr[e]) if rows is None else (p[rows], tb.mover_ptr[e[rows]])
-            if r:
-                slot += r
-            loc = locs[ps, tb.slot_bthread[slot]]
-            if tb.slot_base is not None:
-                d = tb.slot_delta[tb.slot_base[slot] + loc]
+        ends = cnt.cumsum()
+        total = int(ends[-1])
+        if not total:
+            return succ
+        first = ends - cnt
+        slot = np.repeat(tb.mover_ptr[e] - first, cnt)  # the (pair, mover slot) entries, pair-major
+        slot += np.arange(total)
+        at = np.repeat(p * locs.shape[1], cnt)
+        at += tb.slot_bthread[slot]
+        loc = locs.ravel().take(at)
+        if tb.slot_base is not None:
+            loc += tb.slot_base[slot]
+            d = tb.slot_delta.take(loc)
+        else:
+            loc *= tb.n_events
+            loc += tb.slot_key[slot]
+            pos = tb.move_key.searchsorted(loc)
+            d = np.where(tb.move_key[pos] == loc, tb.move_delta[pos], 0)
+        if tb.width == 1:  # sum each pair's entries
+            moved = cnt > 0
+            if moved.all():
+                succ[:, 0] += np.add.reduceat(d, first)
             else:
-                q = loc * tb.n_events + tb.slot_key[slot]
-                pos = np.searchsorted(tb.move_key, q)
-                d = np.where(tb.move_key[pos] == q, tb.move_delta[pos], 0)
-            if tb.width == 1:
-                if rows is None:
-                    succ[:, 0] += d
-                else:
-                    succ[rows, 0] += d
-            else:
-                succ[np.arange(len(p)) if rows is None else rows, tb.slot_word[slot]] += d
-        return p, e, succ
+                succ[moved, 0] += np.add.reduceat(d, first[moved])
+        else:  # sum each (pair, key word) run of entries: slots are ordered by b-thread, hence by word
+            word = tb.slot_word[slot]
+            run = np.ones(total, bool)
+            run[1:] = word[1:] != word[:-1]
+            run[first[cnt > 0]] = True
+            head = run.nonzero()[0]
+            succ[np.repeat(np.arange(len(p)), cnt)[head], word[head]] += np.add.reduceat(d, head)
+        return succ
 
     def priority(self, enabled: np.ndarray, locs: np.ndarray, C: int) -> np.ndarray:
         """The explored events: enabled environment events plus the enabled system event of least cost."""
@@ -450,12 +473,6 @@ PACK_BITS = True  # key fields as bit fields where they take no more words (test
 DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
 
 
-def _popcount(words: np.ndarray) -> int:
-    if hasattr(np, "bitwise_count"):
-        return int(np.bitwise_count(words).sum())
-    return int(np.unpackbits(words.view(np.uint8)).sum())
-
-
 def explore(program: CompiledProgram, settings: Settings, processes: int | None = None) -> Exploration:
     """Explore the product of `program` breadth-first under `settings`, vectorised.
 
@@ -466,10 +483,8 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     kinds = settings.kinds()
     live = bool(kinds & {"hot-cycle", "hot-terminal"}) and len(tb.hot_ids) > 0
     cycles = "hot-cycle" in kinds and live
-    budget = settings.max_memory if settings.max_memory is not None else \
-        int(DEFAULT_MEMORY_FRACTION * available_memory())
     run = _Run(tb, settings, kinds, SortedRuns(tb.width, cycles), HotEdges(tb.hot_words) if cycles else None,
-               budget)
+               settings.max_memory)
     run.processes = processes if processes is not None else (2 if _can_fork() else 1)
     run.frontier = tb.initial
     run.visited.add(tb.initial.copy(), np.zeros(1, np.int64))
@@ -484,7 +499,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         level = len(run.links) - 1
         n = len(run.frontier)
         per_state = 64 + 8 * len(tb.sizes) + 48 * tb.event_words + (40 + 24 * tb.width) * deg
-        size = int(max(_MIN_CHUNK, min(_CHUNK_BYTES, budget // 16) // per_state))
+        size = int(max(_MIN_CHUNK, min(_CHUNK_BYTES, (run.budget or _CHUNK_BYTES << 4) >> 4) // per_state))
         parts = max(1, -(-n // size))
         bounds = [(n * k // parts, n * (k + 1) // parts) for k in range(parts)]
         want = frozenset(k for k in kinds if k not in run.found)
@@ -536,6 +551,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         chunks.clear()
         run.frontier = keys[rank]
         run.links.append(order[rank].astype(link_dtype))
+        run.link_bytes += run.links[-1].nbytes
         del order, remap
         run.visited.add(keys, index)
         del keys

@@ -10,14 +10,19 @@ import numpy as np
 
 __all__ = ["argsort_keys", "new_groups", "SortedRuns"]
 
+SMALL_RUN = 1 << 15  # runs smaller than this are merged with every newer run (an insert costs little)
+
 
 def _flat(keys: np.ndarray) -> np.ndarray | None:
     return keys[:, 0] if keys.shape[1] == 1 else None
 
 
 def _records(keys: np.ndarray) -> np.ndarray:
-    """A structured view whose order is the lexicographic order of the rows (for searchsorted)."""
+    """A 1-D view whose order is the lexicographic order of the rows: the flat column (W = 1) or
+    structured records (for searchsorted and insert)."""
     w = keys.shape[1]
+    if w == 1:
+        return np.ascontiguousarray(keys).reshape(-1)
     dtype = np.dtype([(f"w{k}", "<i8") for k in range(w)])
     return np.ascontiguousarray(keys).view(dtype).reshape(-1)
 
@@ -62,8 +67,9 @@ class SortedRuns:
         return 8 * self.width + (8 if self.with_index else 0)
 
     def _mergeable(self, sizes: list[int]) -> bool:
-        """Merge the last two runs while the older is at most twice the newer (sizes fall geometrically)."""
-        return len(sizes) >= 2 and sizes[-2] <= 2 * sizes[-1]
+        """Merge the last two runs while the older is small or at most twice the newer (sizes fall
+        geometrically)."""
+        return len(sizes) >= 2 and (sizes[-2] <= 2 * sizes[-1] or sizes[-2] < SMALL_RUN)
 
     def merge_bytes(self, n_new: int) -> int:
         """The largest transient the merges after adding `n_new` keys may need."""
@@ -90,13 +96,7 @@ class SortedRuns:
 
     def _merge_last_two(self) -> None:
         b, a = self.runs.pop(), self.runs.pop()
-        if self.with_index:
-            ib, ia = self.index.pop(), self.index.pop()
-            keys, idx = np.concatenate((a, b)), np.concatenate((ia, ib))
-            perm = argsort_keys(keys)
-            self.runs.append(keys[perm])
-            self.index.append(idx[perm])
-        elif self.width == 1:
+        if self.width == 1 and not self.with_index and len(a) >= SMALL_RUN:
             # grow the older run in place (realloc: no second copy of it) and sort the whole
             na = len(a)
             if a.base is not None or not a.flags.owndata:
@@ -106,9 +106,13 @@ class SortedRuns:
             del b
             a[:, 0].sort()
             self.runs.append(a)
-        else:
-            keys = np.concatenate((a, b))
-            self.runs.append(keys[argsort_keys(keys)])
+            return
+        ra, rb = _records(a), _records(b)  # rows as scalars: insert along one dimension (fast)
+        at = ra.searchsorted(rb)
+        self.runs.append(np.insert(ra, at, rb).view(np.int64).reshape(-1, self.width))
+        if self.with_index:
+            ib, ia = self.index.pop(), self.index.pop()
+            self.index.append(np.insert(ia, at, ib))
 
     def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """For sorted `keys`: which are present, and (with indices) their index, -1 where absent."""
