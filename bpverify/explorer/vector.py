@@ -21,6 +21,8 @@ level-atomic limits, the same hot-cycle choice), so both give identical results.
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import mmap
 import multiprocessing
@@ -35,7 +37,7 @@ import numpy as np
 from ..program import CompiledProgram
 from .liveness import HotEdges, find_hot_cycle
 from .result import Exploration, Settings, StopReason, Violation
-from .visited import SortedRuns, argsort_keys, new_groups
+from .visited import SortedRuns, argsort_keys, merge_sorted, new_groups, records
 
 __all__ = ["explore", "available_memory", "DEFAULT_MEMORY_FRACTION"]
 
@@ -237,8 +239,9 @@ def _by_event(e: np.ndarray, n_events: int):
 
 @dataclass
 class _Chunk:
-    """What expanding one slice of a level gives."""
+    """What expanding one slice of a level gives (positions are the level's ranks)."""
 
+    start: int = 0
     fail_at: int = -1
     deadlock_at: int = -1
     hot_at: int = -1
@@ -247,8 +250,60 @@ class _Chunk:
     generated: bool = False
     new_keys: np.ndarray | None = None  # sorted, not visited before this level
     new_order: np.ndarray | None = None  # (parent rank) * n_events + event, least per key
-    edges: tuple | None = None  # (src, event, dst index or -1 - slot in new_keys, hot bits)
+    edges: tuple | None = None  # (src, event, dst index or -1 when new, hot bits, the new dsts' keys)
+
+
+@dataclass
+class _Level:
+    """A level's chunks gathered as they come: their findings, their new keys merged into sorted runs
+    (each key with its least order; sizes fall geometrically, so merging costs O(n log chunks) and holds
+    about twice the level's new keys), and their hot edges."""
+
+    chunks: list = field(default_factory=list)  # _Chunk without arrays
+    runs: list = field(default_factory=list)  # (keys, order)
+    edges: list = field(default_factory=list)
+    transitions: int = 0
     nbytes: int = 0
+
+    def add(self, ch: _Chunk) -> None:
+        if ch.edges is not None:
+            self.edges.append(ch.edges)
+            self.nbytes += sum(x.nbytes for x in ch.edges)
+        if ch.new_keys is not None and len(ch.new_keys):
+            self._push(ch.new_keys, ch.new_order)
+        ch.new_keys = ch.new_order = ch.edges = None
+        self.chunks.append(ch)
+        self.transitions += ch.transitions
+
+    def absorb(self, other: _Level) -> None:
+        """Add what another process gathered."""
+        self.chunks += other.chunks
+        self.edges += other.edges
+        self.transitions += other.transitions
+        self.nbytes += sum(x.nbytes for e in other.edges for x in e)
+        for keys, order in other.runs:
+            self._push(keys, order)
+
+    def _push(self, keys: np.ndarray, order: np.ndarray) -> None:
+        self.runs.append((keys, order))
+        self.nbytes += keys.nbytes + order.nbytes
+        while len(self.runs) >= 2 and len(self.runs[-2][0]) <= 2 * len(self.runs[-1][0]):
+            self._merge_last_two()
+
+    def _merge_last_two(self) -> None:
+        (kb, ob), (ka, oa) = self.runs.pop(), self.runs.pop()
+        self.nbytes -= ka.nbytes + oa.nbytes + kb.nbytes + ob.nbytes
+        keys, order = merge_sorted(ka, kb, oa, ob)
+        self.runs.append((keys, order))
+        self.nbytes += keys.nbytes + order.nbytes
+
+    def new_states(self, width: int) -> tuple[np.ndarray, np.ndarray]:
+        """The level's new keys, sorted, and each one's least order (the runs are taken over)."""
+        while len(self.runs) >= 2:
+            self._merge_last_two()
+        keys, order = self.runs.pop() if self.runs else (np.zeros((0, width), np.int64), np.zeros(0, np.int64))
+        self.nbytes = 0
+        return keys, order
 
 
 @dataclass
@@ -278,8 +333,10 @@ class _Run:
     def fits(self, extra: int) -> bool:
         """Whether `extra` more bytes fit in the budget; records the peak of what was allowed."""
         need = self.persistent() + extra
-        if self.budget is None and need > _UNGUARDED:
+        if need > _UNGUARDED and self.budget is None:
             self.budget = int(DEFAULT_MEMORY_FRACTION * available_memory())
+        if need > _UNGUARDED:
+            _map_large_arrays()
         if self.budget is not None and need > self.budget:
             return False
         self.peak = max(self.peak, need)
@@ -295,7 +352,7 @@ class _Run:
     # -- expansion of one chunk -------------------------------------------------------------------------
 
     def expand(self, a: int, b: int, want: frozenset, generate: bool) -> _Chunk:
-        tb, out = self.tables, _Chunk()
+        tb, out = self.tables, _Chunk(a)
         keys = self.frontier[a:b]
         C = b - a
         locs = tb.locals(keys)
@@ -354,11 +411,10 @@ class _Run:
             dst_bits = tb.hot_bits(tb.locals(uniq))
             bits = np.take(src_bits, p, axis=1) & np.take(dst_bits, inv, axis=1)
             keep = np.flatnonzero(bits.any(axis=0))
-            slot = np.cumsum(fresh) - 1
             u = inv[keep]
-            dst = np.where(seen[u], index[u], -1 - slot[u])
-            out.edges = (self.offsets[-1] + a + p[keep], e[keep].astype(tb.event_dtype), dst, bits[:, keep])
-        out.nbytes = out.new_keys.nbytes + out.new_order.nbytes + sum(x.nbytes for x in out.edges or ())
+            dst = np.where(seen[u], index[u], -1)
+            out.edges = (self.offsets[-1] + a + p[keep], e[keep].astype(tb.event_dtype), dst, bits[:, keep],
+                         uniq[u[~seen[u]]])
         return out
 
     def successors(self, keys: np.ndarray, locs: np.ndarray, p: np.ndarray, e: np.ndarray):
@@ -503,17 +559,9 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         parts = max(1, -(-n // size))
         bounds = [(n * k // parts, n * (k + 1) // parts) for k in range(parts)]
         want = frozenset(k for k in kinds if k not in run.found)
-        chunks: list[_Chunk] = []
         run.generate = True
-        accum = 0
-        for ch in _expand_level(run, bounds, want):
-            chunks.append(ch)
-            accum += ch.nbytes
-            if not ch.generated or not run.fits(accum):
-                run.generate = False
-            if settings.fail_fast and (ch.fail_at >= 0 or ch.deadlock_at >= 0 or ch.hot_at >= 0):
-                run.generate = False
-        _classify(run, chunks, bounds, level)
+        new = _expand_level(run, bounds, want)
+        _classify(run, new.chunks, level)
         if settings.fail_fast and run.found:
             stop = StopReason.FAIL_FAST
             break
@@ -523,7 +571,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         if not run.generate:
             stop = StopReason.MAX_MEMORY
             break
-        keys, order, remap = _merge(chunks, tb.width, run.edges is not None)
+        keys, order = new.new_states(tb.width)
         if settings.max_states is not None and run.visited.size + len(keys) > settings.max_states:
             stop = StopReason.MAX_STATES
             break
@@ -533,26 +581,22 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         if not run.fits(commit):
             stop = StopReason.MAX_MEMORY
             break
-        level_transitions = sum(ch.transitions for ch in chunks)
-        transitions += level_transitions
-        deg = max(1.0, level_transitions / n)
+        transitions += new.transitions
+        deg = max(1.0, new.transitions / n)
         rank = np.argsort(order)
         offset = run.offsets[-1] + n
         index = None
         if run.edges is not None:
             index = np.empty(len(keys), np.int64)
             index[rank] = offset + np.arange(len(keys))
-            for ch, rm in zip(chunks, remap, strict=True):
-                if ch.edges is not None:
-                    src, ev, dst, bits = ch.edges
-                    fresh = dst < 0
-                    dst[fresh] = index[rm[-1 - dst[fresh]]]
-                    run.edges.add(src, ev, dst, bits)
-        chunks.clear()
+            for src, ev, dst, bits, fresh in new.edges:
+                dst[dst < 0] = index[records(keys).searchsorted(records(fresh))]
+                run.edges.add(src, ev, dst, bits)
+        del new
         run.frontier = keys[rank]
         run.links.append(order[rank].astype(link_dtype))
         run.link_bytes += run.links[-1].nbytes
-        del order, remap
+        del order
         run.visited.add(keys, index)
         del keys
         run.offsets.append(offset)
@@ -578,19 +622,29 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
                        settings.strategy, settings.properties, depth, "vector", run.peak)
 
 
-def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset):
-    """The chunks of one level, in order; a large level is shared with a forked child.
+def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> _Level:
+    """Expand one level chunk by chunk; a large level is shared with a forked child.
 
-    `run.generate` tells, before each chunk done in order, whether successors are still wanted. With two
-    processes the parent takes chunks from the front and the child from the back until they meet (so a
-    busy second core costs little); the child sees the parent's arrays copy-on-write and sends its chunks
-    back pickled. Chunks do not depend on where they were computed: the results are a single process's.
+    `run.generate` turns False when a chunk's successors did not fit in the memory budget, or (fail fast) a
+    violation was found: later chunks then only classify. With two processes the parent takes chunks
+    from the front and the child from the back until they meet (so a busy second core costs little); the
+    child sees the parent's arrays copy-on-write and sends what it gathered back pickled. Chunks do not
+    depend on where they were computed: the results are a single process's.
     """
+    level = _Level()
+
+    def add(ch: _Chunk) -> None:
+        level.add(ch)
+        if not ch.generated or not run.fits(level.nbytes):
+            run.generate = False
+        if run.settings.fail_fast and (ch.fail_at >= 0 or ch.deadlock_at >= 0 or ch.hot_at >= 0):
+            run.generate = False
+
     n = bounds[-1][1]
     if len(bounds) < 2 or n < _PARALLEL_MIN or run.processes < 2:
         for a, b in bounds:
-            yield run.expand(a, b, want, run.generate)
-        return
+            add(run.expand(a, b, want, run.generate))
+        return level
     counter = np.frombuffer(mmap.mmap(-1, 16), np.int64)  # shared: [next from the front, end of the front]
     counter[:] = (0, len(bounds))
     lock = multiprocessing.get_context("fork").Lock()
@@ -609,39 +663,59 @@ def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset):
         code = 1
         try:
             os.close(rfd)
-            done = []
+            theirs = _Level()
             while (k := claim(False)) is not None:
-                done.append(run.expand(*bounds[k], want, True))
+                theirs.add(run.expand(*bounds[k], want, True))
             with os.fdopen(wfd, "wb") as f:
-                f.write(pickle.dumps(done[::-1], protocol=5))
+                pickle.dump(theirs, f, protocol=5)
             code = 0
         finally:
             os._exit(code)
     os.close(wfd)
     try:
-        mine = []
         while (k := claim(True)) is not None:
-            mine.append(run.expand(*bounds[k], want, True))
+            add(run.expand(*bounds[k], want, run.generate))
         with os.fdopen(rfd, "rb") as f:
             data = f.read()
     finally:
         _, status = os.waitpid(pid, 0)
-    yield from mine
     if status == 0:
-        yield from pickle.loads(data)
+        theirs = pickle.loads(data)
+        del data
+        level.absorb(theirs)
+        if not run.fits(level.nbytes):
+            run.generate = False
+        if run.settings.fail_fast and any(ch.fail_at >= 0 or ch.deadlock_at >= 0 or ch.hot_at >= 0
+                                          for ch in theirs.chunks):
+            run.generate = False
     else:  # the child failed (e.g. out of memory): do its chunks here
-        for a, b in bounds[len(mine):]:
-            yield run.expand(a, b, want, run.generate)
+        done = {ch.start for ch in level.chunks}
+        for a, b in bounds:
+            if a not in done:
+                add(run.expand(a, b, want, run.generate))
+    return level
+
+
+@functools.cache
+def _map_large_arrays() -> None:
+    """Have glibc allocate blocks of 8 MB or more with mmap, so freeing them returns them to the system.
+    Its default raises that threshold after each free, which kept freed level arrays in the heap: the
+    peak RSS of philosophers n = 15 went from 339 MB to 271 MB, at the same speed."""
+    try:
+        ctypes.CDLL("libc.so.6").mallopt(-3, 8 << 20)  # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):  # not glibc
+        pass
 
 
 def _can_fork() -> bool:
     return hasattr(os, "fork") and sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
 
 
-def _classify(run: _Run, chunks: list[_Chunk], bounds: list[tuple[int, int]], level: int) -> None:
+def _classify(run: _Run, chunks: list[_Chunk], level: int) -> None:
     """Record the level's first failed, deadlocked and hot terminal states (rank order) not found before."""
     tb = run.tables
-    for ch, (a, _) in zip(chunks, bounds, strict=True):
+    for ch in sorted(chunks, key=lambda c: c.start):
+        a = ch.start
         if ch.fail_at >= 0 and "assertion" not in run.found:
             r = a + ch.fail_at
             loc = tb.locals(run.frontier[r:r + 1])[0]
@@ -655,36 +729,3 @@ def _classify(run: _Run, chunks: list[_Chunk], bounds: list[tuple[int, int]], le
             run.found["hot-terminal"] = Violation("hot-terminal", run.trace(level, a + ch.hot_at),
                                                   "the program stops while a b-thread is hot",
                                                   tb.names[ch.hot_bthread])
-
-
-def _merge(chunks: list[_Chunk], width: int, remap: bool) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
-    """The level's new keys (sorted), each one's least order, and (with `remap`) per chunk where its new
-    keys went. Takes the chunks' key arrays over (drops them from the chunks)."""
-    sizes = [0 if ch.new_keys is None else len(ch.new_keys) for ch in chunks]
-    parts = [ch for ch, m in zip(chunks, sizes, strict=True) if m]
-    if len(parts) <= 1:
-        if not parts:
-            empty = np.zeros(0, np.int64)
-            return np.zeros((0, width), np.int64), empty, [empty] * len(chunks)
-        keys, order = parts[0].new_keys, parts[0].new_order
-        parts[0].new_keys = parts[0].new_order = None
-        return keys, order, [np.arange(m) for m in sizes]
-    keys = np.concatenate([ch.new_keys for ch in parts])
-    order = np.concatenate([ch.new_order for ch in parts])
-    for ch in parts:
-        ch.new_keys = ch.new_order = None
-    perm = argsort_keys(keys)
-    keys = keys[perm]
-    order = order[perm]
-    groups = new_groups(keys)
-    starts = np.flatnonzero(groups)
-    least = np.minimum.reduceat(order, starts)
-    del order
-    where = []
-    if remap:
-        slot = np.empty(len(keys), np.int64)
-        slot[perm] = np.cumsum(groups) - 1
-        ends = np.cumsum(sizes)
-        where = [slot[e - m:e] for e, m in zip(ends, sizes, strict=True)]
-    del perm, groups
-    return keys[starts], least, where

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["argsort_keys", "new_groups", "SortedRuns"]
+__all__ = ["argsort_keys", "new_groups", "merge_sorted", "records", "SortedRuns"]
 
 SMALL_RUN = 1 << 15  # runs smaller than this are merged with every newer run (an insert costs little)
 
@@ -17,7 +17,7 @@ def _flat(keys: np.ndarray) -> np.ndarray | None:
     return keys[:, 0] if keys.shape[1] == 1 else None
 
 
-def _records(keys: np.ndarray) -> np.ndarray:
+def records(keys: np.ndarray) -> np.ndarray:
     """A 1-D view whose order is the lexicographic order of the rows: the flat column (W = 1) or
     structured records (for searchsorted and insert)."""
     w = keys.shape[1]
@@ -47,6 +47,22 @@ def new_groups(sorted_keys: np.ndarray) -> np.ndarray:
         else:
             np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1, out=out[1:])
     return out
+
+
+def merge_sorted(a: np.ndarray, b: np.ndarray, va: np.ndarray | None = None, vb: np.ndarray | None = None):
+    """Merge two sorted runs of distinct keys (and their values): (keys, values or None). A key in both
+    runs is kept once, with the lesser value. May change `va`."""
+    ra, rb = records(a), records(b)  # rows as scalars: insert along one dimension (fast)
+    at = ra.searchsorted(rb)
+    if len(ra):
+        dup = ra[np.minimum(at, len(ra) - 1)] == rb
+        if dup.any():
+            if va is not None:
+                va[at[dup]] = np.minimum(va[at[dup]], vb[dup])
+            keep = ~dup
+            at, rb, vb = at[keep], rb[keep], None if vb is None else vb[keep]
+    keys = np.insert(ra, at, rb).view(np.int64).reshape(-1, a.shape[1])
+    return keys, None if va is None else np.insert(va, at, vb)
 
 
 class SortedRuns:
@@ -107,12 +123,11 @@ class SortedRuns:
             a[:, 0].sort()
             self.runs.append(a)
             return
-        ra, rb = _records(a), _records(b)  # rows as scalars: insert along one dimension (fast)
-        at = ra.searchsorted(rb)
-        self.runs.append(np.insert(ra, at, rb).view(np.int64).reshape(-1, self.width))
+        ib, ia = (self.index.pop(), self.index.pop()) if self.with_index else (None, None)
+        keys, index = merge_sorted(a, b, ia, ib)
+        self.runs.append(keys)
         if self.with_index:
-            ib, ia = self.index.pop(), self.index.pop()
-            self.index.append(np.insert(ia, at, ib))
+            self.index.append(index)
 
     def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """For sorted `keys`: which are present, and (with indices) their index, -1 where absent."""
@@ -121,10 +136,10 @@ class SortedRuns:
         if not len(keys):
             return found, index
         flat = _flat(keys)
-        q = flat if flat is not None else _records(keys)
+        q = flat if flat is not None else records(keys)
         for k, run in enumerate(self.runs):
             rflat = _flat(run)
-            pos = np.searchsorted(rflat if rflat is not None else _records(run), q)
+            pos = np.searchsorted(rflat if rflat is not None else records(run), q)
             np.minimum(pos, len(run) - 1, out=pos)
             if rflat is not None:
                 hit = rflat[pos] == flat
