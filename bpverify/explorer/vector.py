@@ -108,15 +108,14 @@ class _Tables:
         self.finite_costs = True
         for i, b in enumerate(bts):
             nxt = b.next.astype(np.int64)
-            here = np.arange(b.n_states)
-            for j, g in enumerate(map(int, b.events)):
-                delta = np.where(nxt[:, j] >= 0, (nxt[:, j] - here) * radix[i], 0)
-                if delta.any():
-                    movers[g][i] = delta
-                if b.cost is not None and b.cost[:, j].any():
-                    c = np.ascontiguousarray(b.cost[:, j], np.float64)
-                    self.costers[g].append((i, c))
-                    self.finite_costs &= bool(np.isfinite(c).all())
+            delta = np.where(nxt >= 0, (nxt - np.arange(b.n_states)[:, None]) * radix[i], 0).T.copy()
+            for j in np.flatnonzero(delta.any(axis=1)):
+                movers[int(b.events[j])][i] = delta[j]
+            if b.cost is not None:
+                cost = np.ascontiguousarray(b.cost.T, np.float64)
+                for j in np.flatnonzero(cost.any(axis=1)):
+                    self.costers[int(b.events[j])].append((i, cost[j]))
+                    self.finite_costs &= bool(np.isfinite(cost[j]).all())
         slots = [(g, i, d) for g, m in enumerate(movers) for i, d in sorted(m.items())]
         self.n_movers = np.array([len(m) for m in movers] or [0], np.int64)
         self.max_movers = int(self.n_movers.max())
@@ -161,10 +160,13 @@ class _Columns:
         for i, (b, table) in enumerate(zip(bts, tables, strict=True)):
             if table is None:
                 continue
-            masks = np.zeros((b.n_states, event_words), np.uint64)
-            for j, g in enumerate(map(int, b.events)):
-                masks[table[:, j], g >> 6] |= _ONE << np.uint64(g & 63)
-            cols += [(int(k), i, masks[:, k]) for k in np.flatnonzero(masks.any(axis=0))]
+            g = np.asarray(b.events, np.int64)
+            if not len(g):
+                continue
+            bit = np.where(table, _ONE << (g & 63).astype(np.uint64), np.uint64(0))  # (S, L); events sorted
+            first = np.flatnonzero(np.diff(g >> 6, prepend=-1))
+            masks = np.bitwise_or.reduceat(bit, first, axis=1).T.copy()
+            cols += [(int(g[f] >> 6), i, m) for f, m in zip(first, masks, strict=True) if m.any()]
         cols.sort(key=lambda c: c[:2])
         self.event_words = event_words
         self.bthread = np.array([i for _, i, _ in cols], np.int64)
