@@ -20,6 +20,9 @@ every event selection (strategy "all": no liveness, no reduction), in a fresh pr
   compile seconds), then `pan -E -A` (full search, timed) with the hash table (-w) and the depth bound (-m)
   sized to the state space.
 
+Each tool's timed exploration (bpverify's `explore`, BPpy's `DFSBProgram.run` less its first phase, a
+pan run) is repeated, up to 5 runs while they take at most `--repeat-seconds` (10) in all, and the
+fastest run counts: a single run of a few milliseconds varies by ±50 % on a shared machine.
 BPpy runs under a time limit and an address-space cap, SPIN's translation and compilation under a time
 limit (pan runs to the end); once a peer went over a limit, it is skipped on the cases with more states.
 Memory is the peak RSS while exploring: for bpverify and BPpy the VmHWM of their process, reset just
@@ -89,16 +92,34 @@ def _peak_mb() -> float:
     return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
 
 
-def run_bpverify(program: CompiledProgram, processes: int | None) -> dict:
+def _best_of(run: Callable[[], float], budget: float) -> tuple[float, int]:
+    """The least of the seconds `run()` reports over up to REPEATS runs, while their total stays within
+    `budget` seconds (the first always counts), and how many runs that was."""
+    times = [run()]
+    while len(times) < REPEATS and sum(times) + min(times) <= budget:
+        times.append(run())
+    return min(times), len(times)
+
+
+REPEATS = 5
+
+
+def run_bpverify(program: CompiledProgram, processes: int | None, budget: float) -> dict:
     """Explore with bpverify's vector engine, timed and measured around the call only."""
     _reset_peak()
-    t0 = time.perf_counter()
-    ex = vector.explore(program, Settings("all", PROPERTIES), processes)
-    seconds = time.perf_counter() - t0
+    found = []
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        found[:] = [vector.explore(program, Settings("all", PROPERTIES), processes)]
+        return time.perf_counter() - t0
+
+    seconds, runs = _best_of(once, budget)
+    ex = found[0]
     if not ex.complete:
         raise RuntimeError(f"{program.name}: bpverify stopped early: {ex.stop.value}")
     return {"states": ex.states, "transitions": ex.transitions, "violations": [v.kind for v in ex.violations],
-            "compile_seconds": program.compile_seconds, "seconds": seconds, "rss_mb": _peak_mb(),
+            "compile_seconds": program.compile_seconds, "seconds": seconds, "runs": runs, "rss_mb": _peak_mb(),
             "engine_bytes": ex.peak_bytes}
 
 
@@ -131,7 +152,7 @@ def _bppy_table(b: BThreadTable, events: list, sync: type) -> _Table:
     return _Table(b.initial, syncs, nexts)
 
 
-def run_bppy(program: CompiledProgram, seconds: float, memory_gb: float) -> dict:
+def run_bppy(program: CompiledProgram, seconds: float, memory_gb: float, budget: float) -> dict:
     """Explore `program` with BPpy's DFSBProgram, within `seconds` and an address space of `memory_gb`."""
     import bppy
     from bppy.utils import dfs
@@ -162,18 +183,26 @@ def run_bppy(program: CompiledProgram, seconds: float, memory_gb: float) -> dict
     resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     signal.signal(signal.SIGALRM, expire)
     _reset_peak()
+    found, phase = [], []
+
+    def once() -> float:
+        alone[0] = 0.0
+        t0 = time.perf_counter()
+        found[:] = [len(dfs.DFSBProgram(generator, event_list=events).run()[1])]
+        phase.append(alone[0])
+        return time.perf_counter() - t0 - alone[0]
+
     signal.setitimer(signal.ITIMER_REAL, seconds)
-    t0 = time.perf_counter()
     try:
-        _, visited = dfs.DFSBProgram(generator, event_list=events).run()
+        took, runs = _best_of(once, budget)
     except TimeoutError:
         return {"limit": f"> {seconds:g} s", "over": True}
     except MemoryError:
         return {"limit": f"> {memory_gb:g} GB", "over": True}
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
-    total = time.perf_counter() - t0
-    return {"states": len(visited), "compile_seconds": alone[0], "seconds": total - alone[0], "rss_mb": _peak_mb()}
+    return {"states": found[0], "compile_seconds": min(phase), "seconds": took, "runs": runs,
+            "rss_mb": _peak_mb()}
 
 
 def ensure_spin() -> None:
@@ -197,7 +226,7 @@ def _run(cmd: list[str], timeout: float | None, cwd: Path | None = None) -> subp
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def run_spin(pml: Path, expected: int, seconds: float) -> dict:
+def run_spin(pml: Path, expected: int, seconds: float, budget: float) -> dict:
     """Translate and compile `pml` within `seconds`, then run pan to the end; the hash table and the depth
     bound are sized to `expected` states (SPIN's best case)."""
     work = pml.parent
@@ -215,19 +244,26 @@ def run_spin(pml: Path, expected: int, seconds: float) -> dict:
         raise RuntimeError(f"gcc failed on SPIN's pan.c: {cc.stderr[-300:]}")
     compiled = time.perf_counter() - t0
     args = ["./pan", "-E", "-A", f"-w{max(10, expected.bit_length() + 1)}", f"-m{2 * expected + 1000}"]
-    t0 = time.perf_counter()
-    run = subprocess.run(["/usr/bin/time", "-f", "%M", *args], cwd=work, check=True, capture_output=True, text=True)
-    took = time.perf_counter() - t0
+    done = []
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        done[:] = [subprocess.run(["/usr/bin/time", "-f", "%M", *args], cwd=work, check=True, capture_output=True,
+                                  text=True)]
+        return time.perf_counter() - t0
+
+    took, runs = _best_of(once, budget)
+    run = done[0]
     states = int(re.search(r"(\d+) states, stored", run.stdout).group(1))
-    return {"states": states, "compile_seconds": compiled, "seconds": took,
+    return {"states": states, "compile_seconds": compiled, "seconds": took, "runs": runs,
             "rss_mb": int(run.stderr.split()[-1]) / 1024}
 
 
 def _worker(job: dict) -> dict:
     program = load_model(MODELS / job["file"], job["params"])[0]
     if job["tool"] == "bppy":
-        return run_bppy(program, job["seconds"], job["memory_gb"])
-    out = run_bpverify(program, job["processes"])
+        return run_bppy(program, job["seconds"], job["memory_gb"], job["budget"])
+    out = run_bpverify(program, job["processes"], job["budget"])
     if job["pml"] and out["states"] <= job["pml_up_to"]:
         Path(job["pml"]).write_text(program_to_promela(program))
     return out
@@ -297,6 +333,9 @@ def main() -> None:
     ap.add_argument("--spin-seconds", type=float, default=120.0,
                     help="time limit on SPIN's spin -a and gcc per case (120); pan itself runs to the end")
     ap.add_argument("--processes", type=int, choices=(1, 2), help="bpverify's processes (default: its own)")
+    ap.add_argument("--repeat-seconds", type=float, default=10.0,
+                    help=f"each tool's exploration is repeated (up to {REPEATS} runs) while its runs take at most "
+                         "this long in all, and the fastest run counts (10)")
     ap.add_argument("--json", type=Path, help="also write every row to this file as JSON")
     args = ap.parse_args()
     cases = _cases(args.cases, ap)
@@ -309,7 +348,7 @@ def main() -> None:
     for name, family, size in cases:
         params = {} if family.param is None else {family.param: size}
         job = {"file": family.file, "params": params, "processes": args.processes, "seconds": args.bppy_seconds,
-               "memory_gb": args.bppy_memory}
+               "memory_gb": args.bppy_memory, "budget": args.repeat_seconds}
         with tempfile.TemporaryDirectory() as work:
             pml = Path(work) / "model.pml"
             ours = _in_child({**job, "tool": "bpverify", "pml": None if args.no_spin else str(pml),
@@ -320,7 +359,7 @@ def main() -> None:
             bppy = None if args.no_bppy else skipped if states > over["bppy"] else \
                 _in_child({**job, "tool": "bppy"}, timeout=args.bppy_seconds + 600)
             spin = None if args.no_spin else skipped if states > over["spin"] else \
-                run_spin(pml, states, args.spin_seconds)
+                run_spin(pml, states, args.spin_seconds, args.repeat_seconds)
         known = family.expected(size)
         want = states if known is None else known
         for tool, r in (("bpverify", ours), ("bppy", bppy), ("spin", spin)):

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from programs import lts_docs, naive_explore, shuffled
 
-from bpverify.explorer import ENGINES, Settings, StopReason, reference, vector
+from bpverify.explorer import ENGINES, Settings, StopReason, reference, vector, visited
 from bpverify.kernel import Kernel
 from bpverify.lts_json import program_from_json
 from bpverify.models import load_model
@@ -194,7 +194,9 @@ def test_random_programs_with_multi_word_keys(doc, strategy):
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
 @given(lts_docs(max_threads=6, max_states=5), st.sampled_from(["all", "priority"]), st.booleans())
 def test_random_programs_in_one_state_chunks(monkeypatch, doc, strategy, fork):
-    """Every level split into one-state chunks (merged across chunks; forked when possible)."""
+    """Every level split into one-state chunks (merged across chunks; forked when possible), visited runs
+    merged geometrically however small."""
+    monkeypatch.setattr(visited, "SMALL_RUN", 1)
     monkeypatch.setattr(vector, "_CHUNK_BYTES", 1)
     monkeypatch.setattr(vector, "_MIN_CHUNK", 1)
     monkeypatch.setattr(vector, "_PARALLEL_MIN", 2)

@@ -3,15 +3,18 @@
 It follows the rules of `reference.py` exactly (levels in rank order, classification before expansion,
 level-atomic limits, the same hot-cycle choice), so both give identical results.
 
-- A product state is a key of W int64 words, each a mixed-radix code over a run of b-threads (W = 1 while
-  the product of the state counts stays below 2**63).
-- A level is expanded in chunks: decode each b-thread's local state, OR per-state event bitmasks into
-  enabled words (the priority strategy filters them), then per explored event compute the successors from
-  the b-threads that move on it (the dependency matrix): code + sum of (next - current) * radix.
+- A product state is a key of W int64 words over runs of b-threads: bit fields where they take no more
+  words than mixed-radix codes, else mixed-radix codes (W = 1 while the product of the state counts
+  stays below 2**63).
+- A level is expanded in chunks, every step one array operation over all b-threads: decode the (states x
+  b-threads) local states, gather and OR the bitmask columns of requests and blocks into enabled words
+  (the priority strategy filters them), list the explored (state, event) pairs, and compute each pair's
+  successor as its key plus the deltas of the event's mover slots (the b-threads that can change state
+  on it, LTSmin's dependency matrix) at the movers' local states.
 - Candidates are de-duplicated by sorting; each new state keeps its least (parent rank, event), and the
-  next level is ordered by those pairs, i.e. by least shortest trace. Visited keys live in a few sorted
-  runs (`visited.SortedRuns`); each level keeps one link per state (parent rank * n_events + event), from
-  which traces are rebuilt.
+  next level is ordered by those pairs, i.e. by least shortest trace. A level's new keys are merged into
+  sorted runs as chunks arrive (`_Level`); visited keys live in a few sorted runs (`visited.SortedRuns`);
+  each level keeps one link per state (parent rank * n_events + event), from which traces are rebuilt.
 - Liveness: transitions whose both ends are hot for some b-thread are recorded as arrays and searched by
   `liveness.find_hot_cycle` (strongly connected components per b-thread).
 - Memory: the engine's own arrays are estimated before each step; past `Settings.max_memory` (default:

@@ -52,7 +52,7 @@ def new_groups(sorted_keys: np.ndarray) -> np.ndarray:
 def merge_sorted(a: np.ndarray, b: np.ndarray, va: np.ndarray | None = None, vb: np.ndarray | None = None):
     """Merge two sorted runs of distinct keys (and their values): (keys, values or None). A key in both
     runs is kept once, with the lesser value. May change `va`."""
-    ra, rb = records(a), records(b)  # rows as scalars: insert along one dimension (fast)
+    ra, rb = records(a), records(b)  # rows as scalars: merge along one dimension
     at = ra.searchsorted(rb)
     if len(ra):
         dup = ra[np.minimum(at, len(ra) - 1)] == rb
@@ -61,8 +61,17 @@ def merge_sorted(a: np.ndarray, b: np.ndarray, va: np.ndarray | None = None, vb:
                 va[at[dup]] = np.minimum(va[at[dup]], vb[dup])
             keep = ~dup
             at, rb, vb = at[keep], rb[keep], None if vb is None else vb[keep]
-    keys = np.insert(ra, at, rb).view(np.int64).reshape(-1, a.shape[1])
-    return keys, None if va is None else np.insert(va, at, vb)
+    at += np.arange(len(at))  # where b's rows go
+    rest = np.ones(len(ra) + len(rb), bool)
+    rest[at] = False
+    out = []
+    for x, y in ((ra, rb), (va, vb)):
+        if x is not None:
+            z = np.empty(len(rest), x.dtype)
+            z[at] = y
+            z[rest] = x
+            out.append(z)
+    return out[0].view(np.int64).reshape(-1, a.shape[1]), out[1] if len(out) > 1 else None
 
 
 class SortedRuns:
@@ -74,10 +83,7 @@ class SortedRuns:
         self.runs: list[np.ndarray] = []
         self.index: list[np.ndarray] = []
         self.size = 0
-
-    @property
-    def nbytes(self) -> int:
-        return sum(r.nbytes for r in self.runs) + sum(i.nbytes for i in self.index)
+        self.nbytes = 0  # merges keep it
 
     def bytes_per_key(self) -> int:
         return 8 * self.width + (8 if self.with_index else 0)
@@ -107,6 +113,7 @@ class SortedRuns:
         if self.with_index:
             self.index.append(index)
         self.size += len(keys)
+        self.nbytes += keys.nbytes + (index.nbytes if self.with_index else 0)
         while self._mergeable([len(r) for r in self.runs]):
             self._merge_last_two()
 
