@@ -10,7 +10,8 @@ Every tool explores the same CompiledProgram (`bpverify.models.load_model`) for 
 every event selection (strategy "all": no liveness, no reduction), in a fresh process per tool and case:
 
 - bpverify: `vector.explore(program, Settings("all", {deadlock, safety}))`, timed around that call; the
-  compiler's seconds are reported apart.
+  compiler's seconds, and the engine's lowering of the program to arrays (`vector.tables`), are reported
+  apart.
 - BPpy: each b-thread table becomes a BPpy b-thread, a generator whose only locals are its index and its
   table state, yielding `sync(request=..., waitFor=..., block=...)` of `BEvent`s (a fail state blocks
   every event, as bpverify's have no successors). `DFSBProgram(generator, event_list=events).run()`
@@ -106,6 +107,9 @@ REPEATS = 5
 
 def run_bpverify(program: CompiledProgram, processes: int | None, budget: float) -> dict:
     """Explore with bpverify's vector engine, timed and measured around the call only."""
+    t0 = time.perf_counter()
+    vector.tables(program)  # the engine's arrays: counted with the compiler
+    lowered = time.perf_counter() - t0
     _reset_peak()
     found = []
 
@@ -119,8 +123,8 @@ def run_bpverify(program: CompiledProgram, processes: int | None, budget: float)
     if not ex.complete:
         raise RuntimeError(f"{program.name}: bpverify stopped early: {ex.stop.value}")
     return {"states": ex.states, "transitions": ex.transitions, "violations": [v.kind for v in ex.violations],
-            "compile_seconds": program.compile_seconds, "seconds": seconds, "runs": runs, "rss_mb": _peak_mb(),
-            "engine_bytes": ex.peak_bytes}
+            "compile_seconds": program.compile_seconds + lowered, "seconds": seconds, "runs": runs,
+            "rss_mb": _peak_mb(), "engine_bytes": ex.peak_bytes}
 
 
 class _Table(NamedTuple):

@@ -33,6 +33,7 @@ import os
 import pickle
 import sys
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,7 +43,7 @@ from .liveness import HotEdges, find_hot_cycle
 from .result import Exploration, Settings, StopReason, Violation
 from .visited import SortedRuns, argsort_keys, merge_sorted, new_groups, records
 
-__all__ = ["explore", "available_memory", "DEFAULT_MEMORY_FRACTION"]
+__all__ = ["explore", "tables", "available_memory", "DEFAULT_MEMORY_FRACTION"]
 
 DEFAULT_MEMORY_FRACTION = 0.6
 _CODE_LIMIT = 1 << 63
@@ -534,13 +535,25 @@ PACK_BITS = True  # key fields as bit fields where they take no more words (test
 DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
 
 
+_TABLES: weakref.WeakKeyDictionary[CompiledProgram, _Tables] = weakref.WeakKeyDictionary()
+
+
+def tables(program: CompiledProgram) -> _Tables:
+    """The engine's arrays for `program`, built on first use (linear in the program's tables: crossing
+    8 ms, the Berlin crop 0.5 s) and kept while the program lives."""
+    tb = _TABLES.get(program)
+    if tb is None:
+        tb = _TABLES[program] = _Tables(program)
+    return tb
+
+
 def explore(program: CompiledProgram, settings: Settings, processes: int | None = None) -> Exploration:
     """Explore the product of `program` breadth-first under `settings`, vectorised.
 
     `processes` (1 or 2; None: 2 where the machine has two cores and can fork) expand large levels; the
     result does not depend on it.
     """
-    tb = _Tables(program)
+    tb = tables(program)
     kinds = settings.kinds()
     live = bool(kinds & {"hot-cycle", "hot-terminal"}) and len(tb.hot_ids) > 0
     cycles = "hot-cycle" in kinds and live
