@@ -13,6 +13,7 @@ from .kernel import Kernel
 from .models import load_model
 from .program import CompiledProgram
 from .reduce import minimise_program
+from .symmetry import group_of
 
 __all__ = ["CheckOptions", "CheckResult", "check_model", "check_program", "passes_for"]
 
@@ -30,6 +31,7 @@ class CheckOptions:
     engine: str = "vector"
     max_bthread_states: int | None = None
     reduce: bool = False  # minimise each b-thread (bisimulation) before the product
+    symmetry: bool = False  # explore one state per orbit of the model's declared symmetry
     progress: Any = field(default=None, compare=False)
 
 
@@ -81,18 +83,28 @@ def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[st
     return [(strategy or "all", props)]
 
 
-def check_program(program: CompiledProgram, options: CheckOptions) -> tuple[list[Exploration], list[dict]]:
-    """Explore `program` pass by pass; every counterexample is re-checked by the kernel before it is returned."""
+def check_program(program: CompiledProgram, options: CheckOptions,
+                  symmetry: tuple = ()) -> tuple[list[Exploration], list[dict]]:
+    """Explore `program` pass by pass; every counterexample is re-checked by the kernel before it is returned.
+
+    With `options.symmetry`, `symmetry` holds the model's generators (see `bpverify.symmetry`)."""
     engine = ENGINES[options.engine]
     if options.reduce:
         program = minimise_program(program)
+    group = None
+    if options.symmetry:
+        if not symmetry:
+            raise BPError("--symmetry: the model declares no symmetry(**params)")
+        if options.engine != "vector":
+            raise BPError("--symmetry: symmetry reduction is built into the vector engine")
+        group = group_of(program, symmetry)
     kernel = Kernel(program)
     t0 = time.perf_counter()
     explorations, violations = [], []
     for strategy, props in passes_for(program, options):
         left = None if options.max_seconds is None else max(0.0, options.max_seconds - (time.perf_counter() - t0))
         settings = Settings(strategy, props, options.max_states, left, options.max_memory, options.fail_fast,
-                            options.progress)
+                            options.progress, group)
         ex = engine(program, settings)
         explorations.append(ex)
         for v in ex.violations:
@@ -150,7 +162,7 @@ def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
         return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0, None,
                            str(exc))
     try:
-        explorations, violations = check_program(program, options)
+        explorations, violations = check_program(program, options, decl.symmetry)
     except KernelError as exc:
         return CheckResult(model, program.name, used, "error", False, None, None, time.perf_counter() - t0,
                            None, f"internal error: the kernel rejected a counterexample: {exc}",
@@ -178,7 +190,8 @@ def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
     passes = tuple({"strategy": ex.strategy, "properties": sorted(ex.properties), "states": ex.states,
                     "transitions": ex.transitions, "depth": ex.depth, "seconds": round(ex.seconds, 6),
                     "engine": ex.engine, "stop": ex.stop.name.lower(), "peak_bytes": ex.peak_bytes,
-                    "reduction": "bisimulation" if options.reduce else None}
+                    "reduction": "+".join(name for name, on in (("bisimulation", options.reduce),
+                                                                ("symmetry", options.symmetry)) if on) or None}
                    for ex in explorations)
     return CheckResult(model, program.name, used, verdict, complete,
                        first.states if first else 0, first.transitions if first else 0,

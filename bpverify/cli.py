@@ -76,7 +76,8 @@ def _cmd_check(args) -> int:
     for path in paths:
         progress = Progress(str(path)) if tty else None
         options = CheckOptions(args.strategy, args.check, args.max_states, args.max_seconds, args.max_memory,
-                               args.fail_fast, args.engine, args.max_bthread_states, args.reduce, progress)
+                               args.fail_fast, args.engine, args.max_bthread_states, args.reduce, args.symmetry,
+                               progress)
         results.append(check_model(path, params if path.suffix == ".py" else {}, options))
         if results[-1].program is not None:  # every check is recorded: a failing re-check withdraws a pass
             record_verified(results[-1].program, results[-1].to_json())
@@ -152,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--reduce", action="store_true",
                    help="minimise each b-thread (bisimulation) before the product: same verdicts and traces, "
                         "fewer states (counted on the reduced product)")
+    c.add_argument("--symmetry", action="store_true",
+                   help="explore one state per orbit of the model's symmetry(**params) group: the same deadlock "
+                        "and safety verdicts, real (shortest) traces, counts of orbits; with --check "
+                        "deadlock,safety")
     c.add_argument("--engine", choices=sorted(ENGINES), default="vector",
                    help="vector: the numpy engine (default); reference: the readable breadth-first search")
     c.set_defaults(func=_cmd_check)

@@ -30,6 +30,7 @@ class ModelFile:
     path: Path
     expect: Any = None  # None, "verified" or a list of kinds
     strategy: str | None = None
+    symmetry: tuple = ()  # generators from symmetry(**params) (see bpverify.symmetry)
 
 
 def find_models(paths: list[str]) -> list[Path]:
@@ -194,4 +195,20 @@ def load_bprogram(path: Path, params: dict[str, Any]) -> tuple[BProgram, ModelFi
         raise ModelError(f"{path}:{_user_line(exc, path)}: model() raised {type(exc).__name__}: {exc}") from None
     if not isinstance(bprogram, BProgram):
         raise ModelError(f"{path}: model() must return a BProgram, got {type(bprogram).__name__}")
-    return bprogram, ModelFile(path, expect, strategy), used
+    return bprogram, ModelFile(path, expect, strategy, _symmetry(module, used, path)), used
+
+
+def _symmetry(module: Any, params: dict, path: Path) -> tuple:
+    """The generators a model's ``symmetry(**params)`` returns (none when it defines no symmetry)."""
+    fn = getattr(module, "symmetry", None)
+    if fn is None:
+        return ()
+    try:
+        gens = tuple(fn(**params))
+    except Exception as exc:  # noqa: BLE001
+        raise ModelError(f"{path}:{_user_line(exc, path)}: symmetry() raised {type(exc).__name__}: {exc}") from None
+    for k, g in enumerate(gens):
+        if not (callable(g) or isinstance(g, dict)):
+            raise ModelError(f"{path}: symmetry() generator {k} must be a dict or a function of a name, "
+                             f"got {type(g).__name__}")
+    return gens

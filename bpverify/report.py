@@ -61,8 +61,10 @@ def format_text(results: list[CheckResult]) -> str:
             out.append(f"{head}: error{_status(r)}\n    {r.message}")
             continue
         counts = f"{r.states:,} states, {r.transitions:,} transitions"
-        if any(p.get("reduction") for p in r.passes):
-            counts += " (bisimulation-reduced b-threads)"
+        reduction = next((p["reduction"] for p in r.passes if p.get("reduction")), None)
+        if reduction:
+            counts += {"bisimulation": " (bisimulation-reduced b-threads)", "symmetry": " (orbits under the symmetry)",
+                       "bisimulation+symmetry": " (orbits of the bisimulation-reduced product)"}[reduction]
         out.append(f"{head}: {r.verdict}{'' if r.complete else ' (incomplete)'}{_status(r)} — {counts}, "
                    f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s")
         if not r.complete:

@@ -31,6 +31,19 @@ def fork(j: int, n: int):
         del holder  # a dead local would be state: a free fork remembering its last holder
 
 
+def turn_table(n: int):
+    """The symmetry of the table: every seat moves one to the right (b-thread names and events alike)."""
+    seats = {"philosopher": 3, "fork": 1, "take": 2, "put": 2}  # how many leading arguments are seats
+
+    def turn(name: str) -> str:
+        head, _, args = name.partition("(")
+        args = args.rstrip(")").split(",")
+        k = seats[head]
+        return f"{head}({','.join([str((int(a) + 1) % n) for a in args[:k]] + args[k:])})"
+
+    return turn
+
+
 def table(n: int, fixed: bool, hungry_is_hot: bool = False) -> BProgram:
     """n philosophers taking left (i) then right (i+1); with `fixed` the last one takes right first."""
     phils = []

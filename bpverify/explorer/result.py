@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 __all__ = ["KINDS", "PROPERTIES", "Settings", "StopReason", "Violation", "Exploration"]
 
@@ -23,6 +24,7 @@ class Settings:
     max_memory: int | None = None  # bytes
     fail_fast: bool = False
     progress: Callable[[int, int, int, float], None] | None = field(default=None, compare=False)
+    symmetry: Any = field(default=None, compare=False)  # a symmetry.Group: explore one state per orbit
 
     def kinds(self) -> frozenset[str]:
         return frozenset(k for p in self.properties for k in PROPERTIES[p])

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import BPError
 from ..program import CompiledProgram
 from .liveness import HotEdges, find_hot_cycle
 from .result import Exploration, Settings, StopReason, Violation
@@ -69,7 +70,7 @@ def available_memory() -> int:
 
 
 class _Tables:
-    """The program as flat arrays over all b-threads: key layout, per-state masks, sorted moves."""
+    """The program as flat arrays over all b-threads: key layout, per-state masks, mover slots."""
 
     def __init__(self, program: CompiledProgram):
         bts = program.bthreads
@@ -122,7 +123,6 @@ class _Tables:
                     self.finite_costs &= bool(np.isfinite(cost[j]).all())
         slots = [(g, i, d) for g, m in enumerate(movers) for i, d in sorted(m.items())]
         self.n_movers = np.array([len(m) for m in movers] or [0], np.int64)
-        self.max_movers = int(self.n_movers.max())
         self.mover_ptr = np.cumsum(self.n_movers) - self.n_movers
         self.slot_bthread = np.array([i for _, i, _ in slots], np.int64)
         self.slot_word = self.word[self.slot_bthread]
@@ -195,6 +195,62 @@ class _Columns:
         out = np.zeros((len(locs), self.event_words), np.uint64)
         out[:, self.words] = red
         return out
+
+
+class _Orbits:
+    """Canonical keys under a symmetry group (`bpverify.symmetry`): each state's least key in its orbit."""
+
+    def __init__(self, tb: _Tables, group):
+        self.tables, self.group = tb, group
+        bt = np.repeat(np.arange(len(tb.sizes)), tb.sizes)  # the b-thread of each global state
+        img = group.states
+        code = (img - tb.offset[bt[img]]) * tb.radix[bt[img]]  # what a mapped state adds to its key word
+        word = tb.word[bt[img]]
+        self.add = np.stack([np.where(word == w, code, 0) for w in range(tb.width)], axis=1)  # (G, W, S)
+        self.bthread_of = bt
+
+    def canonical(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The least key of each key's orbit, and the element that maps the key there."""
+        tb = self.tables
+        at = tb.locals(keys) + tb.offset
+        best, which = keys.copy(), np.zeros(len(keys), np.int64)
+        for g in range(1, len(self.group)):
+            k = self.add[g][:, at].sum(axis=2).T  # (n, W)
+            less, same = np.zeros(len(keys), bool), np.ones(len(keys), bool)
+            for w in range(tb.width):
+                less |= same & (k[:, w] < best[:, w])
+                same &= k[:, w] == best[:, w]
+            best[less] = k[less]
+            which[less] = g
+        return best, which
+
+    def replay(self, run: _Run, events: tuple[int, ...]) -> tuple[tuple[int, ...], np.ndarray]:
+        """The real trace behind the orbit trace `events`, and the element h that maps the real state it
+        reaches onto the orbit's key (as a map of global states)."""
+        key, g = self.canonical(self.tables.initial)
+        h_states, h_events = self.group.states[g[0]], self.group.events[g[0]]
+        real = []
+        for e in events:
+            real.append(int(np.flatnonzero(h_events == e)[0]))
+            succ = run.successors(key, self.tables.locals(key), np.zeros(1, np.int64), np.array([e]))
+            key, g = self.canonical(succ)
+            h_states, h_events = self.group.states[g[0]][h_states], self.group.events[g[0]][h_events]
+        return tuple(real), h_states
+
+    def real_local(self, h_states: np.ndarray, i: int, local: int) -> tuple[int, int]:
+        """The real (b-thread, local state) that h maps to b-thread i's `local`."""
+        x = int(np.flatnonzero(h_states == self.tables.offset[i] + local)[0])
+        j = int(self.bthread_of[x])
+        return j, x - int(self.tables.offset[j])
+
+
+def _least(keys: np.ndarray, order: np.ndarray):
+    """The distinct keys (sorted), each one's least order, and the sorting permutation and group heads."""
+    perm = argsort_keys(keys)
+    sk = keys[perm]
+    groups = new_groups(sk)
+    starts = np.flatnonzero(groups)
+    return sk[starts], np.minimum.reduceat(order[perm], starts), perm, groups
 
 
 def _layout(sizes: list[int], spans: list[int]) -> tuple[list[int], list[int]]:
@@ -331,6 +387,7 @@ class _Run:
     peak: int = 0
     generate: bool = True  # whether this level's successors are still wanted
     processes: int = 1
+    orbits: _Orbits | None = None
 
     def persistent(self) -> int:
         return (self.visited.nbytes + self.link_bytes
@@ -400,13 +457,12 @@ class _Run:
         out.generated = True
         if succ is None:
             return out
-        perm = argsort_keys(succ)
-        sk = succ[perm]
-        groups = new_groups(sk)
-        starts = np.flatnonzero(groups)
-        uniq = sk[starts]
-        del sk
-        order = np.minimum.reduceat(np.take((p + a) * max(1, tb.n_events) + e, perm), starts)
+        order = (p + a) * max(1, tb.n_events) + e
+        if self.orbits is not None:  # distinct successors not visited already (fewer to map), then the
+            uniq, order, _, _ = _least(succ, order)  # least keys of their orbits
+            keep = ~self.visited.lookup(uniq)[0]
+            succ, order = self.orbits.canonical(uniq[keep])[0], order[keep]
+        uniq, order, perm, groups = _least(succ, order)
         seen, index = self.visited.lookup(uniq)
         fresh = ~seen
         out.new_keys, out.new_order = uniq[fresh], order[fresh]
@@ -560,8 +616,13 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     run = _Run(tb, settings, kinds, SortedRuns(tb.width, cycles), HotEdges(tb.hot_words) if cycles else None,
                settings.max_memory)
     run.processes = processes if processes is not None else (2 if _can_fork() else 1)
-    run.frontier = tb.initial
-    run.visited.add(tb.initial.copy(), np.zeros(1, np.int64))
+    if settings.symmetry is not None:
+        if cycles or settings.strategy != "all":
+            raise BPError("symmetry reduction checks deadlock, safety and hot terminal states under strategy "
+                          "all: hot cycles and the priority strategy's ties are not invariant under it")
+        run.orbits = _Orbits(tb, settings.symmetry)
+    run.frontier = tb.initial if run.orbits is None else run.orbits.canonical(tb.initial)[0]
+    run.visited.add(run.frontier.copy(), np.zeros(1, np.int64))
     run.links.append(np.zeros(1, np.uint32))
     run.offsets.append(0)
     run.peak = run.persistent()
@@ -732,18 +793,27 @@ def _can_fork() -> bool:
 def _classify(run: _Run, chunks: list[_Chunk], level: int) -> None:
     """Record the level's first failed, deadlocked and hot terminal states (rank order) not found before."""
     tb = run.tables
+
+    def found(kind: str, r: int, message: str, bthread: int | None = None, local: int = 0) -> None:
+        trace = run.trace(level, r)
+        if run.orbits is not None:  # the real trace, and the real b-thread that fails or stays hot
+            trace, h = run.orbits.replay(run, trace)
+            if bthread is not None:
+                bthread, local = run.orbits.real_local(h, bthread, local)
+                if kind == "assertion":
+                    message = tb.messages[bthread][local]
+        run.found[kind] = Violation(kind, trace, message, None if bthread is None else tb.names[bthread])
+
     for ch in sorted(chunks, key=lambda c: c.start):
         a = ch.start
         if ch.fail_at >= 0 and "assertion" not in run.found:
             r = a + ch.fail_at
             loc = tb.locals(run.frontier[r:r + 1])[0]
             i = next(int(i) for i in tb.failers if tb.fail_of[tb.offset[i] + loc[i]])
-            run.found["assertion"] = Violation("assertion", run.trace(level, r), tb.messages[i][loc[i]],
-                                               tb.names[i])
+            found("assertion", r, tb.messages[i][loc[i]], i, int(loc[i]))
         if ch.deadlock_at >= 0 and "deadlock" not in run.found:
-            run.found["deadlock"] = Violation("deadlock", run.trace(level, a + ch.deadlock_at),
-                                              "no requested event is enabled")
+            found("deadlock", a + ch.deadlock_at, "no requested event is enabled")
         if ch.hot_at >= 0 and "hot-terminal" not in run.found:
-            run.found["hot-terminal"] = Violation("hot-terminal", run.trace(level, a + ch.hot_at),
-                                                  "the program stops while a b-thread is hot",
-                                                  tb.names[ch.hot_bthread])
+            r = a + ch.hot_at
+            found("hot-terminal", r, "the program stops while a b-thread is hot", ch.hot_bthread,
+                  int(tb.locals(run.frontier[r:r + 1])[0, ch.hot_bthread]))
