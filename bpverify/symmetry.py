@@ -35,11 +35,11 @@ Generator = Mapping[str, str] | Callable[[str], str]
 @dataclass(frozen=True, eq=False)
 class Group:
     """The elements as arrays, the identity first: where each global state goes (global state = the
-    b-thread's offset + its local state), where each event goes and where each b-thread goes."""
+    b-thread's offset + its local state; the b-thread's image is the one that state belongs to) and where
+    each event goes."""
 
     states: np.ndarray  # (G, total states) int64
     events: np.ndarray  # (G, E) int64
-    bthreads: np.ndarray  # (G, B) int64
 
     def __len__(self) -> int:
         return len(self.states)
@@ -50,7 +50,7 @@ def group_of(program: CompiledProgram, generators: Sequence[Generator], where: s
     bts = program.bthreads
     offset = np.cumsum([0] + [b.n_states for b in bts[:-1]]).astype(np.int64)
     gens = [_automorphism(program, g, offset, f"{where}: generator {k}") for k, g in enumerate(generators)]
-    ident = (np.arange(program.total_states()), np.arange(program.n_events), np.arange(len(bts)))
+    ident = (np.arange(program.total_states()), np.arange(program.n_events))
     seen = {_digest(ident): ident}
     todo = [ident]
     while todo:
@@ -64,7 +64,7 @@ def group_of(program: CompiledProgram, generators: Sequence[Generator], where: s
                 seen[d] = e
                 todo.append(e)
     elems = list(seen.values())
-    return Group(*(np.stack([x[k] for x in elems]).astype(np.int64) for k in range(3)))
+    return Group(*(np.stack([x[k] for x in elems]).astype(np.int64) for k in range(2)))
 
 
 def _digest(elem: tuple[np.ndarray, ...]) -> bytes:
@@ -114,7 +114,7 @@ def _automorphism(program: CompiledProgram, gen: Generator, offset: np.ndarray, 
         sigma.update(zip(sorted(set(range(b.n_states)) - set(sigma)), rest, strict=True))
         local = np.array([sigma[s] for s in range(b.n_states)], np.int64)
         states[offset[i]:offset[i] + b.n_states] = offset[pi[i]] + local
-    return states, eps, pi
+    return states, eps
 
 
 def _bijection(items: list[str], index: dict[str, int], image: Callable[[str], str], what: str) -> np.ndarray:
