@@ -241,3 +241,28 @@ def test_costs_of_single_state_bthreads_under_priority():
         {"name": "t3", "env": True, "states": [{"request": ["a", "b"], "next": {"a": 0, "b": 1}}, {}]}]}
     program = program_from_json(doc)
     assert summary(program, "vector", "priority") == summary(program, "reference", "priority")
+
+
+@pytest.mark.skipif(not vector._can_fork(), reason="needs fork and two cores")
+def test_a_failed_helper_process_changes_nothing(monkeypatch):
+    """When the forked child cannot send its chunks back, the parent expands them itself."""
+    import pickle
+    import types
+
+    def broken(*_args, **_kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(vector, "_CHUNK_BYTES", 1 << 16)
+    monkeypatch.setattr(vector, "_PARALLEL_MIN", 2048)
+    here = []  # chunks this process expanded
+    expand = vector._Run.expand
+    monkeypatch.setattr(vector._Run, "expand", lambda self, *a: here.append(1) or expand(self, *a))
+    program = program_from_json(philosophers_json(9))
+    one = vector.explore(program, Settings(), processes=1)
+    chunks, here[:] = len(here), []
+    assert outcome(vector.explore(program, Settings(), processes=2)) == outcome(one)
+    assert len(here) < chunks  # the child did some
+    here.clear()
+    monkeypatch.setattr(vector, "pickle", types.SimpleNamespace(dump=broken, loads=pickle.loads))
+    assert outcome(vector.explore(program, Settings(), processes=2)) == outcome(one)
+    assert len(here) == chunks  # the parent did the child's part again
