@@ -70,6 +70,27 @@ def test_unsupported_uses_are_errors():
         check_program(program, replace(SAFETY, symmetry=True, engine="reference"), decl.symmetry)
 
 
+def test_hot_cycles_and_priority_are_refused():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from philosophers import philosophers_json
+
+    def turn(name: str) -> str:  # phil{i}, fork{j}, {verb}_{i}_{f} around a table of 4
+        head = name.rstrip("0123456789_")
+        if head in ("phil", "fork"):
+            return f"{head}{(int(name[len(head):]) + 1) % 4}"
+        verb, i, f = name.split("_")
+        return f"{verb}_{(int(i) + 1) % 4}_{(int(f) + 1) % 4}"
+
+    program = program_from_json(philosophers_json(4, hot=True))
+    assert len(group_of(program, [turn])) == 4
+    with pytest.raises(BPError, match="hot cycles"):
+        check_program(program, replace(SAFETY, symmetry=True, properties=frozenset({"liveness"})), (turn,))
+    with pytest.raises(BPError, match="priority"):
+        check_program(program, replace(SAFETY, symmetry=True, strategy="priority"), (turn,))
+    explorations, violations = check_program(program, replace(SAFETY, symmetry=True), (turn,))
+    assert explorations[0].states == necklaces(4, 3) - 1 and [v["kind"] for v in violations] == ["deadlock"]
+
+
 def test_cli_reports_orbits():
     out = subprocess.run([sys.executable, "-m", "bpverify.cli", "check", str(MODELS / "philosophers.py"), "-p", "n=6",
                           "--symmetry", "--check", "deadlock,safety"], capture_output=True, text=True)
