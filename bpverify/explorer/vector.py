@@ -54,6 +54,7 @@ _NO_KEY = np.iinfo(np.int64).max
 _CHUNK_BYTES = 16 << 20  # working set of one chunk
 _MIN_CHUNK = 1024  # states
 _PARALLEL_MIN = 1 << 16  # levels at least this large are expanded by two processes
+_TERMINAL = frozenset({"deadlock", "hot-terminal"})
 _UNGUARDED = 16 << 20  # the default memory budget is read from the system once this much is in use
 
 
@@ -249,7 +250,7 @@ def _least(keys: np.ndarray, order: np.ndarray):
     perm = argsort_keys(keys)
     sk = keys[perm]
     groups = new_groups(sk)
-    starts = np.flatnonzero(groups)
+    starts = groups.nonzero()[0]
     return sk[starts], np.minimum.reduceat(order[perm], starts), perm, groups
 
 
@@ -432,7 +433,7 @@ class _Run:
                 failed = None
         if self.settings.strategy == "priority":
             enabled = self.priority(enabled, locs, C)
-        if want & {"deadlock", "hot-terminal"}:
+        if not want.isdisjoint(_TERMINAL):
             done = enabled.any(axis=1)
             if failed is not None:
                 done |= failed
@@ -485,16 +486,16 @@ class _Run:
         tb = self.tables
         if not len(p):
             return None
-        succ = np.take(keys, p, axis=0)
+        succ = keys.take(p, axis=0)
         cnt = tb.n_movers[e]
         ends = cnt.cumsum()
         total = int(ends[-1])
         if not total:
             return succ
         first = ends - cnt
-        slot = np.repeat(tb.mover_ptr[e] - first, cnt)  # the (pair, mover slot) entries, pair-major
+        slot = (tb.mover_ptr[e] - first).repeat(cnt)  # the (pair, mover slot) entries, pair-major
         slot += np.arange(total)
-        at = np.repeat(p * locs.shape[1], cnt)
+        at = (p * locs.shape[1]).repeat(cnt)
         at += tb.slot_bthread[slot]
         loc = locs.ravel().take(at)
         if tb.slot_base is not None:
@@ -635,9 +636,9 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         n = len(run.frontier)
         per_state = 64 + 8 * len(tb.sizes) + 48 * tb.event_words + (40 + 24 * tb.width) * deg
         size = int(max(_MIN_CHUNK, min(_CHUNK_BYTES, (run.budget or _CHUNK_BYTES << 4) >> 4) // per_state))
-        parts = max(1, -(-n // size))
-        bounds = [(n * k // parts, n * (k + 1) // parts) for k in range(parts)]
-        want = frozenset(k for k in kinds if k not in run.found)
+        parts = -(-n // size)
+        bounds = [(0, n)] if parts == 1 else [(n * k // parts, n * (k + 1) // parts) for k in range(parts)]
+        want = kinds.difference(run.found)
         run.generate = True
         new = _expand_level(run, bounds, want)
         _classify(run, new.chunks, level)
@@ -662,7 +663,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
             break
         transitions += new.transitions
         deg = max(1.0, new.transitions / n)
-        rank = np.argsort(order)
+        rank = order.argsort()
         offset = run.offsets[-1] + n
         index = None
         if run.edges is not None:

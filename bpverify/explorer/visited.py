@@ -31,7 +31,7 @@ def argsort_keys(keys: np.ndarray) -> np.ndarray:
     """A permutation that sorts the rows of `keys` (not stable)."""
     flat = _flat(keys)
     if flat is not None:
-        return np.argsort(flat)
+        return flat.argsort()
     return np.lexsort(keys.T[::-1])
 
 
@@ -138,21 +138,15 @@ class SortedRuns:
 
     def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """For sorted `keys`: which are present, and (with indices) their index, -1 where absent."""
-        found = np.zeros(len(keys), bool)
         index = np.full(len(keys), -1, np.int64) if self.with_index else None
-        if not len(keys):
-            return found, index
-        flat = _flat(keys)
-        q = flat if flat is not None else records(keys)
+        q = records(keys)
+        found = None
         for k, run in enumerate(self.runs):
-            rflat = _flat(run)
-            pos = np.searchsorted(rflat if rflat is not None else records(run), q)
-            np.minimum(pos, len(run) - 1, out=pos)
-            if rflat is not None:
-                hit = rflat[pos] == flat
-            else:
-                hit = np.all(run[pos] == keys, axis=1)
-            found |= hit
+            r = records(run)
+            pos = r.searchsorted(q)
+            np.minimum(pos, len(r) - 1, out=pos)
+            hit = r[pos] == q
+            found = hit if found is None else found | hit
             if index is not None:
                 index[hit] = self.index[k][pos[hit]]
-        return found, index
+        return (np.zeros(len(keys), bool) if found is None else found), index
