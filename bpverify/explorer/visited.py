@@ -49,12 +49,13 @@ def new_groups(sorted_keys: np.ndarray) -> np.ndarray:
     return out
 
 
-def merge_sorted(a: np.ndarray, b: np.ndarray, va: np.ndarray | None = None, vb: np.ndarray | None = None):
+def merge_sorted(a: np.ndarray, b: np.ndarray, va: np.ndarray | None = None, vb: np.ndarray | None = None,
+                 disjoint: bool = False):
     """Merge two sorted runs of distinct keys (and their values): (keys, values or None). A key in both
-    runs is kept once, with the lesser value. May change `va`."""
+    runs (unless they are `disjoint`) is kept once, with the lesser value. May change `va`."""
     ra, rb = records(a), records(b)  # rows as scalars: merge along one dimension
     at = ra.searchsorted(rb)
-    if len(ra):
+    if len(ra) and not disjoint:
         dup = ra[np.minimum(at, len(ra) - 1)] == rb
         if dup.any():
             if va is not None:
@@ -131,7 +132,7 @@ class SortedRuns:
             self.runs.append(a)
             return
         ib, ia = (self.index.pop(), self.index.pop()) if self.with_index else (None, None)
-        keys, index = merge_sorted(a, b, ia, ib)
+        keys, index = merge_sorted(a, b, ia, ib, disjoint=True)
         self.runs.append(keys)
         if self.with_index:
             self.index.append(index)
