@@ -375,7 +375,6 @@ class _Run:
 
     tables: _Tables
     settings: Settings
-    kinds: frozenset
     visited: SortedRuns
     edges: HotEdges | None
     budget: int | None  # None: DEFAULT_MEMORY_FRACTION of MemAvailable, read once 16 MB are in use
@@ -397,10 +396,10 @@ class _Run:
     def fits(self, extra: int) -> bool:
         """Whether `extra` more bytes fit in the budget; records the peak of what was allowed."""
         need = self.persistent() + extra
-        if need > _UNGUARDED and self.budget is None:
-            self.budget = int(DEFAULT_MEMORY_FRACTION * available_memory())
         if need > _UNGUARDED:
             _map_large_arrays()
+            if self.budget is None:
+                self.budget = int(DEFAULT_MEMORY_FRACTION * available_memory())
         if self.budget is not None and need > self.budget:
             return False
         self.peak = max(self.peak, need)
@@ -614,7 +613,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     kinds = settings.kinds()
     live = bool(kinds & {"hot-cycle", "hot-terminal"}) and len(tb.hot_ids) > 0
     cycles = "hot-cycle" in kinds and live
-    run = _Run(tb, settings, kinds, SortedRuns(tb.width, cycles), HotEdges(tb.hot_words) if cycles else None,
+    run = _Run(tb, settings, SortedRuns(tb.width, cycles), HotEdges(tb.hot_words) if cycles else None,
                settings.max_memory)
     run.processes = processes if processes is not None else (2 if _can_fork() else 1)
     if settings.symmetry is not None:
