@@ -778,8 +778,8 @@ def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> 
 @functools.cache
 def _map_large_arrays() -> None:
     """Have glibc allocate blocks of 8 MB or more with mmap, so freeing them returns them to the system.
-    Its default raises that threshold after each free, which kept freed level arrays in the heap: the
-    peak RSS of philosophers n = 15 went from 339 MB to 271 MB, at the same speed."""
+    Its default raises that threshold after each free, which kept freed level arrays in the heap (about
+    70 MB of philosophers n = 15's peak, at no cost in speed)."""
     try:
         ctypes.CDLL("libc.so.6").mallopt(-3, 8 << 20)  # M_MMAP_THRESHOLD
     except (OSError, AttributeError):  # not glibc
