@@ -315,6 +315,10 @@ class _Chunk:
     new_order: np.ndarray | None = None  # (parent rank) * n_events + event, least per key
     edges: tuple | None = None  # (src, event, dst index or -1 when new, hot bits, the new dsts' keys)
 
+    @property
+    def violated(self) -> bool:
+        return self.fail_at >= 0 or self.deadlock_at >= 0 or self.hot_at >= 0
+
 
 @dataclass
 class _Level:
@@ -716,7 +720,7 @@ def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> 
         level.add(ch)
         if not ch.generated or not run.fits(level.nbytes):
             run.generate = False
-        if run.settings.fail_fast and (ch.fail_at >= 0 or ch.deadlock_at >= 0 or ch.hot_at >= 0):
+        if run.settings.fail_fast and ch.violated:
             run.generate = False
 
     n = bounds[-1][1]
@@ -764,8 +768,7 @@ def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> 
         level.absorb(theirs)
         if not run.fits(level.nbytes):
             run.generate = False
-        if run.settings.fail_fast and any(ch.fail_at >= 0 or ch.deadlock_at >= 0 or ch.hot_at >= 0
-                                          for ch in theirs.chunks):
+        if run.settings.fail_fast and any(ch.violated for ch in theirs.chunks):
             run.generate = False
     else:  # the child failed (e.g. out of memory): do its chunks here
         done = {ch.start for ch in level.chunks}
