@@ -144,3 +144,7 @@ class CompiledProgram:
 
     def total_states(self) -> int:
         return sum(b.n_states for b in self.bthreads)
+
+    def state_offsets(self) -> np.ndarray:
+        """Each b-thread's first global state: global state = offset + local state (engines, symmetry)."""
+        return np.cumsum([0] + [b.n_states for b in self.bthreads[:-1]]).astype(np.int64)[:len(self.bthreads)]

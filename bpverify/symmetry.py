@@ -47,8 +47,7 @@ class Group:
 
 def group_of(program: CompiledProgram, generators: Sequence[Generator], where: str = "symmetry()") -> Group:
     """The group the generators span, after checking that each is an automorphism of `program`."""
-    bts = program.bthreads
-    offset = np.cumsum([0] + [b.n_states for b in bts[:-1]]).astype(np.int64)
+    offset = program.state_offsets()
     gens = [_automorphism(program, g, offset, f"{where}: generator {k}") for k, g in enumerate(generators)]
     ident = (np.arange(program.total_states()), np.arange(program.n_events))
     seen = {_digest(ident): ident}

@@ -91,7 +91,7 @@ class _Tables:
         self.size = np.array(self.sizes, np.int64)
         self.shift = np.array([r.bit_length() - 1 for r in radix], np.int64)
         self.mask = np.array([(1 << (s - 1).bit_length()) - 1 for s in self.sizes], np.int64)
-        self.offset = np.cumsum([0] + self.sizes[:-1]).astype(np.int64)  # global state = offset + local
+        self.offset = program.state_offsets()
         self.initial = np.zeros((1, self.width), np.int64)
         for i, b in enumerate(bts):
             self.initial[0, word[i]] += b.initial * radix[i]
