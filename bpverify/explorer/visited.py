@@ -99,9 +99,11 @@ class SortedRuns:
         sizes = [len(r) for r in self.runs] + [n_new]
         peak = 0
         while self._mergeable(sizes):
+            in_place = self.width == 1 and not self.with_index and sizes[-2] >= SMALL_RUN  # see _merge_last_two
             sizes[-2:] = [sizes[-2] + sizes[-1]]
-            peak = max(peak, sizes[-1])
-        return (1 if self.with_index or self.width > 1 else 0) * 2 * peak * self.bytes_per_key()
+            if not in_place:
+                peak = max(peak, sizes[-1])
+        return 2 * peak * self.bytes_per_key()
 
     def add(self, keys: np.ndarray, index: np.ndarray | None = None) -> None:
         """Add distinct sorted keys that are not present yet (with their indices when the store keeps them).
