@@ -36,10 +36,20 @@ def outcome(ex) -> tuple:
             tuple((v.kind, v.trace, v.message, v.bthread, v.cycle_start) for v in ex.violations))
 
 
+KERNELS = (False, True) if vector._compiled() else (False,)  # numba installed: both ways
+
+
 def same_as_reference(program, s: Settings, processes: int = 1):
-    """Run both engines, compare everything, re-check every counterexample with the kernel."""
-    got = vector.explore(program, s, processes=processes)
-    assert outcome(got) == outcome(reference.explore(program, s))
+    """Run both engines (the vector engine with and without its compiled kernel), compare everything,
+    re-check every counterexample with the kernel."""
+    want = outcome(reference.explore(program, s))
+    for compiled in KERNELS if vector.COMPILED else (False,):
+        vector.COMPILED, before = compiled, vector.COMPILED
+        try:
+            got = vector.explore(program, s, processes=processes)
+        finally:
+            vector.COMPILED = before
+        assert outcome(got) == want, f"compiled={compiled}"
     kernel = Kernel(program)
     for v in got.violations:
         kernel.recheck(v, s.strategy)
@@ -125,7 +135,9 @@ def test_max_states_is_level_atomic():
         assert got.complete == (limit >= 64)
 
 
-def test_max_memory_gives_incomplete():
+@pytest.mark.parametrize("compiled", KERNELS)
+def test_max_memory_gives_incomplete(monkeypatch, compiled):
+    monkeypatch.setattr(vector, "COMPILED", compiled)
     program = program_from_json(philosophers_json(9))
     tiny = vector.explore(program, Settings(max_memory=1))
     assert tiny.stop is StopReason.MAX_MEMORY and not tiny.complete and tiny.transitions == 0
@@ -196,6 +208,7 @@ def test_random_programs_with_multi_word_keys(doc, strategy):
 def test_random_programs_in_one_state_chunks(monkeypatch, doc, strategy, fork):
     """Every level split into one-state chunks (merged across chunks; forked when possible), visited runs
     merged geometrically however small."""
+    monkeypatch.setattr(vector, "COMPILED", False)  # the arrays' own paths
     monkeypatch.setattr(visited, "SMALL_RUN", 1)
     monkeypatch.setattr(vector, "_CHUNK_BYTES", 1)
     monkeypatch.setattr(vector, "_MIN_CHUNK", 1)
@@ -209,6 +222,7 @@ def test_random_programs_in_one_state_chunks(monkeypatch, doc, strategy, fork):
 @given(lts_docs(max_threads=5, max_states=5), st.sampled_from(["all", "priority"]))
 def test_random_programs_with_division_keys_and_sorted_moves(monkeypatch, doc, strategy):
     """Mixed-radix keys (decoded by division) and moves looked up in sorted keys match the reference."""
+    monkeypatch.setattr(vector, "COMPILED", False)  # the arrays' own paths
     monkeypatch.setattr(vector, "PACK_BITS", False)
     monkeypatch.setattr(vector, "DENSE_MOVES", -1)
     tables = vector._Tables(program_from_json(doc))
@@ -216,10 +230,44 @@ def test_random_programs_with_division_keys_and_sorted_moves(monkeypatch, doc, s
     same_as_reference(program_from_json(doc), Settings(strategy=strategy))
 
 
+needs_numba = pytest.mark.skipif(len(KERNELS) < 2, reason="needs numba (the fast extra)")
+
+
+@needs_numba
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(lts_docs(max_threads=5, max_states=5), st.integers(0, 8), st.integers(0, 40), st.integers(0, 30),
+       st.booleans(), st.sampled_from([None, 3, 20]), st.sampled_from(["deadlock", "safety", "liveness"]))
+def test_compiled_kernel_handing_levels_to_the_arrays(monkeypatch, doc, large, states, pause, fail_fast,
+                                                      max_states, prop):
+    """The compiled kernel returning every few transitions, and handing the search to the arrays at any
+    level or count, gives the reference's results."""
+    monkeypatch.setattr(vector, "LARGE_LEVEL", large)
+    monkeypatch.setattr(vector, "KERNEL_STATES", states)
+    monkeypatch.setattr(vector, "_PAUSE", pause)
+    props = frozenset({prop, "deadlock", "safety"}) if prop != "liveness" else frozenset({"safety", "liveness"})
+    same_as_reference(program_from_json(doc), Settings(properties=props, fail_fast=fail_fast,
+                                                       max_states=max_states))
+
+
+@needs_numba
+def test_compiled_kernel_runs_small_levels(monkeypatch):
+    """With numba, small levels never reach the arrays, and the result is the arrays' own."""
+    calls = []
+    expand = vector._Run.expand
+    monkeypatch.setattr(vector._Run, "expand", lambda self, *a: calls.append(1) or expand(self, *a))
+    program = program_from_json(philosophers_json(8))
+    got = vector.explore(program, Settings())
+    assert not calls and got.states == 3 ** 8 - 1
+    monkeypatch.setattr(vector, "COMPILED", False)
+    assert outcome(vector.explore(program, Settings())) == outcome(got) and calls
+
+
 @pytest.mark.skipif(not vector._can_fork(), reason="needs fork and two cores")
 @pytest.mark.parametrize("strategy", ["all", "priority"])
 def test_two_processes_give_identical_results(monkeypatch, strategy):
     """Small chunks and a low threshold, so that most levels are split between two processes."""
+    monkeypatch.setattr(vector, "COMPILED", False)  # the arrays' own paths
     monkeypatch.setattr(vector, "_CHUNK_BYTES", 1 << 16)
     monkeypatch.setattr(vector, "_PARALLEL_MIN", 2048)
     forks = []
@@ -246,6 +294,7 @@ def test_costs_of_single_state_bthreads_under_priority():
 @pytest.mark.skipif(not vector._can_fork(), reason="needs fork and two cores")
 def test_a_failed_helper_process_changes_nothing(monkeypatch):
     """When the forked child cannot send its chunks back, the parent expands them itself."""
+    monkeypatch.setattr(vector, "COMPILED", False)  # the arrays' own paths
     import pickle
     import types
 

@@ -142,6 +142,20 @@ class _Tables:
         self.n_costers = np.array([len(c) for c in self.costers] or [0], np.int64)
         self.event_dtype = np.uint8 if E <= 256 else np.uint16 if E <= 65536 else np.int32
 
+    @functools.cached_property
+    def kernel_args(self) -> tuple:
+        """The tables as `compiled.levels` takes them (one-word keys)."""
+        none, c = np.zeros(1, np.int64), np.ascontiguousarray
+        dense = self.slot_base is not None
+        moves = (c(self.slot_base), c(self.slot_delta), none, none, none) if dense else \
+            (none, none, c(self.slot_key), c(self.move_key), c(self.move_delta))
+        return (c(self.shift), c(self.mask), c(self.radix), c(self.size), self.packed, c(self.offset),
+                *(x for col in (self.req, self.blk) for x in
+                  (col.bthread, col.base, col.word_of, col.values.view(np.int64))),
+                c(self.fail_of), c(self.failers), c(self.hot_of), c(self.hot_ids),
+                c(self.n_movers), c(self.mover_ptr), c(self.slot_bthread), dense, *moves,
+                self.n_events, self.event_words, _compiled().BIT_INDEX)
+
     def locals(self, keys: np.ndarray) -> np.ndarray:
         """(n, B) the local state of every b-thread in each key."""
         x = keys[:, :1] if self.width == 1 else keys[:, self.word]
@@ -177,7 +191,7 @@ class _Columns:
         self.bthread = np.array([i for _, i, _ in cols], np.int64)
         self.base = np.cumsum([0] + [len(v) for *_, v in cols[:-1]]).astype(np.int64)[:len(cols)]
         self.values = np.concatenate([v for *_, v in cols] + [np.zeros(0, np.uint64)])
-        words = np.array([k for k, *_ in cols], np.int64)
+        self.word_of = words = np.array([k for k, *_ in cols], np.int64)
         first = np.flatnonzero(np.diff(words, prepend=-1)) if len(cols) else np.zeros(0, np.int64)
         self.starts, self.words = first, words[first]
         self.dense = np.array_equal(self.words, np.arange(event_words))
@@ -392,9 +406,13 @@ class _Run:
     generate: bool = True  # whether this level's successors are still wanted
     processes: int = 1
     orbits: _Orbits | None = None
+    states: int = 0
+    transitions: int = 0
+    depth: int = 0
+    table_bytes: int = 0  # the compiled kernel's hash table
 
     def persistent(self) -> int:
-        return (self.visited.nbytes + self.link_bytes
+        return (self.visited.nbytes + self.link_bytes + self.table_bytes
                 + self.frontier.nbytes + (self.edges.nbytes if self.edges is not None else 0))
 
     def fits(self, extra: int) -> bool:
@@ -408,6 +426,12 @@ class _Run:
             return False
         self.peak = max(self.peak, need)
         return True
+
+    def room(self, per_state: int) -> int:
+        """How many more states of `per_state` bytes the budget allows."""
+        if self.budget is None:
+            self.budget = int(DEFAULT_MEMORY_FRACTION * available_memory())
+        return max(0, self.budget - self.persistent()) // per_state
 
     def trace(self, level: int, rank: int) -> tuple[int, ...]:
         out, E = [], max(1, self.tables.n_events)
@@ -593,6 +617,20 @@ class _Run:
 
 PACK_BITS = True  # key fields as bit fields where they take no more words (tests switch it off)
 DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
+COMPILED = True  # small levels run in the compiled kernel where numba is installed (tests switch it off)
+LARGE_LEVEL = 1 << 16  # the compiled kernel hands a level larger than this to the arrays (and both cores)
+KERNEL_STATES = 1 << 22  # or once it has visited more states than this (a 64 MB hash table)
+_PAUSE = 1 << 20  # transitions between the compiled kernel's returns (progress, time limit)
+
+
+@functools.cache
+def _compiled():
+    """The compiled kernel's module, or None where numba (the `fast` extra) is not installed."""
+    try:
+        from . import compiled
+    except ImportError:
+        return None
+    return compiled
 
 
 _TABLES: weakref.WeakKeyDictionary[CompiledProgram, _Tables] = weakref.WeakKeyDictionary()
@@ -611,7 +649,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     """Explore the product of `program` breadth-first under `settings`, vectorised.
 
     `processes` (1 or 2; None: 2 where the machine has two cores and can fork) expand large levels; the
-    result does not depend on it.
+    result does not depend on it, nor on whether small levels ran in the compiled kernel.
     """
     tb = tables(program)
     kinds = settings.kinds()
@@ -626,12 +664,40 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
                           "all: hot cycles and the priority strategy's ties are not invariant under it")
         run.orbits = _Orbits(tb, settings.symmetry)
     run.frontier = tb.initial if run.orbits is None else run.orbits.canonical(tb.initial)[0]
-    run.visited.add(run.frontier.copy(), np.zeros(1, np.int64))
     run.links.append(np.zeros(1, np.uint32))
     run.offsets.append(0)
-    run.peak = run.persistent()
-    transitions = depth = 0
-    stop = StopReason.COMPLETE
+    run.states = 1
+    kernel = None
+    if COMPILED and tb.width == 1 and settings.strategy == "all" and run.orbits is None and not cycles:
+        kernel = _compiled()
+    if kernel is not None:
+        stop = _compiled_levels(run, kernel, kinds)
+    else:
+        run.visited.add(run.frontier.copy(), np.zeros(1, np.int64))
+        stop = None
+    run.peak = max(run.peak, run.persistent())
+    if stop is None:
+        stop = _array_levels(run, kinds)
+
+    if cycles and not (settings.fail_fast and run.found):
+        hit = find_hot_cycle(run.edges, tb.hot_ids, run.visited.size)
+        if hit is not None:
+            state, bt, cycle = hit
+            level = int(np.searchsorted(run.offsets, state, side="right")) - 1
+            prefix = run.trace(level, state - run.offsets[level])
+            run.found["hot-cycle"] = Violation("hot-cycle", prefix + tuple(cycle),
+                                               "a b-thread can stay hot forever", tb.names[bt], len(prefix))
+            if settings.fail_fast and stop is StopReason.COMPLETE:
+                stop = StopReason.FAIL_FAST
+    violations = tuple(run.found[k] for k in ("deadlock", "assertion", "hot-cycle", "hot-terminal")
+                       if k in run.found)
+    return Exploration(run.states, run.transitions, violations, stop, time.perf_counter() - run.t0,
+                       settings.strategy, settings.properties, run.depth, "vector", run.peak)
+
+
+def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
+    """Explore level by level with the arrays from `run.frontier` (visited already) to the end."""
+    tb, settings = run.tables, run.settings
     E = max(1, tb.n_events)
     deg = 1.0
     while len(run.frontier):
@@ -646,25 +712,20 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         new = _expand_level(run, bounds, want)
         _classify(run, new.chunks, level)
         if settings.fail_fast and run.found:
-            stop = StopReason.FAIL_FAST
-            break
+            return StopReason.FAIL_FAST
         if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
-            stop = StopReason.MAX_SECONDS
-            break
+            return StopReason.MAX_SECONDS
         if not run.generate:
-            stop = StopReason.MAX_MEMORY
-            break
+            return StopReason.MAX_MEMORY
         keys, order = new.new_states(tb.width)
-        if settings.max_states is not None and run.visited.size + len(keys) > settings.max_states:
-            stop = StopReason.MAX_STATES
-            break
+        if settings.max_states is not None and run.states + len(keys) > settings.max_states:
+            return StopReason.MAX_STATES
         link_dtype = np.uint32 if n * E < (1 << 32) else np.int64
         commit = len(keys) * (16 * tb.width + run.visited.bytes_per_key() + 24) \
             + run.visited.merge_bytes(len(keys))
         if not run.fits(commit):
-            stop = StopReason.MAX_MEMORY
-            break
-        transitions += new.transitions
+            return StopReason.MAX_MEMORY
+        run.transitions += new.transitions
         deg = max(1.0, new.transitions / n)
         rank = order.argsort()
         offset = run.offsets[-1] + n
@@ -680,29 +741,71 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         run.links.append(order[rank].astype(link_dtype))
         run.link_bytes += run.links[-1].nbytes
         del order
+        run.states += len(keys)
         run.visited.add(keys, index)
         del keys
         run.offsets.append(offset)
         if len(run.frontier):
-            depth += 1
+            run.depth += 1
         run.fits(0)
         if settings.progress:
-            settings.progress(run.visited.size, transitions, depth, time.perf_counter() - run.t0)
+            settings.progress(run.states, run.transitions, run.depth, time.perf_counter() - run.t0)
+    return StopReason.COMPLETE
 
-    if cycles and not (settings.fail_fast and run.found):
-        hit = find_hot_cycle(run.edges, tb.hot_ids, run.visited.size)
-        if hit is not None:
-            state, bt, cycle = hit
-            level = int(np.searchsorted(run.offsets, state, side="right")) - 1
-            prefix = run.trace(level, state - run.offsets[level])
-            run.found["hot-cycle"] = Violation("hot-cycle", prefix + tuple(cycle),
-                                               "a b-thread can stay hot forever", tb.names[bt], len(prefix))
-            if settings.fail_fast and stop is StopReason.COMPLETE:
-                stop = StopReason.FAIL_FAST
-    violations = tuple(run.found[k] for k in ("deadlock", "assertion", "hot-cycle", "hot-terminal")
-                       if k in run.found)
-    return Exploration(run.visited.size, transitions, violations, stop, time.perf_counter() - run.t0,
-                       settings.strategy, settings.properties, depth, "vector", run.peak)
+
+_KINDS = ("assertion", "deadlock", "hot-terminal")  # the rows of the compiled kernel's findings
+
+
+def _compiled_levels(run: _Run, ck, kinds: frozenset) -> StopReason | None:
+    """Explore from the initial state with the compiled kernel while levels stay small: the stop reason,
+    or None when the arrays go on (`run.frontier` and `run.visited` then hold where it stands)."""
+    tb, settings = run.tables, run.settings
+    E = max(1, tb.n_events)
+    table = np.full(ck.EMPTY_TABLE, -1, np.int64)
+    count = 0
+    frontier = run.frontier[:, 0].copy()
+    max_states = -1 if settings.max_states is None else settings.max_states
+    while True:
+        want = sum(1 << k for k, kind in enumerate(_KINDS) if kind in kinds and kind not in run.found)
+        level = len(run.links) - 1
+        table, count, status, frontier, links, sizes, transitions, found = ck.levels(
+            *tb.kernel_args, table, count, frontier, want, settings.fail_fast, max_states,
+            count + run.room(ck.BYTES_PER_STATE), LARGE_LEVEL, _PAUSE, KERNEL_STATES)
+        at = 0
+        for m in sizes.tolist():
+            parent = len(run.links[-1])
+            run.links.append(links[at:at + m].astype(np.uint32 if parent * E < (1 << 32) else np.int64))
+            run.link_bytes += run.links[-1].nbytes
+            run.offsets.append(run.offsets[-1] + parent)
+            at += m
+            if m:
+                run.depth += 1
+        run.transitions += int(transitions)
+        run.states = int(count)
+        run.table_bytes = table.nbytes
+        run.frontier = frontier.reshape(-1, 1)
+        for k, kind in enumerate(_KINDS):
+            lv, r, bthread, key = found[k].tolist()
+            if lv >= 0:
+                _record(run, kind, level + lv, r, np.array([key], np.int64), bthread if bthread >= 0 else None)
+        if status == ck.FAIL_FAST:
+            return StopReason.FAIL_FAST
+        if status == ck.MAX_STATES:
+            return StopReason.MAX_STATES
+        if status == ck.MAX_MEMORY:
+            return StopReason.MAX_MEMORY
+        if not run.fits(0):
+            return StopReason.MAX_MEMORY
+        if settings.progress:
+            settings.progress(run.states, run.transitions, run.depth, time.perf_counter() - run.t0)
+        if status == ck.COMPLETE:
+            return StopReason.COMPLETE
+        if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
+            return StopReason.MAX_SECONDS
+        if status == ck.HANDOFF:
+            run.visited.add(np.sort(table[table >= 0]).reshape(-1, 1))
+            run.table_bytes = 0
+            return None
 
 
 def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> _Level:
@@ -795,28 +898,32 @@ def _can_fork() -> bool:
 
 def _classify(run: _Run, chunks: list[_Chunk], level: int) -> None:
     """Record the level's first failed, deadlocked and hot terminal states (rank order) not found before."""
-    tb = run.tables
-
-    def found(kind: str, r: int, message: str, bthread: int | None = None, local: int = 0) -> None:
-        trace = run.trace(level, r)
-        if run.orbits is not None:  # the real trace, and the real b-thread that fails or stays hot
-            trace, h = run.orbits.replay(run, trace)
-            if bthread is not None:
-                bthread, local = run.orbits.real_local(h, bthread, local)
-                if kind == "assertion":
-                    message = tb.messages[bthread][local]
-        run.found[kind] = Violation(kind, trace, message, None if bthread is None else tb.names[bthread])
-
     for ch in sorted(chunks, key=lambda c: c.start):
-        a = ch.start
-        if ch.fail_at >= 0 and "assertion" not in run.found:
-            r = a + ch.fail_at
-            loc = tb.locals(run.frontier[r:r + 1])[0]
-            i = next(int(i) for i in tb.failers if tb.fail_of[tb.offset[i] + loc[i]])
-            found("assertion", r, tb.messages[i][loc[i]], i, int(loc[i]))
-        if ch.deadlock_at >= 0 and "deadlock" not in run.found:
-            found("deadlock", a + ch.deadlock_at, "no requested event is enabled")
-        if ch.hot_at >= 0 and "hot-terminal" not in run.found:
-            r = a + ch.hot_at
-            found("hot-terminal", r, "the program stops while a b-thread is hot", ch.hot_bthread,
-                  int(tb.locals(run.frontier[r:r + 1])[0, ch.hot_bthread]))
+        for kind, at in (("assertion", ch.fail_at), ("deadlock", ch.deadlock_at), ("hot-terminal", ch.hot_at)):
+            if at >= 0 and kind not in run.found:
+                r = ch.start + at
+                _record(run, kind, level, r, run.frontier[r], ch.hot_bthread if kind == "hot-terminal" else None)
+
+
+_MESSAGES = {"deadlock": "no requested event is enabled",
+             "hot-terminal": "the program stops while a b-thread is hot"}
+
+
+def _record(run: _Run, kind: str, level: int, r: int, key: np.ndarray, bthread: int | None = None) -> None:
+    """Record a violation at the state of rank `r` in `level`, whose key is `key` (for an assertion, the
+    b-thread that failed is found from it; for a hot terminal state, `bthread` is the hot one)."""
+    tb = run.tables
+    message, local = _MESSAGES.get(kind, ""), 0
+    if kind == "assertion":
+        loc = tb.locals(key[None])[0]
+        bthread = next(int(i) for i in tb.failers if tb.fail_of[tb.offset[i] + loc[i]])
+    if bthread is not None:
+        local = int(tb.locals(key[None])[0, bthread])
+    trace = run.trace(level, r)
+    if run.orbits is not None:  # the real trace, and the real b-thread that fails or stays hot
+        trace, h = run.orbits.replay(run, trace)
+        if bthread is not None:
+            bthread, local = run.orbits.real_local(h, bthread, local)
+    if kind == "assertion":
+        message = tb.messages[bthread][local]
+    run.found[kind] = Violation(kind, trace, message, None if bthread is None else tb.names[bthread])
