@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from programs import lts_docs, naive_explore, shuffled
 
-from bpverify.explorer import ENGINES, Settings, StopReason, reference, vector, visited
+from bpverify.explorer import ENGINES, Settings, StopReason, compiled, reference, vector, visited
 from bpverify.kernel import Kernel
 from bpverify.lts_json import program_from_json
 from bpverify.models import load_model
@@ -36,20 +36,20 @@ def outcome(ex) -> tuple:
             tuple((v.kind, v.trace, v.message, v.bthread, v.cycle_start) for v in ex.violations))
 
 
-KERNELS = (False, True) if vector._compiled() else (False,)  # numba installed: both ways
+KERNELS = (False, True) if compiled.load() else (False,)  # with a C compiler: both ways
 
 
 def same_as_reference(program, s: Settings, processes: int = 1):
     """Run both engines (the vector engine with and without its compiled kernel), compare everything,
     re-check every counterexample with the kernel."""
     want = outcome(reference.explore(program, s))
-    for compiled in KERNELS if vector.COMPILED else (False,):
-        vector.COMPILED, before = compiled, vector.COMPILED
+    for fast in KERNELS if vector.COMPILED else (False,):
+        vector.COMPILED, before = fast, vector.COMPILED
         try:
             got = vector.explore(program, s, processes=processes)
         finally:
             vector.COMPILED = before
-        assert outcome(got) == want, f"compiled={compiled}"
+        assert outcome(got) == want, f"compiled kernel: {fast}"
     kernel = Kernel(program)
     for v in got.violations:
         kernel.recheck(v, s.strategy)
@@ -230,10 +230,10 @@ def test_random_programs_with_division_keys_and_sorted_moves(monkeypatch, doc, s
     same_as_reference(program_from_json(doc), Settings(strategy=strategy))
 
 
-needs_numba = pytest.mark.skipif(len(KERNELS) < 2, reason="needs numba (the fast extra)")
+needs_kernel = pytest.mark.skipif(len(KERNELS) < 2, reason="the compiled kernel needs a C compiler")
 
 
-@needs_numba
+@needs_kernel
 @settings(max_examples=150, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(lts_docs(max_threads=5, max_states=5), st.integers(0, 8), st.integers(0, 40), st.integers(0, 30),
@@ -250,9 +250,9 @@ def test_compiled_kernel_handing_levels_to_the_arrays(monkeypatch, doc, large, s
                                                        max_states=max_states))
 
 
-@needs_numba
+@needs_kernel
 def test_compiled_kernel_runs_small_levels(monkeypatch):
-    """With numba, small levels never reach the arrays, and the result is the arrays' own."""
+    """With the compiled kernel, small levels never reach the arrays, and the result is the arrays' own."""
     calls = []
     expand = vector._Run.expand
     monkeypatch.setattr(vector._Run, "expand", lambda self, *a: calls.append(1) or expand(self, *a))

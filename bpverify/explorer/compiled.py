@@ -1,217 +1,160 @@
-"""The compiled kernel of the vector engine: whole levels in one numba call while they are small.
+"""The vector engine's compiled kernel (`kernel.c`): whole levels in one call while they are small.
 
 The array search pays some 65 µs of numpy calls per level however small the level is, which is most of
-the time on models of a few thousand states or of many thin levels. This kernel runs such levels as
-plain loops compiled by numba (the optional `fast` extra), and `vector.explore` hands the search back to
-the arrays once a level grows past `vector.LARGE_LEVEL` states.
+the time on models of a few thousand states or of many thin levels. `kernel.c` runs such levels as plain
+loops; `vector.explore` hands the search to the arrays once a level passes `vector.LARGE_LEVEL` states.
 
-Ranks need no sorting here: a level's states are expanded in rank order and each state's enabled events
-in index order, so the first time a successor key is met is by its least (parent rank, event), which is
-its least shortest trace, and new states are numbered in the order they are first met. The visited set
-is an open-addressing hash table of keys (one int64 word; -1 marks an empty slot) kept at most half full.
+The kernel is built on first use with the system's C compiler (`$CC`, else cc, gcc or clang: the same
+one SPIN needs) into `$XDG_CACHE_HOME/bpverify` (else ~/.cache/bpverify, else a temporary directory), named
+by a hash of its source, and loaded with ctypes: about 0.3 s once per machine, then a millisecond per
+process. Without a compiler, `load()` gives None and the arrays do everything.
 """
 
 from __future__ import annotations
 
-import numba
+import ctypes
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["levels", "COMPLETE", "HANDOFF", "PAUSE", "FAIL_FAST", "MAX_STATES", "MAX_MEMORY", "EMPTY_TABLE",
-           "BYTES_PER_STATE"]
+__all__ = ["load", "Search", "COMPLETE", "HANDOFF", "PAUSE", "FAIL_FAST", "MAX_STATES", "MAX_MEMORY",
+           "NO_MEMORY", "BYTES_PER_STATE"]
 
-# Why a call returned.
-COMPLETE, HANDOFF, PAUSE, FAIL_FAST, MAX_STATES, MAX_MEMORY = range(6)
-# Property flags in `want`, and rows of `found`.
-ASSERTION, DEADLOCK, HOT_TERMINAL = range(3)
-EMPTY_TABLE = 1 << 12  # initial hash table slots
-BYTES_PER_STATE = 64  # at most: 32 in the table (a quarter to half full), 16 of links, 16 of next level
+# Why bp_levels returned (kernel.c).
+COMPLETE, HANDOFF, PAUSE, FAIL_FAST, MAX_STATES, MAX_MEMORY, NO_MEMORY = range(7)
+BYTES_PER_STATE = 72  # at most: 32 in the table (a quarter to half full), 24 of links, 16 of next level
 
-_DE_BRUIJN = 0x03F79D71B4CB0A89
-BIT_INDEX = np.zeros(64, np.int64)  # the index of a set bit x from (x * _DE_BRUIJN) >> 58
-for _t in range(64):
-    BIT_INDEX[((1 << _t) * _DE_BRUIJN % (1 << 64)) >> 58] = _t
-_MIX = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as int64: Fibonacci hashing
-_jit = numba.njit(cache=True, nogil=True)  # compiled on first use, then loaded from numba's disk cache
+_SOURCE = Path(__file__).with_name("kernel.c")
+_P, _I = ctypes.c_void_p, ctypes.c_int64
 
 
-@_jit
-def _insert(table, bits, key):
-    """Put `key` in the table; True when it was not there."""
-    mask = len(table) - 1
-    i = ((key * _MIX) >> (64 - bits)) & mask
-    while True:
-        k = table[i]
-        if k == key:
-            return False
-        if k < 0:
-            table[i] = key
-            return True
-        i = (i + 1) & mask
+class _Struct(ctypes.Structure):
+    """kernel.c's bp_search, field for field."""
+
+    _fields_ = [(name, _I) for name in ("n_bthreads", "n_events", "event_words", "packed", "dense")] + [
+        (name, _P) for name in ("shift", "mask", "radix", "size", "offset")] + [
+        ("n_req", _I), ("req_bthread", _P), ("req_base", _P), ("req_word", _P), ("req_value", _P),
+        ("n_blk", _I), ("blk_bthread", _P), ("blk_base", _P), ("blk_word", _P), ("blk_value", _P),
+        ("fail_of", _P), ("n_failers", _I), ("failers", _P), ("hot_of", _P), ("n_hot", _I), ("hot_ids", _P)] + [
+        (name, _P) for name in ("n_movers", "mover_ptr", "slot_bthread", "slot_base", "slot_delta", "slot_key",
+                                "move_key", "move_delta")] + [
+        ("n_move_keys", _I), ("table", _P), ("bits", _I), ("count", _I), ("frontier", _P), ("n_frontier", _I),
+        ("links", _P), ("n_links", _I), ("cap_links", _I), ("sizes", _P), ("n_sizes", _I), ("cap_sizes", _I),
+        ("transitions", _I), ("found", _I * 12), ("loc", _P), ("req", _P), ("blk", _P)]
 
 
-@_jit
-def levels(shift, mask, radix, size, packed, offset,
-            rq_bthread, rq_base, rq_word, rq_value, bk_bthread, bk_base, bk_word, bk_value,
-            fail_of, failers, hot_of, hot_ids,
-            n_movers, mover_ptr, slot_bthread, dense, slot_base, slot_delta, slot_key, move_key, move_delta,
-            n_events, event_words, bit_index,
-            table, count, frontier, want, fail_fast, max_states, room, large, pause, max_count):
-    """Expand levels from `frontier` (visited already, in rank order) until one of the stop conditions.
-
-    Returns (table, count, status, frontier, links, sizes, transitions, found): the table and its count
-    of committed states; why it returned; the last committed level's keys; the links (parent rank *
-    E + event) of the committed levels, one after the other, and their sizes; the transitions of the
-    levels whose successors were committed; and per property (rows ASSERTION, DEADLOCK, HOT_TERMINAL)
-    the level (0: the given frontier), rank, b-thread and key of its first violation (-1: none).
-
-    A level is committed unless fail fast found a violation in it (FAIL_FAST), or it would pass
-    `max_states` (-1: none; MAX_STATES) or `room` states in all (MAX_MEMORY). The call returns once a
-    committed level is empty (COMPLETE) or larger than `large`, or the table holds more than `max_count`
-    (HANDOFF), or `pause` transitions were committed (PAUSE).
-    """
-    B = len(shift)
-    E = max(1, n_events)
-    bits = 0
-    while (1 << bits) < len(table):
-        bits += 1
-    if count == 0:
-        for key in frontier:
-            if _insert(table, bits, key):
-                count += 1
-    loc = np.zeros(B, np.int64)
-    req = np.zeros(event_words, np.int64)
-    blk = np.zeros(event_words, np.int64)
-    found = np.full((3, 4), -1, np.int64)
-    links = np.zeros(max(16, len(frontier)), np.int64)
-    n_links = 0
-    sizes = np.zeros(16, np.int64)
-    n_sizes = 0
-    transitions = 0
-    level = 0
-    while True:
-        n = len(frontier)
-        nxt = np.zeros(max(16, n), np.int64)
-        nxt_link = np.zeros(max(16, n), np.int64)
-        m = 0
-        level_transitions = 0
-        generate = True
-        violated = False
-        for r in range(n):
-            key = frontier[r]
-            for b in range(B):
-                loc[b] = (key >> shift[b]) & mask[b] if packed else key // radix[b] % size[b]
-            failed = False
-            for f in failers:
-                if fail_of[offset[f] + loc[f]]:
-                    failed = True
-                    break
-            if failed and want & (1 << ASSERTION) and found[ASSERTION, 0] < 0:
-                found[ASSERTION, 0], found[ASSERTION, 1], found[ASSERTION, 3] = level, r, key
-                violated = True
-            for w in range(event_words):
-                req[w] = 0
-                blk[w] = 0
-            for c in range(len(rq_bthread)):
-                req[rq_word[c]] |= rq_value[rq_base[c] + loc[rq_bthread[c]]]
-            any_req = False
-            any_enabled = False
-            for w in range(event_words):
-                any_req |= req[w] != 0
-            if not failed:
-                for c in range(len(bk_bthread)):
-                    blk[bk_word[c]] |= bk_value[bk_base[c] + loc[bk_bthread[c]]]
-                for w in range(event_words):
-                    req[w] &= ~blk[w]
-                    any_enabled |= req[w] != 0
-            if not failed and not any_enabled:
-                if any_req and want & (1 << DEADLOCK) and found[DEADLOCK, 0] < 0:
-                    found[DEADLOCK, 0], found[DEADLOCK, 1], found[DEADLOCK, 3] = level, r, key
-                    violated = True
-                if want & (1 << HOT_TERMINAL) and found[HOT_TERMINAL, 0] < 0:
-                    for h in hot_ids:
-                        if hot_of[offset[h] + loc[h]]:
-                            found[HOT_TERMINAL, 0], found[HOT_TERMINAL, 1] = level, r
-                            found[HOT_TERMINAL, 2], found[HOT_TERMINAL, 3] = h, key
-                            violated = True
-                            break
-            if violated and fail_fast:
-                generate = False
-            if not any_enabled:
-                continue
-            if generate:  # room for every event (growing here, not per transition, keeps the loop below fast)
-                while 2 * (count + m + n_events) > len(table):
-                    table, bits = _grown(table, bits)
-                if m + n_events > len(nxt):
-                    nxt = _longer(nxt, m + n_events)
-                    nxt_link = _longer(nxt_link, m + n_events)
-            for w in range(event_words):
-                x = req[w]
-                while x != 0:
-                    low = x & -x
-                    x ^= low
-                    level_transitions += 1
-                    if not generate:
-                        continue
-                    e = w * 64 + bit_index[((low * 0x03F79D71B4CB0A89) >> 58) & 63]
-                    s = key
-                    for k in range(mover_ptr[e], mover_ptr[e] + n_movers[e]):
-                        b = slot_bthread[k]
-                        if dense:
-                            s += slot_delta[slot_base[k] + loc[b]]
-                        else:
-                            q = loc[b] * n_events + slot_key[k]
-                            p = np.searchsorted(move_key, q)
-                            if move_key[p] == q:
-                                s += move_delta[p]
-                    if _insert(table, bits, s):
-                        nxt[m] = s
-                        nxt_link[m] = r * E + e
-                        m += 1
-        if violated and fail_fast:
-            return table, count, FAIL_FAST, frontier, links[:n_links], sizes[:n_sizes], transitions, found
-        if max_states >= 0 and count + m > max_states:
-            return table, count, MAX_STATES, frontier, links[:n_links], sizes[:n_sizes], transitions, found
-        if count + m > room:
-            return table, count, MAX_MEMORY, frontier, links[:n_links], sizes[:n_sizes], transitions, found
-        for k in range(3):  # a property found in this level is not looked for again
-            if found[k, 0] >= 0:
-                want &= ~(1 << k)
-        if n_links + m > len(links):
-            links = _longer(links, n_links + m)
-        links[n_links:n_links + m] = nxt_link[:m]
-        n_links += m
-        if n_sizes == len(sizes):
-            sizes = _longer(sizes, n_sizes + 1)
-        sizes[n_sizes] = m
-        n_sizes += 1
-        count += m
-        transitions += level_transitions
-        frontier = nxt[:m].copy()
-        level += 1
-        status = -1
-        if m == 0:
-            status = COMPLETE
-        elif m > large or count > max_count:
-            status = HANDOFF
-        elif transitions >= pause:
-            status = PAUSE
-        if status >= 0:
-            return table, count, status, frontier, links[:n_links], sizes[:n_sizes], transitions, found
+@functools.cache
+def load() -> ctypes.CDLL | None:
+    """The compiled kernel, built on first use; None where no C compiler can build it."""
+    source = _SOURCE.read_bytes()
+    tag = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:16]
+    for folder in _cache_folders():
+        path = folder / f"kernel-{tag}.so"
+        try:
+            if not path.exists():
+                _build(path)
+            lib = ctypes.CDLL(str(path))
+        except (OSError, subprocess.SubprocessError):
+            continue
+        lib.bp_start.argtypes = [ctypes.POINTER(_Struct), _I]
+        lib.bp_levels.argtypes = [ctypes.POINTER(_Struct)] + [_I] * 7
+        lib.bp_free.argtypes = [ctypes.POINTER(_Struct)]
+        lib.bp_free.restype = None
+        return lib
+    return None
 
 
-@_jit
-def _grown(table, bits):
-    """The table with twice the slots, its keys put in again."""
-    bigger = np.full(2 * len(table), -1, np.int64)
-    for key in table:
-        if key >= 0:
-            _insert(bigger, bits + 1, key)
-    return bigger, bits + 1
+def _cache_folders() -> list[Path]:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return [Path(base) / "bpverify", Path(tempfile.gettempdir()) / f"bpverify-{os.getuid()}"]
 
 
-@_jit
-def _longer(a, need):
-    """`a` copied into an array of at least `need` and twice its length."""
-    out = np.zeros(max(need, 2 * len(a)), a.dtype)
-    out[:len(a)] = a
-    return out
+def _build(path: Path) -> None:
+    """Compile kernel.c into `path` (atomically: builds may run side by side)."""
+    compiler = next((c for c in (os.environ.get("CC"), "cc", "gcc", "clang") if c and shutil.which(c)), None)
+    if compiler is None:
+        raise OSError("no C compiler")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
+    os.close(fd)
+    try:
+        subprocess.run([compiler, "-O2", "-std=gnu99", "-shared", "-fPIC", "-o", tmp, str(_SOURCE)],
+                       check=True, capture_output=True, timeout=120)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+class Search:
+    """One search in the kernel over a program's tables (`vector._Tables`, one-word keys)."""
+
+    def __init__(self, lib: ctypes.CDLL, tb, initial: int):
+        self.lib = lib
+        c = np.ascontiguousarray
+        dense = tb.slot_base is not None
+        none = np.zeros(1, np.int64)
+        keep = {  # the arrays the struct points into, kept alive with it
+            "shift": tb.shift, "mask": tb.mask, "radix": tb.radix, "size": tb.size, "offset": tb.offset,
+            "req_bthread": tb.req.bthread, "req_base": tb.req.base, "req_word": tb.req.word_of,
+            "req_value": tb.req.values, "blk_bthread": tb.blk.bthread, "blk_base": tb.blk.base,
+            "blk_word": tb.blk.word_of, "blk_value": tb.blk.values,
+            "fail_of": tb.fail_of.astype(np.uint8), "failers": tb.failers, "hot_of": tb.hot_of.astype(np.uint8),
+            "hot_ids": tb.hot_ids, "n_movers": tb.n_movers, "mover_ptr": tb.mover_ptr,
+            "slot_bthread": tb.slot_bthread,
+            "slot_base": tb.slot_base if dense else none, "slot_delta": tb.slot_delta if dense else none,
+            "slot_key": none if dense else tb.slot_key, "move_key": none if dense else tb.move_key,
+            "move_delta": none if dense else tb.move_delta}
+        self._keep = {k: c(v) for k, v in keep.items()}
+        s = self.s = _Struct(n_bthreads=len(tb.sizes), n_events=tb.n_events, event_words=tb.event_words,
+                             packed=int(tb.packed), dense=int(dense), n_req=len(tb.req.bthread),
+                             n_blk=len(tb.blk.bthread), n_failers=len(tb.failers), n_hot=len(tb.hot_ids),
+                             n_move_keys=0 if dense else len(tb.move_key))
+        for name, a in self._keep.items():
+            setattr(s, name, a.ctypes.data)
+        if not lib.bp_start(ctypes.byref(s), initial):
+            raise MemoryError("the compiled kernel could not allocate its first table")
+
+    def levels(self, want: int, fail_fast: bool, max_states: int, room: int, large: int, pause: int,
+               max_count: int) -> int:
+        """Run bp_levels (see kernel.c): why it returned."""
+        return self.lib.bp_levels(ctypes.byref(self.s), want, int(fail_fast), max_states, room, large, pause,
+                                  max_count)
+
+    def _array(self, pointer: int, n: int) -> np.ndarray:
+        """A copy of n int64 at `pointer`."""
+        if not n:
+            return np.zeros(0, np.int64)
+        return np.ctypeslib.as_array(ctypes.cast(pointer, ctypes.POINTER(_I)), (n,)).copy()
+
+    def frontier(self) -> np.ndarray:
+        return self._array(self.s.frontier, self.s.n_frontier)
+
+    def links(self) -> np.ndarray:
+        return self._array(self.s.links, self.s.n_links)
+
+    def sizes(self) -> list[int]:
+        return self._array(self.s.sizes, self.s.n_sizes).tolist()
+
+    def found(self) -> list[list[int]]:
+        """Per property (assertion, deadlock, hot terminal): level, rank, b-thread, key (-1: none)."""
+        f = list(self.s.found)
+        return [f[4 * k:4 * k + 4] for k in range(3)]
+
+    def keys(self) -> np.ndarray:
+        """The visited keys, sorted."""
+        t = self._array(self.s.table, 1 << self.s.bits)
+        return np.sort(t[t >= 0])
+
+    def table_bytes(self) -> int:
+        return 8 << self.s.bits
+
+    def close(self) -> None:
+        self.lib.bp_free(ctypes.byref(self.s))

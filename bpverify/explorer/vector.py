@@ -40,6 +40,7 @@ import numpy as np
 
 from ..errors import BPError
 from ..program import CompiledProgram
+from . import compiled
 from .liveness import HotEdges, find_hot_cycle
 from .result import Exploration, Settings, StopReason, Violation
 from .visited import SortedRuns, argsort_keys, merge_sorted, new_groups, records
@@ -141,20 +142,6 @@ class _Tables:
                                                        + [np.zeros(0, np.int64)])[order], 0)
         self.n_costers = np.array([len(c) for c in self.costers] or [0], np.int64)
         self.event_dtype = np.uint8 if E <= 256 else np.uint16 if E <= 65536 else np.int32
-
-    @functools.cached_property
-    def kernel_args(self) -> tuple:
-        """The tables as `compiled.levels` takes them (one-word keys)."""
-        none, c = np.zeros(1, np.int64), np.ascontiguousarray
-        dense = self.slot_base is not None
-        moves = (c(self.slot_base), c(self.slot_delta), none, none, none) if dense else \
-            (none, none, c(self.slot_key), c(self.move_key), c(self.move_delta))
-        return (c(self.shift), c(self.mask), c(self.radix), c(self.size), self.packed, c(self.offset),
-                *(x for col in (self.req, self.blk) for x in
-                  (col.bthread, col.base, col.word_of, col.values.view(np.int64))),
-                c(self.fail_of), c(self.failers), c(self.hot_of), c(self.hot_ids),
-                c(self.n_movers), c(self.mover_ptr), c(self.slot_bthread), dense, *moves,
-                self.n_events, self.event_words, _compiled().BIT_INDEX)
 
     def locals(self, keys: np.ndarray) -> np.ndarray:
         """(n, B) the local state of every b-thread in each key."""
@@ -617,20 +604,10 @@ class _Run:
 
 PACK_BITS = True  # key fields as bit fields where they take no more words (tests switch it off)
 DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
-COMPILED = True  # small levels run in the compiled kernel where numba is installed (tests switch it off)
+COMPILED = True  # small levels run in the compiled kernel where it can be built (tests switch it off)
 LARGE_LEVEL = 1 << 16  # the compiled kernel hands a level larger than this to the arrays (and both cores)
 KERNEL_STATES = 1 << 22  # or once it has visited more states than this (a 64 MB hash table)
 _PAUSE = 1 << 20  # transitions between the compiled kernel's returns (progress, time limit)
-
-
-@functools.cache
-def _compiled():
-    """The compiled kernel's module, or None where numba (the `fast` extra) is not installed."""
-    try:
-        from . import compiled
-    except ImportError:
-        return None
-    return compiled
 
 
 _TABLES: weakref.WeakKeyDictionary[CompiledProgram, _Tables] = weakref.WeakKeyDictionary()
@@ -669,7 +646,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     run.states = 1
     kernel = None
     if COMPILED and tb.width == 1 and settings.strategy == "all" and run.orbits is None and not cycles:
-        kernel = _compiled()
+        kernel = compiled.load()
     if kernel is not None:
         stop = _compiled_levels(run, kernel, kinds)
     else:
@@ -756,56 +733,56 @@ def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
 _KINDS = ("assertion", "deadlock", "hot-terminal")  # the rows of the compiled kernel's findings
 
 
-def _compiled_levels(run: _Run, ck, kinds: frozenset) -> StopReason | None:
+def _compiled_levels(run: _Run, lib, kinds: frozenset) -> StopReason | None:
     """Explore from the initial state with the compiled kernel while levels stay small: the stop reason,
     or None when the arrays go on (`run.frontier` and `run.visited` then hold where it stands)."""
     tb, settings = run.tables, run.settings
     E = max(1, tb.n_events)
-    table = np.full(ck.EMPTY_TABLE, -1, np.int64)
-    count = 0
-    frontier = run.frontier[:, 0].copy()
+    search = compiled.Search(lib, tb, int(run.frontier[0, 0]))
     max_states = -1 if settings.max_states is None else settings.max_states
-    while True:
-        want = sum(1 << k for k, kind in enumerate(_KINDS) if kind in kinds and kind not in run.found)
-        level = len(run.links) - 1
-        table, count, status, frontier, links, sizes, transitions, found = ck.levels(
-            *tb.kernel_args, table, count, frontier, want, settings.fail_fast, max_states,
-            count + run.room(ck.BYTES_PER_STATE), LARGE_LEVEL, _PAUSE, KERNEL_STATES)
-        at = 0
-        for m in sizes.tolist():
-            parent = len(run.links[-1])
-            run.links.append(links[at:at + m].astype(np.uint32 if parent * E < (1 << 32) else np.int64))
-            run.link_bytes += run.links[-1].nbytes
-            run.offsets.append(run.offsets[-1] + parent)
-            at += m
-            if m:
-                run.depth += 1
-        run.transitions += int(transitions)
-        run.states = int(count)
-        run.table_bytes = table.nbytes
-        run.frontier = frontier.reshape(-1, 1)
-        for k, kind in enumerate(_KINDS):
-            lv, r, bthread, key = found[k].tolist()
-            if lv >= 0:
-                _record(run, kind, level + lv, r, np.array([key], np.int64), bthread if bthread >= 0 else None)
-        if status == ck.FAIL_FAST:
-            return StopReason.FAIL_FAST
-        if status == ck.MAX_STATES:
-            return StopReason.MAX_STATES
-        if status == ck.MAX_MEMORY:
-            return StopReason.MAX_MEMORY
-        if not run.fits(0):
-            return StopReason.MAX_MEMORY
-        if settings.progress:
-            settings.progress(run.states, run.transitions, run.depth, time.perf_counter() - run.t0)
-        if status == ck.COMPLETE:
-            return StopReason.COMPLETE
-        if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
-            return StopReason.MAX_SECONDS
-        if status == ck.HANDOFF:
-            run.visited.add(np.sort(table[table >= 0]).reshape(-1, 1))
-            run.table_bytes = 0
-            return None
+    try:
+        while True:
+            want = sum(1 << k for k, kind in enumerate(_KINDS) if kind in kinds and kind not in run.found)
+            level = len(run.links) - 1
+            status = search.levels(want, settings.fail_fast, max_states,
+                                   run.states + run.room(compiled.BYTES_PER_STATE), LARGE_LEVEL, _PAUSE,
+                                   KERNEL_STATES)
+            links, at = search.links(), 0
+            for m in search.sizes():
+                parent = len(run.links[-1])
+                run.links.append(links[at:at + m].astype(np.uint32 if parent * E < (1 << 32) else np.int64))
+                run.link_bytes += run.links[-1].nbytes
+                run.offsets.append(run.offsets[-1] + parent)
+                at += m
+                if m:
+                    run.depth += 1
+            del links
+            run.transitions += search.s.transitions
+            run.states = search.s.count
+            run.table_bytes = search.table_bytes()
+            run.frontier = search.frontier().reshape(-1, 1)
+            for k, (lv, r, bthread, key) in enumerate(search.found()):
+                if lv >= 0:
+                    _record(run, _KINDS[k], level + lv, r, np.array([key], np.int64),
+                            bthread if bthread >= 0 else None)
+            if status == compiled.FAIL_FAST:
+                return StopReason.FAIL_FAST
+            if status == compiled.MAX_STATES:
+                return StopReason.MAX_STATES
+            if status in (compiled.MAX_MEMORY, compiled.NO_MEMORY) or not run.fits(0):
+                return StopReason.MAX_MEMORY
+            if settings.progress:
+                settings.progress(run.states, run.transitions, run.depth, time.perf_counter() - run.t0)
+            if status == compiled.COMPLETE:
+                return StopReason.COMPLETE
+            if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
+                return StopReason.MAX_SECONDS
+            if status == compiled.HANDOFF:
+                run.visited.add(search.keys().reshape(-1, 1))
+                run.table_bytes = 0
+                return None
+    finally:
+        search.close()
 
 
 def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> _Level:

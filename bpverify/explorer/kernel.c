@@ -1,0 +1,244 @@
+/* The compiled kernel of bpverify's vector engine: whole BFS levels in one call while they are small.
+ *
+ * compiled.py builds this file with the system's C compiler on first use and calls it through ctypes;
+ * the rules are vector.py's (and reference.py's). Ranks need no sorting: a level's states are expanded
+ * in rank order and each state's enabled events in index order, so the first time a successor key is
+ * met is by its least (parent rank, event), its least shortest trace, and new states are numbered in
+ * the order they are first met. The visited set is an open-addressing hash table of one-word keys
+ * (-1: empty) kept at most half full.
+ */
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { COMPLETE, HANDOFF, PAUSE, FAIL_FAST, MAX_STATES, MAX_MEMORY, NO_MEMORY };
+enum { ASSERTION, DEADLOCK, HOT_TERMINAL };
+
+typedef struct {
+    /* the program's tables, borrowed (vector._Tables) */
+    int64_t n_bthreads, n_events, event_words, packed, dense;
+    const int64_t *shift, *mask, *radix, *size, *offset;
+    int64_t n_req;
+    const int64_t *req_bthread, *req_base, *req_word;
+    const uint64_t *req_value;
+    int64_t n_blk;
+    const int64_t *blk_bthread, *blk_base, *blk_word;
+    const uint64_t *blk_value;
+    const uint8_t *fail_of;
+    int64_t n_failers;
+    const int64_t *failers;
+    const uint8_t *hot_of;
+    int64_t n_hot;
+    const int64_t *hot_ids;
+    const int64_t *n_movers, *mover_ptr, *slot_bthread, *slot_base, *slot_delta, *slot_key, *move_key,
+        *move_delta;
+    int64_t n_move_keys;
+    /* the search, owned here: what one call of bp_levels leaves for the caller */
+    int64_t *table;
+    int64_t bits, count;     /* table slots 1 << bits; committed states */
+    int64_t *frontier;
+    int64_t n_frontier;      /* the last committed level's keys, in rank order */
+    int64_t *links;
+    int64_t n_links, cap_links; /* parent rank * E + event of each committed level's states */
+    int64_t *sizes;
+    int64_t n_sizes, cap_sizes; /* the committed levels' sizes */
+    int64_t transitions;     /* of the levels whose successors were committed */
+    int64_t found[12];       /* per property: level (0: the frontier given), rank, b-thread, key; -1 */
+    int64_t *loc, *req, *blk; /* scratch */
+} bp_search;
+
+static const uint64_t MIX = 0x9E3779B97F4A7C15ull; /* Fibonacci hashing */
+
+static int insert(int64_t *table, int64_t bits, int64_t key) {
+    uint64_t mask = ((uint64_t)1 << bits) - 1, i = ((uint64_t)key * MIX) >> (64 - bits);
+    for (;;) {
+        int64_t k = table[i];
+        if (k == key) return 0;
+        if (k < 0) {
+            table[i] = key;
+            return 1;
+        }
+        i = (i + 1) & mask;
+    }
+}
+
+static int grow_table(bp_search *s) {
+    int64_t old = (int64_t)1 << s->bits, *bigger = malloc(2 * old * sizeof(int64_t));
+    if (!bigger) return 0;
+    memset(bigger, 0xff, 2 * old * sizeof(int64_t));
+    for (int64_t i = 0; i < old; i++)
+        if (s->table[i] >= 0) insert(bigger, s->bits + 1, s->table[i]);
+    free(s->table);
+    s->table = bigger;
+    s->bits++;
+    return 1;
+}
+
+static int reserve(int64_t **a, int64_t *cap, int64_t need) {
+    if (need <= *cap) return 1;
+    int64_t n = *cap * 2 > need ? *cap * 2 : need;
+    int64_t *b = realloc(*a, n * sizeof(int64_t));
+    if (!b) return 0;
+    *a = b;
+    *cap = n;
+    return 1;
+}
+
+void bp_free(bp_search *s) {
+    free(s->table);
+    free(s->frontier);
+    free(s->links);
+    free(s->sizes);
+    free(s->loc);
+    free(s->req);
+    free(s->blk);
+    s->table = s->frontier = s->links = s->sizes = s->loc = s->req = s->blk = NULL;
+}
+
+/* Start a search at `key`: 0 when memory ran out. */
+int bp_start(bp_search *s, int64_t key) {
+    s->bits = 12;
+    s->table = malloc(((size_t)1 << s->bits) * sizeof(int64_t));
+    s->frontier = malloc(sizeof(int64_t));
+    s->cap_links = s->cap_sizes = 16;
+    s->links = malloc(s->cap_links * sizeof(int64_t));
+    s->sizes = malloc(s->cap_sizes * sizeof(int64_t));
+    s->loc = malloc((s->n_bthreads + 1) * sizeof(int64_t));
+    s->req = malloc(s->event_words * sizeof(int64_t));
+    s->blk = malloc(s->event_words * sizeof(int64_t));
+    if (!s->table || !s->frontier || !s->links || !s->sizes || !s->loc || !s->req || !s->blk) {
+        bp_free(s);
+        return 0;
+    }
+    memset(s->table, 0xff, ((size_t)1 << s->bits) * sizeof(int64_t));
+    insert(s->table, s->bits, key);
+    s->frontier[0] = key;
+    s->n_frontier = s->count = 1;
+    return 1;
+}
+
+static int64_t move(const bp_search *s, int64_t k, int64_t local, int64_t e) {
+    if (s->dense) return s->slot_delta[s->slot_base[k] + local];
+    int64_t q = local * s->n_events + s->slot_key[k], lo = 0, hi = s->n_move_keys;
+    while (lo < hi) {
+        int64_t mid = (lo + hi) / 2;
+        if (s->move_key[mid] < q) lo = mid + 1;
+        else hi = mid;
+    }
+    (void)e;
+    return lo < s->n_move_keys && s->move_key[lo] == q ? s->move_delta[lo] : 0;
+}
+
+/* Expand levels from the frontier until a level is committed empty (COMPLETE) or larger than `large`,
+ * or the table holds more than `max_count` states (HANDOFF), or `pause` transitions were committed
+ * (PAUSE). A level is not committed when fail fast found a violation in it (FAIL_FAST), or it would
+ * pass `max_states` (-1: none; MAX_STATES) or `room` states in all (MAX_MEMORY). NO_MEMORY: malloc
+ * failed (the search is left as it was at the last committed level). `want` has bit k set for each
+ * property k still looked for. */
+int bp_levels(bp_search *s, int64_t want, int64_t fail_fast, int64_t max_states, int64_t room, int64_t large,
+              int64_t pause, int64_t max_count) {
+    const int64_t B = s->n_bthreads, EW = s->event_words, E = s->n_events > 0 ? s->n_events : 1;
+    int64_t *loc = s->loc, *req = s->req, *blk = s->blk;
+    s->n_links = s->n_sizes = s->transitions = 0;
+    for (int k = 0; k < 12; k++) s->found[k] = -1;
+    for (int64_t level = 0;; level++) {
+        const int64_t n = s->n_frontier;
+        int64_t cap = n > 16 ? n : 16, m = 0, level_transitions = 0;
+        int64_t *nxt = malloc(cap * sizeof(int64_t)), *nxt_link = malloc(cap * sizeof(int64_t));
+        int generate = 1, violated = 0;
+        if (!nxt || !nxt_link) goto no_memory;
+        for (int64_t r = 0; r < n; r++) {
+            const int64_t key = s->frontier[r];
+            for (int64_t b = 0; b < B; b++)
+                loc[b] = s->packed ? (key >> s->shift[b]) & s->mask[b] : key / s->radix[b] % s->size[b];
+            int failed = 0;
+            for (int64_t f = 0; f < s->n_failers && !failed; f++)
+                failed = s->fail_of[s->offset[s->failers[f]] + loc[s->failers[f]]];
+            if (failed && (want >> ASSERTION & 1) && s->found[4 * ASSERTION] < 0) {
+                s->found[4 * ASSERTION] = level, s->found[4 * ASSERTION + 1] = r, s->found[4 * ASSERTION + 3] = key;
+                violated = 1;
+            }
+            memset(req, 0, EW * sizeof(int64_t));
+            memset(blk, 0, EW * sizeof(int64_t));
+            for (int64_t c = 0; c < s->n_req; c++)
+                req[s->req_word[c]] |= s->req_value[s->req_base[c] + loc[s->req_bthread[c]]];
+            int any_req = 0, enabled = 0;
+            for (int64_t w = 0; w < EW; w++) any_req |= req[w] != 0;
+            if (!failed) {
+                for (int64_t c = 0; c < s->n_blk; c++)
+                    blk[s->blk_word[c]] |= s->blk_value[s->blk_base[c] + loc[s->blk_bthread[c]]];
+                for (int64_t w = 0; w < EW; w++) {
+                    req[w] &= ~blk[w];
+                    enabled += __builtin_popcountll((uint64_t)req[w]);
+                }
+            }
+            if (!failed && !enabled) {
+                if (any_req && (want >> DEADLOCK & 1) && s->found[4 * DEADLOCK] < 0) {
+                    s->found[4 * DEADLOCK] = level, s->found[4 * DEADLOCK + 1] = r, s->found[4 * DEADLOCK + 3] = key;
+                    violated = 1;
+                }
+                if ((want >> HOT_TERMINAL & 1) && s->found[4 * HOT_TERMINAL] < 0)
+                    for (int64_t k = 0; k < s->n_hot; k++) {
+                        int64_t h = s->hot_ids[k];
+                        if (s->hot_of[s->offset[h] + loc[h]]) {
+                            int64_t *f = s->found + 4 * HOT_TERMINAL;
+                            f[0] = level, f[1] = r, f[2] = h, f[3] = key;
+                            violated = 1;
+                            break;
+                        }
+                    }
+            }
+            if (violated && fail_fast) generate = 0;
+            level_transitions += enabled;
+            if (!enabled || !generate) continue;
+            while (2 * (s->count + m + enabled) > ((int64_t)1 << s->bits))
+                if (!grow_table(s)) goto no_memory;
+            if (m + enabled > cap) {
+                int64_t c2 = cap;
+                if (!reserve(&nxt, &cap, m + enabled) || !reserve(&nxt_link, &c2, m + enabled)) goto no_memory;
+            }
+            for (int64_t w = 0; w < EW; w++)
+                for (uint64_t x = (uint64_t)req[w]; x; x &= x - 1) {
+                    const int64_t e = w * 64 + __builtin_ctzll(x);
+                    int64_t succ = key;
+                    for (int64_t k = s->mover_ptr[e], end = k + s->n_movers[e]; k < end; k++)
+                        succ += move(s, k, loc[s->slot_bthread[k]], e);
+                    if (insert(s->table, s->bits, succ)) {
+                        nxt[m] = succ;
+                        nxt_link[m] = r * E + e;
+                        m++;
+                    }
+                }
+        }
+        int status = -1;
+        if (violated && fail_fast) status = FAIL_FAST;
+        else if (max_states >= 0 && s->count + m > max_states) status = MAX_STATES;
+        else if (s->count + m > room) status = MAX_MEMORY;
+        if (status >= 0) {
+            free(nxt);
+            free(nxt_link);
+            return status;
+        }
+        for (int k = 0; k < 3; k++)
+            if (s->found[4 * k] >= 0) want &= ~((int64_t)1 << k);
+        if (!reserve(&s->links, &s->cap_links, s->n_links + m) || !reserve(&s->sizes, &s->cap_sizes, s->n_sizes + 1))
+            goto no_memory;
+        memcpy(s->links + s->n_links, nxt_link, m * sizeof(int64_t));
+        s->n_links += m;
+        s->sizes[s->n_sizes++] = m;
+        s->count += m;
+        s->transitions += level_transitions;
+        free(s->frontier);
+        free(nxt_link);
+        s->frontier = nxt;
+        s->n_frontier = m;
+        if (m == 0) return COMPLETE;
+        if (m > large || s->count > max_count) return HANDOFF;
+        if (s->transitions >= pause) return PAUSE;
+        continue;
+    no_memory:
+        free(nxt);
+        free(nxt_link);
+        return NO_MEMORY;
+    }
+}
