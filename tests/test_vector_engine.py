@@ -263,6 +263,31 @@ def test_compiled_kernel_runs_small_levels(monkeypatch):
     assert outcome(vector.explore(program, Settings())) == outcome(got) and calls
 
 
+def test_without_a_c_compiler_the_arrays_do_everything(monkeypatch, tmp_path):
+    """No compiler and no built kernel: `load` gives None and the engine's results are unchanged."""
+    program = program_from_json(philosophers_json(6))
+    want = outcome(vector.explore(program, Settings()))
+    monkeypatch.setattr(compiled, "_cache_folders", lambda: [tmp_path])
+    monkeypatch.setattr(compiled.shutil, "which", lambda _name: None)
+    compiled.load.cache_clear()
+    try:
+        assert compiled.load() is None
+        assert outcome(vector.explore(program, Settings())) == want
+    finally:
+        compiled.load.cache_clear()
+
+
+@needs_kernel
+def test_the_kernel_builds_into_an_empty_cache(monkeypatch, tmp_path):
+    monkeypatch.setattr(compiled, "_cache_folders", lambda: [tmp_path / "cache"])
+    compiled.load.cache_clear()
+    try:
+        assert compiled.load() is not None
+        assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".so"]
+    finally:
+        compiled.load.cache_clear()
+
+
 @pytest.mark.skipif(not vector._can_fork(), reason="needs fork and two cores")
 @pytest.mark.parametrize("strategy", ["all", "priority"])
 def test_two_processes_give_identical_results(monkeypatch, strategy):
