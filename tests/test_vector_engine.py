@@ -237,17 +237,44 @@ needs_kernel = pytest.mark.skipif(len(KERNELS) < 2, reason="the compiled kernel 
 @settings(max_examples=150, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(lts_docs(max_threads=5, max_states=5), st.integers(0, 8), st.integers(0, 40), st.integers(0, 30),
-       st.booleans(), st.sampled_from([None, 3, 20]), st.sampled_from(["deadlock", "safety", "liveness"]))
+       st.booleans(), st.sampled_from([None, 3, 20]), st.sampled_from(["deadlock", "safety", "liveness"]),
+       st.booleans())
 def test_compiled_kernel_handing_levels_to_the_arrays(monkeypatch, doc, large, states, pause, fail_fast,
-                                                      max_states, prop):
-    """The compiled kernel returning every few transitions, and handing the search to the arrays at any
-    level or count, gives the reference's results."""
+                                                      max_states, prop, chunks):
+    """The compiled kernel returning every few transitions and handing the search to the arrays at any
+    level or count, the arrays expanding with it (in one-state chunks shared with a forked child, when
+    `chunks`), give the reference's results."""
     monkeypatch.setattr(vector, "LARGE_LEVEL", large)
     monkeypatch.setattr(vector, "KERNEL_STATES", states)
     monkeypatch.setattr(vector, "_PAUSE", pause)
+    if chunks:
+        monkeypatch.setattr(vector, "_CHUNK_BYTES", 1)
+        monkeypatch.setattr(vector, "_MIN_CHUNK", 1)
+        monkeypatch.setattr(vector, "_PARALLEL_MIN", 2)
     props = frozenset({prop, "deadlock", "safety"}) if prop != "liveness" else frozenset({"safety", "liveness"})
     same_as_reference(program_from_json(doc), Settings(properties=props, fail_fast=fail_fast,
-                                                       max_states=max_states))
+                                                       max_states=max_states),
+                      processes=2 if chunks and vector._can_fork() else 1)
+
+
+@needs_kernel
+@pytest.mark.skipif(not vector._can_fork(), reason="needs fork and two cores")
+def test_compiled_expansion_of_large_levels_on_two_processes(monkeypatch):
+    """Levels past LARGE_LEVEL expanded by the kernel in chunks, shared with a forked child: the same
+    results as the arrays alone, on one process or two."""
+    monkeypatch.setattr(vector, "LARGE_LEVEL", 100)
+    monkeypatch.setattr(vector, "_CHUNK_BYTES", 1 << 16)
+    monkeypatch.setattr(vector, "_PARALLEL_MIN", 2048)
+    forks = []
+    real_fork = vector.os.fork
+    monkeypatch.setattr(vector.os, "fork", lambda: forks.append(1) or real_fork())
+    program = program_from_json(philosophers_json(9))
+    s = Settings(properties=frozenset({"deadlock", "safety"}))
+    two = vector.explore(program, s, processes=2)
+    assert forks and two.states == 3 ** 9 - 1
+    assert outcome(vector.explore(program, s, processes=1)) == outcome(two)
+    monkeypatch.setattr(vector, "COMPILED", False)
+    assert outcome(vector.explore(program, s, processes=1)) == outcome(two)
 
 
 @needs_kernel

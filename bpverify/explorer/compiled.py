@@ -47,7 +47,9 @@ class _Struct(ctypes.Structure):
                                 "move_key", "move_delta")] + [
         ("n_move_keys", _I), ("table", _P), ("bits", _I), ("count", _I), ("frontier", _P), ("n_frontier", _I),
         ("links", _P), ("n_links", _I), ("cap_links", _I), ("sizes", _P), ("n_sizes", _I), ("cap_sizes", _I),
-        ("transitions", _I), ("found", _I * 12), ("loc", _P), ("req", _P), ("blk", _P)]
+        ("transitions", _I), ("found", _I * 12), ("out_keys", _P), ("out_order", _P), ("n_out", _I),
+        ("cap_out", _I), ("loc", _P), ("req", _P), ("blk", _P), ("tmp_keys", _P), ("tmp_order", _P),
+        ("cap_tmp", _I)]
 
 
 @functools.cache
@@ -65,8 +67,10 @@ def load() -> ctypes.CDLL | None:
             continue
         lib.bp_start.argtypes = [ctypes.POINTER(_Struct), _I]
         lib.bp_levels.argtypes = [ctypes.POINTER(_Struct)] + [_I] * 7
-        lib.bp_free.argtypes = [ctypes.POINTER(_Struct)]
-        lib.bp_free.restype = None
+        lib.bp_expand.argtypes = [ctypes.POINTER(_Struct), _P] + [_I] * 4
+        for name in ("bp_free", "bp_drop_levels"):
+            getattr(lib, name).argtypes = [ctypes.POINTER(_Struct)]
+            getattr(lib, name).restype = None
         return lib
     return None
 
@@ -127,6 +131,21 @@ class Search:
         """Run bp_levels (see kernel.c): why it returned."""
         return self.lib.bp_levels(ctypes.byref(self.s), want, int(fail_fast), max_states, room, large, pause,
                                   max_count)
+
+    def expand(self, keys: np.ndarray, base: int, want: int, generate: bool) -> bool:
+        """Run bp_expand on the one-word keys of ranks base..: False when memory ran out."""
+        keys = np.ascontiguousarray(keys[:, 0])
+        return bool(self.lib.bp_expand(ctypes.byref(self.s), keys.ctypes.data, len(keys), base, want,
+                                       int(generate)))
+
+    def successors(self) -> tuple[np.ndarray, np.ndarray]:
+        """bp_expand's distinct successors, sorted (as (n, 1) keys), and each one's least order."""
+        n = self.s.n_out
+        return self._array(self.s.out_keys, n).reshape(-1, 1), self._array(self.s.out_order, n)
+
+    def drop_levels(self) -> None:
+        """Free the hash table and the levels' buffers once the arrays go on."""
+        self.lib.bp_drop_levels(ctypes.byref(self.s))
 
     def _array(self, pointer: int, n: int) -> np.ndarray:
         """A copy of n int64 at `pointer`."""

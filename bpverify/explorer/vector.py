@@ -397,6 +397,8 @@ class _Run:
     transitions: int = 0
     depth: int = 0
     table_bytes: int = 0  # the compiled kernel's hash table
+    native: compiled.Search | None = None  # the compiled kernel, where it applies
+    degree: float = 1.0  # transitions per state in the last level
 
     def persistent(self) -> int:
         return (self.visited.nbytes + self.link_bytes + self.table_bytes
@@ -430,6 +432,8 @@ class _Run:
     # -- expansion of one chunk -------------------------------------------------------------------------
 
     def expand(self, a: int, b: int, want: frozenset, generate: bool) -> _Chunk:
+        if self.native is not None:
+            return self.native_expand(a, b, want, generate)
         tb, out = self.tables, _Chunk(a)
         keys = self.frontier[a:b]
         C = b - a
@@ -492,6 +496,22 @@ class _Run:
             dst = np.where(seen[u], index[u], -1)
             out.edges = (self.offsets[-1] + a + p[keep], e[keep].astype(tb.event_dtype), dst, bits[:, keep],
                          uniq[u[~seen[u]]])
+        return out
+
+    def native_expand(self, a: int, b: int, want: frozenset, generate: bool) -> _Chunk:
+        """`expand` by the compiled kernel: the successors come sorted and de-duplicated."""
+        out = _Chunk(a)
+        generate = generate and self.fits(int((b - a) * 64 * self.degree))  # the successors and a copy
+        if not self.native.expand(self.frontier[a:b], a, _want_bits(want), generate):
+            return out
+        out.transitions = self.native.s.transitions
+        (out.fail_at, *_), (out.deadlock_at, *_), (out.hot_at, _, out.hot_bthread, _) = \
+            [(r, level, bt, key) for level, r, bt, key in self.native.found()]
+        if generate:
+            out.generated = True
+            keys, order = self.native.successors()
+            fresh = ~self.visited.lookup(keys)[0]
+            out.new_keys, out.new_order = keys[fresh], order[fresh]
         return out
 
     def successors(self, keys: np.ndarray, locs: np.ndarray, p: np.ndarray, e: np.ndarray):
@@ -644,17 +664,22 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     run.links.append(np.zeros(1, np.uint32))
     run.offsets.append(0)
     run.states = 1
-    kernel = None
+    lib = None
     if COMPILED and tb.width == 1 and settings.strategy == "all" and run.orbits is None and not cycles:
-        kernel = compiled.load()
-    if kernel is not None:
-        stop = _compiled_levels(run, kernel, kinds)
-    else:
-        run.visited.add(run.frontier.copy(), np.zeros(1, np.int64))
-        stop = None
-    run.peak = max(run.peak, run.persistent())
-    if stop is None:
-        stop = _array_levels(run, kinds)
+        lib = compiled.load()
+    try:
+        if lib is not None:
+            run.native = compiled.Search(lib, tb, int(run.frontier[0, 0]))
+            stop = _compiled_levels(run, kinds)
+        else:
+            run.visited.add(run.frontier.copy(), np.zeros(1, np.int64))
+            stop = None
+        run.peak = max(run.peak, run.persistent())
+        if stop is None:
+            stop = _array_levels(run, kinds)
+    finally:
+        if run.native is not None:
+            run.native.close()
 
     if cycles and not (settings.fail_fast and run.found):
         hit = find_hot_cycle(run.edges, tb.hot_ids, run.visited.size)
@@ -676,11 +701,10 @@ def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
     """Explore level by level with the arrays from `run.frontier` (visited already) to the end."""
     tb, settings = run.tables, run.settings
     E = max(1, tb.n_events)
-    deg = 1.0
     while len(run.frontier):
         level = len(run.links) - 1
         n = len(run.frontier)
-        per_state = 64 + 8 * len(tb.sizes) + 48 * tb.event_words + (40 + 24 * tb.width) * deg
+        per_state = 64 + 8 * len(tb.sizes) + 48 * tb.event_words + (40 + 24 * tb.width) * run.degree
         size = int(max(_MIN_CHUNK, min(_CHUNK_BYTES, (run.budget or _CHUNK_BYTES << 4) >> 4) // per_state))
         parts = -(-n // size)
         bounds = [(0, n)] if parts == 1 else [(n * k // parts, n * (k + 1) // parts) for k in range(parts)]
@@ -703,7 +727,7 @@ def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
         if not run.fits(commit):
             return StopReason.MAX_MEMORY
         run.transitions += new.transitions
-        deg = max(1.0, new.transitions / n)
+        run.degree = max(1.0, new.transitions / n)
         rank = order.argsort()
         offset = run.offsets[-1] + n
         index = None
@@ -733,56 +757,58 @@ def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
 _KINDS = ("assertion", "deadlock", "hot-terminal")  # the rows of the compiled kernel's findings
 
 
-def _compiled_levels(run: _Run, lib, kinds: frozenset) -> StopReason | None:
+def _want_bits(kinds: frozenset) -> int:
+    return sum(1 << k for k, kind in enumerate(_KINDS) if kind in kinds)
+
+
+def _compiled_levels(run: _Run, kinds: frozenset) -> StopReason | None:
     """Explore from the initial state with the compiled kernel while levels stay small: the stop reason,
     or None when the arrays go on (`run.frontier` and `run.visited` then hold where it stands)."""
     tb, settings = run.tables, run.settings
     E = max(1, tb.n_events)
-    search = compiled.Search(lib, tb, int(run.frontier[0, 0]))
+    search = run.native
     max_states = -1 if settings.max_states is None else settings.max_states
-    try:
-        while True:
-            want = sum(1 << k for k, kind in enumerate(_KINDS) if kind in kinds and kind not in run.found)
-            level = len(run.links) - 1
-            status = search.levels(want, settings.fail_fast, max_states,
-                                   run.states + run.room(compiled.BYTES_PER_STATE), LARGE_LEVEL, _PAUSE,
-                                   KERNEL_STATES)
-            links, at = search.links(), 0
-            for m in search.sizes():
-                parent = len(run.links[-1])
-                run.links.append(links[at:at + m].astype(np.uint32 if parent * E < (1 << 32) else np.int64))
-                run.link_bytes += run.links[-1].nbytes
-                run.offsets.append(run.offsets[-1] + parent)
-                at += m
-                if m:
-                    run.depth += 1
-            del links
-            run.transitions += search.s.transitions
-            run.states = search.s.count
-            run.table_bytes = search.table_bytes()
-            run.frontier = search.frontier().reshape(-1, 1)
-            for k, (lv, r, bthread, key) in enumerate(search.found()):
-                if lv >= 0:
-                    _record(run, _KINDS[k], level + lv, r, np.array([key], np.int64),
-                            bthread if bthread >= 0 else None)
-            if status == compiled.FAIL_FAST:
-                return StopReason.FAIL_FAST
-            if status == compiled.MAX_STATES:
-                return StopReason.MAX_STATES
-            if status in (compiled.MAX_MEMORY, compiled.NO_MEMORY) or not run.fits(0):
-                return StopReason.MAX_MEMORY
-            if settings.progress:
-                settings.progress(run.states, run.transitions, run.depth, time.perf_counter() - run.t0)
-            if status == compiled.COMPLETE:
-                return StopReason.COMPLETE
-            if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
-                return StopReason.MAX_SECONDS
-            if status == compiled.HANDOFF:
-                run.visited.add(search.keys().reshape(-1, 1))
-                run.table_bytes = 0
-                return None
-    finally:
-        search.close()
+    while True:
+        want = _want_bits(kinds.difference(run.found))
+        level = len(run.links) - 1
+        status = search.levels(want, settings.fail_fast, max_states,
+                               run.states + run.room(compiled.BYTES_PER_STATE), LARGE_LEVEL, _PAUSE,
+                               KERNEL_STATES)
+        links, at = search.links(), 0
+        for m in search.sizes():
+            parent = len(run.links[-1])
+            run.links.append(links[at:at + m].astype(np.uint32 if parent * E < (1 << 32) else np.int64))
+            run.link_bytes += run.links[-1].nbytes
+            run.offsets.append(run.offsets[-1] + parent)
+            at += m
+            if m:
+                run.depth += 1
+        del links
+        run.transitions += search.s.transitions
+        run.states = search.s.count
+        run.table_bytes = search.table_bytes()
+        run.frontier = search.frontier().reshape(-1, 1)
+        for k, (lv, r, bthread, key) in enumerate(search.found()):
+            if lv >= 0:
+                _record(run, _KINDS[k], level + lv, r, np.array([key], np.int64),
+                        bthread if bthread >= 0 else None)
+        if status == compiled.FAIL_FAST:
+            return StopReason.FAIL_FAST
+        if status == compiled.MAX_STATES:
+            return StopReason.MAX_STATES
+        if status in (compiled.MAX_MEMORY, compiled.NO_MEMORY) or not run.fits(0):
+            return StopReason.MAX_MEMORY
+        if settings.progress:
+            settings.progress(run.states, run.transitions, run.depth, time.perf_counter() - run.t0)
+        if status == compiled.COMPLETE:
+            return StopReason.COMPLETE
+        if settings.max_seconds is not None and time.perf_counter() - run.t0 > settings.max_seconds:
+            return StopReason.MAX_SECONDS
+        if status == compiled.HANDOFF:
+            run.visited.add(search.keys().reshape(-1, 1))
+            search.drop_levels()
+            run.table_bytes = 0
+            return None
 
 
 def _expand_level(run: _Run, bounds: list[tuple[int, int]], want: frozenset) -> _Level:
