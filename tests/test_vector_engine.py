@@ -305,12 +305,16 @@ def test_without_a_c_compiler_the_arrays_do_everything(monkeypatch, tmp_path):
 
 
 @needs_kernel
-def test_the_kernel_builds_into_an_empty_cache(monkeypatch, tmp_path):
-    monkeypatch.setattr(compiled, "_cache_folders", lambda: [tmp_path / "cache"])
+def test_the_kernel_builds_into_a_private_cache_only(monkeypatch, tmp_path):
+    shared, own = tmp_path / "shared", tmp_path / "own"
+    shared.mkdir(mode=0o777)
+    shared.chmod(0o777)  # writable by others: never used
+    monkeypatch.setattr(compiled, "_cache_folders", lambda: [shared, own])
     compiled.load.cache_clear()
     try:
         assert compiled.load() is not None
-        assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".so"]
+        assert not list(shared.iterdir()) and [p.suffix for p in own.iterdir()] == [".so"]
+        assert own.stat().st_mode & 0o777 == 0o700
     finally:
         compiled.load.cache_clear()
 

@@ -6,8 +6,9 @@ loops; `vector.explore` hands the search to the arrays once a level passes `vect
 
 The kernel is built on first use with the system's C compiler (`$CC`, else cc, gcc or clang: the same
 one SPIN needs) into `$XDG_CACHE_HOME/bpverify` (else ~/.cache/bpverify, else a temporary directory), named
-by a hash of its source, and loaded with ctypes: about 0.3 s once per machine, then a millisecond per
-process. Without a compiler, `load()` gives None and the arrays do everything.
+by a hash of its source (a folder only its user can write), and loaded with ctypes: about 0.3 s once
+per machine, then a millisecond per process. Without a compiler, `load()` gives None and the arrays do
+everything.
 """
 
 from __future__ import annotations
@@ -60,6 +61,9 @@ def load() -> ctypes.CDLL | None:
     for folder in _cache_folders():
         path = folder / f"kernel-{tag}.so"
         try:
+            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+            if not _private(folder):
+                continue
             if not path.exists():
                 _build(path)
             lib = ctypes.CDLL(str(path))
@@ -68,7 +72,7 @@ def load() -> ctypes.CDLL | None:
         lib.bp_start.argtypes = [ctypes.POINTER(_Struct), _I]
         lib.bp_levels.argtypes = [ctypes.POINTER(_Struct)] + [_I] * 7
         lib.bp_expand.argtypes = [ctypes.POINTER(_Struct), _P] + [_I] * 4
-        for name in ("bp_free", "bp_drop_levels"):
+        for name in ("bp_free", "bp_drop_levels", "bp_drop_successors"):
             getattr(lib, name).argtypes = [ctypes.POINTER(_Struct)]
             getattr(lib, name).restype = None
         return lib
@@ -80,12 +84,17 @@ def _cache_folders() -> list[Path]:
     return [Path(base) / "bpverify", Path(tempfile.gettempdir()) / f"bpverify-{os.getuid()}"]
 
 
+def _private(folder: Path) -> bool:
+    """Whether only this user can write in `folder`, so that no one else can plant a library there."""
+    st = folder.stat()
+    return st.st_uid == os.getuid() and not st.st_mode & 0o022
+
+
 def _build(path: Path) -> None:
     """Compile kernel.c into `path` (atomically: builds may run side by side)."""
     compiler = next((c for c in (os.environ.get("CC"), "cc", "gcc", "clang") if c and shutil.which(c)), None)
     if compiler is None:
         raise OSError("no C compiler")
-    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
     os.close(fd)
     try:
@@ -139,9 +148,12 @@ class Search:
                                        int(generate)))
 
     def successors(self) -> tuple[np.ndarray, np.ndarray]:
-        """bp_expand's distinct successors, sorted (as (n, 1) keys), and each one's least order."""
+        """bp_expand's distinct successors, sorted (as (n, 1) keys), and each one's least order; its
+        buffers are freed."""
         n = self.s.n_out
-        return self._array(self.s.out_keys, n).reshape(-1, 1), self._array(self.s.out_order, n)
+        out = self._array(self.s.out_keys, n).reshape(-1, 1), self._array(self.s.out_order, n)
+        self.lib.bp_drop_successors(ctypes.byref(self.s))
+        return out
 
     def drop_levels(self) -> None:
         """Free the hash table and the levels' buffers once the arrays go on."""

@@ -101,17 +101,23 @@ void bp_drop_levels(bp_search *s) {
     s->bits = s->n_frontier = s->n_links = s->cap_links = s->n_sizes = s->cap_sizes = 0;
 }
 
-void bp_free(bp_search *s) {
-    bp_drop_levels(s);
+/* Free bp_expand's buffers (between chunks: the arrays reuse the memory). */
+void bp_drop_successors(bp_search *s) {
     free(s->out_keys);
     free(s->out_order);
     free(s->tmp_keys);
     free(s->tmp_order);
+    s->out_keys = s->out_order = s->tmp_keys = s->tmp_order = NULL;
+    s->n_out = s->cap_out = s->cap_tmp = 0;
+}
+
+void bp_free(bp_search *s) {
+    bp_drop_levels(s);
+    bp_drop_successors(s);
     free(s->loc);
     free(s->req);
     free(s->blk);
-    s->out_keys = s->out_order = s->tmp_keys = s->tmp_order = s->loc = s->req = s->blk = NULL;
-    s->n_out = s->cap_out = s->cap_tmp = 0;
+    s->loc = s->req = s->blk = NULL;
 }
 
 /* Start a search at `key`: 0 when memory ran out. */
