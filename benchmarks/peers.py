@@ -10,8 +10,8 @@ Every tool explores the same CompiledProgram (`bpverify.models.load_model`) for 
 every event selection (strategy "all": no liveness, no reduction), in a fresh process per tool and case:
 
 - bpverify: `vector.explore(program, Settings("all", {deadlock, safety}))`, timed around that call; the
-  compiler's seconds, and the engine's lowering of the program to arrays (`vector.tables`), are reported
-  apart.
+  compiler's seconds, the engine's lowering of the program to arrays (`vector.tables`) and the loading of
+  its compiled kernel (`compiled.load`) are reported apart.
 - BPpy: each b-thread table becomes a BPpy b-thread, a generator whose only locals are its index and its
   table state, yielding `sync(request=..., waitFor=..., block=...)` of `BEvent`s (a fail state blocks
   every event, as bpverify's have no successors). `DFSBProgram(generator, event_list=events).run()`
@@ -56,7 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from bpverify.explorer import Settings, vector
+from bpverify.explorer import Settings, compiled, vector
 from bpverify.models import load_model
 from bpverify.program import BThreadTable, CompiledProgram
 from bpverify.promela import program_to_promela
@@ -108,7 +108,8 @@ REPEATS = 5
 def run_bpverify(program: CompiledProgram, processes: int | None, budget: float) -> dict:
     """Explore with bpverify's vector engine, timed and measured around the call only."""
     t0 = time.perf_counter()
-    vector.tables(program)  # the engine's arrays: counted with the compiler
+    vector.tables(program)  # the engine's arrays: counted with the compiler, as is
+    compiled.load()  # loading its compiled kernel (built once per machine, like pan)
     lowered = time.perf_counter() - t0
     _reset_peak()
     found = []

@@ -30,7 +30,7 @@ __all__ = ["load", "Search", "COMPLETE", "HANDOFF", "PAUSE", "FAIL_FAST", "MAX_S
 
 # Why bp_levels returned (kernel.c).
 COMPLETE, HANDOFF, PAUSE, FAIL_FAST, MAX_STATES, MAX_MEMORY, NO_MEMORY = range(7)
-BYTES_PER_STATE = 72  # at most: 32 in the table (a quarter to half full), 24 of links, 16 of next level
+BYTES_PER_STATE = 80  # at most: 48 for the hash table while it doubles, 16 of links, 16 of the next level
 
 _SOURCE = Path(__file__).with_name("kernel.c")
 _P, _I = ctypes.c_void_p, ctypes.c_int64

@@ -20,6 +20,10 @@ level-atomic limits, the same hot-cycle choice), so both give identical results.
 - Memory: the engine's own arrays are estimated before each step; past `Settings.max_memory` (default:
   60% of MemAvailable) it stops with `StopReason.MAX_MEMORY`. `Exploration.peak_bytes` is that estimate.
 - Large levels are shared with one forked child process (see `_expand_level`).
+- The compiled kernel (`compiled.py`, `kernel.c`; one-word keys, strategy all, no symmetry or hot
+  cycles): it runs whole levels while they stay under `LARGE_LEVEL` states (the arrays pay ~65 µs of
+  numpy calls per level however small), then expands the chunks of the arrays' levels, handing back
+  their successors sorted and de-duplicated. Its results are the arrays' own (tested).
 """
 
 from __future__ import annotations
@@ -626,7 +630,7 @@ PACK_BITS = True  # key fields as bit fields where they take no more words (test
 DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
 COMPILED = True  # small levels run in the compiled kernel where it can be built (tests switch it off)
 LARGE_LEVEL = 1 << 16  # the compiled kernel hands a level larger than this to the arrays (and both cores)
-KERNEL_STATES = 1 << 22  # or once it has visited more states than this (a 64 MB hash table)
+KERNEL_STATES = 1 << 22  # or once it has visited more states than this (a hash table of 64-128 MB)
 _PAUSE = 1 << 20  # transitions between the compiled kernel's returns (progress, time limit)
 
 
