@@ -69,6 +69,9 @@ def load() -> ctypes.CDLL | None:
             lib = ctypes.CDLL(str(path))
         except (OSError, subprocess.SubprocessError):
             continue
+        lib.bp_struct_size.restype = _I
+        if lib.bp_struct_size() != ctypes.sizeof(_Struct):
+            raise RuntimeError(f"{path}: its bp_search does not match compiled._Struct")
         lib.bp_start.argtypes = [ctypes.POINTER(_Struct), _I]
         lib.bp_levels.argtypes = [ctypes.POINTER(_Struct)] + [_I] * 7
         lib.bp_expand.argtypes = [ctypes.POINTER(_Struct), _P] + [_I] * 4

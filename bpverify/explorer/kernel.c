@@ -81,6 +81,7 @@ static int grow_table(bp_search *s) {
     return 1;
 }
 
+/* Grow *a to hold `need` (at least doubling *cap): 0 when memory ran out. */
 static int reserve(int64_t **a, int64_t *cap, int64_t need) {
     if (need <= *cap) return 1;
     int64_t n = *cap * 2 > need ? *cap * 2 : need;
@@ -90,6 +91,15 @@ static int reserve(int64_t **a, int64_t *cap, int64_t need) {
     *cap = n;
     return 1;
 }
+
+/* reserve for two arrays of one capacity. */
+static int reserve_pair(int64_t **a, int64_t **b, int64_t *cap, int64_t need) {
+    int64_t cap_b = *cap;
+    return reserve(a, cap, need) && reserve(b, &cap_b, need);
+}
+
+/* sizeof(bp_search), for compiled.py to check its mirror of it. */
+int64_t bp_struct_size(void) { return sizeof(bp_search); }
 
 /* Free the hash table and the levels' buffers (the arrays go on). */
 void bp_drop_levels(bp_search *s) {
@@ -167,7 +177,8 @@ static void record(bp_search *s, int kind, int64_t level, int64_t r, int64_t bth
 }
 
 /* Decode `key` (rank r of `level`) into s->loc, record its violations of the properties in `want` not
- * found yet (then set *violated), and leave its enabled events in s->req: their number. */
+ * found yet (then set *violated), and leave its enabled events in s->req: their number (0 for a failed
+ * state, whose s->req is not its enabled events). */
 static int64_t classify(bp_search *s, int64_t key, int64_t level, int64_t r, int64_t want, int *violated) {
     const int64_t B = s->n_bthreads, EW = s->event_words;
     int64_t *loc = s->loc, *req = s->req, *blk = s->blk;
@@ -187,10 +198,7 @@ static int64_t classify(bp_search *s, int64_t key, int64_t level, int64_t r, int
     int any_req = 0;
     int64_t enabled = 0;
     for (int64_t w = 0; w < EW; w++) any_req |= req[w] != 0;
-    if (failed) {
-        memset(req, 0, EW * sizeof(int64_t));
-        return 0;
-    }
+    if (failed) return 0;
     for (int64_t c = 0; c < s->n_blk; c++)
         blk[s->blk_word[c]] |= s->blk_value[s->blk_base[c] + loc[s->blk_bthread[c]]];
     for (int64_t w = 0; w < EW; w++) {
@@ -218,8 +226,7 @@ static int64_t classify(bp_search *s, int64_t key, int64_t level, int64_t r, int
  * or the table holds more than `max_count` states (HANDOFF), or `pause` transitions were committed
  * (PAUSE). A level is not committed when fail fast found a violation in it (FAIL_FAST), or it would
  * pass `max_states` (-1: none; MAX_STATES) or `room` states in all (MAX_MEMORY). NO_MEMORY: malloc
- * failed (the search is left as it was at the last committed level). `want` has bit k set for each
- * property k still looked for. */
+ * failed, and the search cannot go on. `want` has bit k set for each property k still looked for. */
 int bp_levels(bp_search *s, int64_t want, int64_t fail_fast, int64_t max_states, int64_t room, int64_t large,
               int64_t pause, int64_t max_count) {
     const int64_t EW = s->event_words, E = s->n_events > 0 ? s->n_events : 1;
@@ -239,10 +246,7 @@ int bp_levels(bp_search *s, int64_t want, int64_t fail_fast, int64_t max_states,
             if (!enabled || !generate) continue;
             while (2 * (s->count + m + enabled) > ((int64_t)1 << s->bits))
                 if (!grow_table(s)) goto no_memory;
-            if (m + enabled > cap) {
-                int64_t c2 = cap;
-                if (!reserve(&nxt, &cap, m + enabled) || !reserve(&nxt_link, &c2, m + enabled)) goto no_memory;
-            }
+            if (!reserve_pair(&nxt, &nxt_link, &cap, m + enabled)) goto no_memory;
             for (int64_t w = 0; w < EW; w++)
                 for (uint64_t x = (uint64_t)s->req[w]; x; x &= x - 1) {
                     const int64_t e = w * 64 + __builtin_ctzll(x), succ = successor(s, key, e);
@@ -325,11 +329,7 @@ int bp_expand(bp_search *s, const int64_t *keys, int64_t n, int64_t base, int64_
         const int64_t enabled = classify(s, keys[r], 0, r, want, &violated);
         s->transitions += enabled;
         if (!enabled || !generate) continue;
-        if (m + enabled > s->cap_out) {
-            int64_t c2 = s->cap_out;
-            if (!reserve(&s->out_keys, &s->cap_out, m + enabled) || !reserve(&s->out_order, &c2, m + enabled))
-                return 0;
-        }
+        if (!reserve_pair(&s->out_keys, &s->out_order, &s->cap_out, m + enabled)) return 0;
         for (int64_t w = 0; w < EW; w++)
             for (uint64_t x = (uint64_t)s->req[w]; x; x &= x - 1) {
                 const int64_t e = w * 64 + __builtin_ctzll(x);
@@ -337,10 +337,7 @@ int bp_expand(bp_search *s, const int64_t *keys, int64_t n, int64_t base, int64_
                 s->out_order[m++] = (base + r) * E + e;
             }
     }
-    if (m > s->cap_tmp) {
-        int64_t c2 = s->cap_tmp;
-        if (!reserve(&s->tmp_keys, &s->cap_tmp, m) || !reserve(&s->tmp_order, &c2, m)) return 0;
-    }
+    if (!reserve_pair(&s->tmp_keys, &s->tmp_order, &s->cap_tmp, m)) return 0;
     sort_pairs(s->out_keys, s->out_order, s->tmp_keys, s->tmp_order, m);
     int64_t u = 0;  /* candidates come in increasing order, and the sort is stable: keep each key's first */
     for (int64_t i = 0; i < m; i++)
