@@ -30,7 +30,7 @@ __all__ = ["load", "Search", "COMPLETE", "HANDOFF", "PAUSE", "FAIL_FAST", "MAX_S
 
 # Why bp_levels returned (kernel.c).
 COMPLETE, HANDOFF, PAUSE, FAIL_FAST, MAX_STATES, MAX_MEMORY, NO_MEMORY = range(7)
-BYTES_PER_STATE = 80  # at most: 48 for the hash table while it doubles, 16 of links, 16 of the next level
+BYTES_PER_STATE = 64  # at most: 32 for the hash table while it grows (15 after), 16 of links, 16 of next level
 
 _SOURCE = Path(__file__).with_name("kernel.c")
 _P, _I = ctypes.c_void_p, ctypes.c_int64
@@ -46,7 +46,7 @@ class _Struct(ctypes.Structure):
         ("fail_of", _P), ("n_failers", _I), ("failers", _P), ("hot_of", _P), ("n_hot", _I), ("hot_ids", _P)] + [
         (name, _P) for name in ("n_movers", "mover_ptr", "slot_bthread", "slot_base", "slot_delta", "slot_key",
                                 "move_key", "move_delta")] + [
-        ("n_move_keys", _I), ("table", _P), ("bits", _I), ("count", _I), ("frontier", _P), ("n_frontier", _I),
+        ("n_move_keys", _I), ("table", _P), ("slots", _I), ("count", _I), ("frontier", _P), ("n_frontier", _I),
         ("links", _P), ("n_links", _I), ("cap_links", _I), ("sizes", _P), ("n_sizes", _I), ("cap_sizes", _I),
         ("transitions", _I), ("found", _I * 12), ("out_keys", _P), ("out_order", _P), ("n_out", _I),
         ("cap_out", _I), ("loc", _P), ("req", _P), ("blk", _P), ("tmp_keys", _P), ("tmp_order", _P),
@@ -184,11 +184,11 @@ class Search:
 
     def keys(self) -> np.ndarray:
         """The visited keys, sorted."""
-        t = self._array(self.s.table, 1 << self.s.bits)
+        t = self._array(self.s.table, self.s.slots)
         return np.sort(t[t >= 0])
 
     def table_bytes(self) -> int:
-        return 8 << self.s.bits
+        return 8 * self.s.slots
 
     def close(self) -> None:
         self.lib.bp_free(ctypes.byref(self.s))

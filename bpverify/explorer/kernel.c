@@ -4,7 +4,7 @@
  *   expanded in rank order and each state's enabled events in index order, so the first time a
  *   successor key is met is by its least (parent rank, event), its least shortest trace, and new states
  *   are numbered in the order they are first met. The visited set is an open-addressing hash table of
- *   keys (-1: empty) kept at most half full.
+ *   keys (-1: empty, linear probing) kept at most 80 % full.
  * - bp_expand expands one chunk of a large level for the arrays (vector._Run.expand): its successors
  *   sorted by key, each with its least (rank, event), for the sorted visited runs to filter.
  *
@@ -39,7 +39,7 @@ typedef struct {
     int64_t n_move_keys;
     /* the search, owned here: what one call of bp_levels leaves for the caller */
     int64_t *table;
-    int64_t bits, count;     /* table slots 1 << bits; committed states */
+    int64_t slots, count;    /* the table's slots; committed states */
     int64_t *frontier;
     int64_t n_frontier;      /* the last committed level's keys, in rank order */
     int64_t *links;
@@ -56,8 +56,8 @@ typedef struct {
 
 static const uint64_t MIX = 0x9E3779B97F4A7C15ull; /* Fibonacci hashing */
 
-static int insert(int64_t *table, int64_t bits, int64_t key) {
-    uint64_t mask = ((uint64_t)1 << bits) - 1, i = ((uint64_t)key * MIX) >> (64 - bits);
+static int insert(int64_t *table, int64_t slots, int64_t key) {
+    uint64_t i = (uint64_t)(((unsigned __int128)((uint64_t)key * MIX) * (uint64_t)slots) >> 64);
     for (;;) {
         int64_t k = table[i];
         if (k == key) return 0;
@@ -65,19 +65,20 @@ static int insert(int64_t *table, int64_t bits, int64_t key) {
             table[i] = key;
             return 1;
         }
-        i = (i + 1) & mask;
+        if (++i == (uint64_t)slots) i = 0;
     }
 }
 
+/* The table grows by half once it would be 80 % full: it holds 10-15 bytes a state. */
 static int grow_table(bp_search *s) {
-    int64_t old = (int64_t)1 << s->bits, *bigger = malloc(2 * old * sizeof(int64_t));
+    int64_t slots = s->slots + s->slots / 2, *bigger = malloc(slots * sizeof(int64_t));
     if (!bigger) return 0;
-    memset(bigger, 0xff, 2 * old * sizeof(int64_t));
-    for (int64_t i = 0; i < old; i++)
-        if (s->table[i] >= 0) insert(bigger, s->bits + 1, s->table[i]);
+    memset(bigger, 0xff, slots * sizeof(int64_t));
+    for (int64_t i = 0; i < s->slots; i++)
+        if (s->table[i] >= 0) insert(bigger, slots, s->table[i]);
     free(s->table);
     s->table = bigger;
-    s->bits++;
+    s->slots = slots;
     return 1;
 }
 
@@ -108,7 +109,7 @@ void bp_drop_levels(bp_search *s) {
     free(s->links);
     free(s->sizes);
     s->table = s->frontier = s->links = s->sizes = NULL;
-    s->bits = s->n_frontier = s->n_links = s->cap_links = s->n_sizes = s->cap_sizes = 0;
+    s->slots = s->n_frontier = s->n_links = s->cap_links = s->n_sizes = s->cap_sizes = 0;
 }
 
 /* Free bp_expand's buffers (between chunks: the arrays reuse the memory). */
@@ -132,8 +133,8 @@ void bp_free(bp_search *s) {
 
 /* Start a search at `key`: 0 when memory ran out. */
 int bp_start(bp_search *s, int64_t key) {
-    s->bits = 12;
-    s->table = malloc(((size_t)1 << s->bits) * sizeof(int64_t));
+    s->slots = 4096;
+    s->table = malloc(s->slots * sizeof(int64_t));
     s->frontier = malloc(sizeof(int64_t));
     s->cap_links = s->cap_sizes = 16;
     s->links = malloc(s->cap_links * sizeof(int64_t));
@@ -145,8 +146,8 @@ int bp_start(bp_search *s, int64_t key) {
         bp_free(s);
         return 0;
     }
-    memset(s->table, 0xff, ((size_t)1 << s->bits) * sizeof(int64_t));
-    insert(s->table, s->bits, key);
+    memset(s->table, 0xff, s->slots * sizeof(int64_t));
+    insert(s->table, s->slots, key);
     s->frontier[0] = key;
     s->n_frontier = s->count = 1;
     return 1;
@@ -244,13 +245,13 @@ int bp_levels(bp_search *s, int64_t want, int64_t fail_fast, int64_t max_states,
             if (violated && fail_fast) generate = 0;
             level_transitions += enabled;
             if (!enabled || !generate) continue;
-            while (2 * (s->count + m + enabled) > ((int64_t)1 << s->bits))
+            while (5 * (s->count + m + enabled) > 4 * s->slots)
                 if (!grow_table(s)) goto no_memory;
             if (!reserve_pair(&nxt, &nxt_link, &cap, m + enabled)) goto no_memory;
             for (int64_t w = 0; w < EW; w++)
                 for (uint64_t x = (uint64_t)s->req[w]; x; x &= x - 1) {
                     const int64_t e = w * 64 + __builtin_ctzll(x), succ = successor(s, key, e);
-                    if (insert(s->table, s->bits, succ)) {
+                    if (insert(s->table, s->slots, succ)) {
                         nxt[m] = succ;
                         nxt_link[m] = r * E + e;
                         m++;

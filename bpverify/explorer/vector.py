@@ -630,7 +630,7 @@ PACK_BITS = True  # key fields as bit fields where they take no more words (test
 DENSE_MOVES = 1 << 20  # mover slot deltas are kept densely up to this many entries (8 MB)
 COMPILED = True  # small levels run in the compiled kernel where it can be built (tests switch it off)
 LARGE_LEVEL = 1 << 16  # the compiled kernel hands a level larger than this to the arrays (and both cores)
-KERNEL_STATES = 1 << 22  # or once it has visited more states than this (a hash table of 64-128 MB)
+KERNEL_STATES = 1 << 22  # or once it has visited more states than this (a hash table of 40-60 MB)
 _PAUSE = 1 << 20  # transitions between the compiled kernel's returns (progress, time limit)
 
 
