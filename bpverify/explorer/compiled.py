@@ -1,13 +1,14 @@
-"""The vector engine's compiled kernel (`kernel.c`): whole levels in one call while they are small.
+"""The vector engine's compiled kernel (`kernel.c`), through ctypes.
 
 The array search pays some 65 µs of numpy calls per level however small the level is, which is most of
-the time on models of a few thousand states or of many thin levels. `kernel.c` runs such levels as plain
-loops; `vector.explore` hands the search to the arrays once a level passes `vector.LARGE_LEVEL` states.
+the time on models of a few thousand states or of many thin levels. `kernel.c` runs such levels in one
+call (`Search.levels`); `vector.explore` hands the search to the arrays once a level passes
+`vector.LARGE_LEVEL` states, and their chunks are expanded by the kernel too (`Search.expand`).
 
 The kernel is built on first use with the system's C compiler (`$CC`, else cc, gcc or clang: the same
-one SPIN needs) into `$XDG_CACHE_HOME/bpverify` (else ~/.cache/bpverify, else a temporary directory), named
-by a hash of its source (a folder only its user can write), and loaded with ctypes: about 0.3 s once
-per machine, then a millisecond per process. Without a compiler, `load()` gives None and the arrays do
+one SPIN needs) into `$XDG_CACHE_HOME/bpverify` (else ~/.cache/bpverify, else a temporary directory; only
+a folder no one else can write), named by a hash of its source: about 0.3 s once per machine, then a
+millisecond per process to load. Without a compiler, or off POSIX, `load()` gives None and the arrays do
 everything.
 """
 
@@ -22,8 +23,12 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .vector import _Tables
 
 __all__ = ["load", "Search", "COMPLETE", "HANDOFF", "PAUSE", "FAIL_FAST", "MAX_STATES", "MAX_MEMORY",
            "NO_MEMORY", "BYTES_PER_STATE"]
@@ -56,6 +61,8 @@ class _Struct(ctypes.Structure):
 @functools.cache
 def load() -> ctypes.CDLL | None:
     """The compiled kernel, built on first use; None where no C compiler can build it."""
+    if os.name != "posix":
+        return None
     source = _SOURCE.read_bytes()
     tag = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:16]
     for folder in _cache_folders():
@@ -112,7 +119,7 @@ def _build(path: Path) -> None:
 class Search:
     """One search in the kernel over a program's tables (`vector._Tables`, one-word keys)."""
 
-    def __init__(self, lib: ctypes.CDLL, tb, initial: int):
+    def __init__(self, lib: ctypes.CDLL, tb: _Tables, initial: int):
         self.lib = lib
         c = np.ascontiguousarray
         dense = tb.slot_base is not None
