@@ -88,9 +88,9 @@ def _reset_peak() -> None:
     Path("/proc/self/clear_refs").write_text("5")  # resets VmHWM to the current RSS
 
 
-def _peak_mb() -> float:
+def _peak_mb(field: str = "VmHWM") -> float:
     status = Path("/proc/self/status").read_text()
-    return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
+    return int(re.search(rf"{field}:\s+(\d+) kB", status).group(1)) / 1024
 
 
 def _best_of(run: Callable[[], float], budget: float) -> tuple[float, int]:
@@ -112,6 +112,7 @@ def run_bpverify(program: CompiledProgram, processes: int | None, budget: float)
     compiled.load()  # loading its compiled kernel (built once per machine, like pan)
     lowered = time.perf_counter() - t0
     _reset_peak()
+    base = _peak_mb("VmRSS")
     found = []
 
     def once() -> float:
@@ -125,7 +126,7 @@ def run_bpverify(program: CompiledProgram, processes: int | None, budget: float)
         raise RuntimeError(f"{program.name}: bpverify stopped early: {ex.stop.value}")
     return {"states": ex.states, "transitions": ex.transitions, "violations": [v.kind for v in ex.violations],
             "compile_seconds": program.compile_seconds + lowered, "seconds": seconds, "runs": runs,
-            "rss_mb": _peak_mb(), "engine_bytes": ex.peak_bytes}
+            "rss_mb": _peak_mb(), "base_mb": base, "engine_bytes": ex.peak_bytes}
 
 
 class _Table(NamedTuple):
@@ -384,6 +385,29 @@ def main() -> None:
     for note in sorted({f"{r[t]['limit']}: {r[t]['error']}" for r in rows for t in ("bppy", "spin")
                         if r[t] and "error" in r[t]}):
         print("note:", note)
+    _print_memory(rows)
+
+
+def _print_memory(rows: list[dict]) -> None:
+    """bpverify's memory per state beyond what its process held before exploring (the interpreter, numpy,
+    the program), measured (peak RSS less that base) and as the engine's own estimate, against SPIN's
+    peak RSS per state (its own base included, as the issue's 290 bytes at n = 15 count it)."""
+    print(f"\n{'memory per state':<17} {'states':>10} {'base MB':>8} {'peak MB':>8} {'B/state':>8} {'engine':>7}"
+          f" {'SPIN':>7} {'ratio':>6} {'engine':>7}")
+    for r in rows:
+        ours, spin, n = r["bpverify"], r["spin"], r["states"]
+        measured = (ours["rss_mb"] - ours["base_mb"]) * 2**20 / n
+        engine = ours["engine_bytes"] / n
+        line = (f"{_label(r):<17} {n:>10,} {ours['base_mb']:>8.0f} {ours['rss_mb']:>8.0f} {measured:>8.1f}"
+                f" {engine:>7.1f}")
+        if spin and "rss_mb" in spin:
+            theirs = spin["rss_mb"] * 2**20 / n
+            line += f" {theirs:>7.0f} {measured / theirs:>6.2f} {engine / theirs:>7.2f}"
+        print(line)
+
+
+def _label(row: dict) -> str:
+    return " ".join([Path(row["model"]).stem] + [f"{k}={v}" for k, v in row["params"].items()])
 
 
 if __name__ == "__main__":

@@ -190,9 +190,11 @@ class Search:
         return [f[4 * k:4 * k + 4] for k in range(3)]
 
     def keys(self) -> np.ndarray:
-        """The visited keys, sorted."""
-        t = self._array(self.s.table, self.s.slots)
-        return np.sort(t[t >= 0])
+        """The visited keys, sorted (one copy of them, the table itself is read in place)."""
+        table = np.ctypeslib.as_array(ctypes.cast(self.s.table, ctypes.POINTER(_I)), (self.s.slots,))
+        keys = table[table >= 0]
+        keys.sort()
+        return keys
 
     def table_bytes(self) -> int:
         return 8 * self.s.slots
