@@ -115,10 +115,14 @@ def run_bpverify(program: CompiledProgram, processes: int | None, budget: float)
     base = _peak_mb("VmRSS")
     found = []
 
+    first = []  # the peak RSS of the first exploration (later ones start amid the first's freed heap)
+
     def once() -> float:
         t0 = time.perf_counter()
         found[:] = [vector.explore(program, Settings("all", PROPERTIES), processes)]
-        return time.perf_counter() - t0
+        took = time.perf_counter() - t0
+        first[:] = first or [_peak_mb()]
+        return took
 
     seconds, runs = _best_of(once, budget)
     ex = found[0]
@@ -126,7 +130,7 @@ def run_bpverify(program: CompiledProgram, processes: int | None, budget: float)
         raise RuntimeError(f"{program.name}: bpverify stopped early: {ex.stop.value}")
     return {"states": ex.states, "transitions": ex.transitions, "violations": [v.kind for v in ex.violations],
             "compile_seconds": program.compile_seconds + lowered, "seconds": seconds, "runs": runs,
-            "rss_mb": _peak_mb(), "base_mb": base, "engine_bytes": ex.peak_bytes}
+            "rss_mb": _peak_mb(), "base_mb": base, "first_rss_mb": first[0], "engine_bytes": ex.peak_bytes}
 
 
 class _Table(NamedTuple):
@@ -390,15 +394,16 @@ def main() -> None:
 
 def _print_memory(rows: list[dict]) -> None:
     """bpverify's memory per state beyond what its process held before exploring (the interpreter, numpy,
-    the program), measured (peak RSS less that base) and as the engine's own estimate, against SPIN's
-    peak RSS per state (its own base included, as the issue's 290 bytes at n = 15 count it)."""
+    the program), measured (the first exploration's peak RSS less that base, as in a check, which explores
+    once) and as the engine's own estimate, against SPIN's peak RSS per state (its own base included, as
+    the issue's 290 bytes at n = 15 count it)."""
     print(f"\n{'memory per state':<17} {'states':>10} {'base MB':>8} {'peak MB':>8} {'B/state':>8} {'engine':>7}"
           f" {'SPIN':>7} {'ratio':>6} {'engine':>7}")
     for r in rows:
         ours, spin, n = r["bpverify"], r["spin"], r["states"]
-        measured = (ours["rss_mb"] - ours["base_mb"]) * 2**20 / n
+        measured = (ours["first_rss_mb"] - ours["base_mb"]) * 2**20 / n
         engine = ours["engine_bytes"] / n
-        line = (f"{_label(r):<17} {n:>10,} {ours['base_mb']:>8.0f} {ours['rss_mb']:>8.0f} {measured:>8.1f}"
+        line = (f"{_label(r):<17} {n:>10,} {ours['base_mb']:>8.0f} {ours['first_rss_mb']:>8.0f} {measured:>8.1f}"
                 f" {engine:>7.1f}")
         if spin and "rss_mb" in spin:
             theirs = spin["rss_mb"] * 2**20 / n
