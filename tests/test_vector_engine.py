@@ -135,9 +135,9 @@ def test_max_states_is_level_atomic():
         assert got.complete == (limit >= 64)
 
 
-@pytest.mark.parametrize("compiled", KERNELS)
-def test_max_memory_gives_incomplete(monkeypatch, compiled):
-    monkeypatch.setattr(vector, "COMPILED", compiled)
+@pytest.mark.parametrize("fast", KERNELS)
+def test_max_memory_gives_incomplete(monkeypatch, fast):
+    monkeypatch.setattr(vector, "COMPILED", fast)
     program = program_from_json(philosophers_json(9))
     tiny = vector.explore(program, Settings(max_memory=1))
     assert tiny.stop is StopReason.MAX_MEMORY and not tiny.complete and tiny.transitions == 0
