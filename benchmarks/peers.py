@@ -380,8 +380,8 @@ def main() -> None:
         label = name if family.param is None else f"{name} {family.param}={size}"
         print(f"{label:<17} {states:>10,}" + _tool(ours) + _tool(bppy) + _tool(spin) + _vs(ours, spin)
               + _vs(ours, bppy), flush=True)
-        rows.append({"model": family.file, "params": params, "states": states, "bpverify": ours, "bppy": bppy,
-                     "spin": spin})
+        rows.append({"model": family.file, "label": label, "params": params, "states": states, "bpverify": ours,
+                     "bppy": bppy, "spin": spin})
         if args.json:
             args.json.write_text(json.dumps({"properties": sorted(PROPERTIES), "strategy": "all",
                                              "limits": {k: v for k, v in vars(args).items() if k != "json"},
@@ -403,16 +403,13 @@ def _print_memory(rows: list[dict]) -> None:
         ours, spin, n = r["bpverify"], r["spin"], r["states"]
         measured = (ours["first_rss_mb"] - ours["base_mb"]) * 2**20 / n
         engine = ours["engine_bytes"] / n
-        line = (f"{_label(r):<17} {n:>10,} {ours['base_mb']:>8.0f} {ours['first_rss_mb']:>8.0f} {measured:>8.1f}"
+        line = (f"{r['label']:<17} {n:>10,} {ours['base_mb']:>8.0f} {ours['first_rss_mb']:>8.0f} {measured:>8.1f}"
                 f" {engine:>7.1f}")
         if spin and "rss_mb" in spin:
             theirs = spin["rss_mb"] * 2**20 / n
             line += f" {theirs:>7.0f} {measured / theirs:>6.2f} {engine / theirs:>7.2f}"
         print(line)
 
-
-def _label(row: dict) -> str:
-    return " ".join([Path(row["model"]).stem] + [f"{k}={v}" for k, v in row["params"].items()])
 
 
 if __name__ == "__main__":

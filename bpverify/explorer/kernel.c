@@ -232,7 +232,7 @@ int bp_levels(bp_search *s, int64_t want, int64_t fail_fast, int64_t max_states,
               int64_t pause, int64_t max_count) {
     const int64_t EW = s->event_words, E = s->n_events > 0 ? s->n_events : 1;
     s->n_links = s->n_sizes = s->transitions = 0;
-    for (int k = 0; k < 12; k++) s->found[k] = -1;
+    memset(s->found, 0xff, sizeof s->found); /* -1: none found */
     for (int64_t level = 0;; level++) {
         const int64_t n = s->n_frontier;
         int64_t cap = n > 16 ? n : 16, m = 0, level_transitions = 0;
@@ -325,7 +325,7 @@ int bp_expand(bp_search *s, const int64_t *keys, int64_t n, int64_t base, int64_
     int violated = 0;
     int64_t m = 0;
     s->transitions = s->n_out = 0;
-    for (int k = 0; k < 12; k++) s->found[k] = -1;
+    memset(s->found, 0xff, sizeof s->found); /* -1: none found */
     for (int64_t r = 0; r < n; r++) {
         const int64_t enabled = classify(s, keys[r], 0, r, want, &violated);
         s->transitions += enabled;

@@ -509,8 +509,8 @@ class _Run:
         if not self.native.expand(self.frontier[a:b], a, _want_bits(want), generate):
             return out
         out.transitions = self.native.s.transitions
-        (out.fail_at, *_), (out.deadlock_at, *_), (out.hot_at, _, out.hot_bthread, _) = \
-            [(r, level, bt, key) for level, r, bt, key in self.native.found()]
+        fail, deadlock, hot = self.native.found()  # each: level, rank, b-thread, key
+        out.fail_at, out.deadlock_at, out.hot_at, out.hot_bthread = fail[1], deadlock[1], hot[1], hot[2]
         if generate:
             out.generated = True
             keys, order = self.native.successors()
@@ -725,7 +725,7 @@ def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
         keys, order = new.new_states(tb.width)
         if settings.max_states is not None and run.states + len(keys) > settings.max_states:
             return StopReason.MAX_STATES
-        link_dtype = np.uint32 if n * E < (1 << 32) else np.int64
+        link_dtype = _link_dtype(n * E)
         commit = len(keys) * (16 * tb.width + run.visited.bytes_per_key() + 24) \
             + run.visited.merge_bytes(len(keys))
         if not run.fits(commit):
@@ -758,6 +758,11 @@ def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
     return StopReason.COMPLETE
 
 
+def _link_dtype(top: int) -> type:
+    """The dtype of a level's links (parent rank * E + event) when they stay below `top`."""
+    return np.uint32 if top < (1 << 32) else np.int64
+
+
 _KINDS = ("assertion", "deadlock", "hot-terminal")  # the rows of the compiled kernel's findings
 
 
@@ -781,7 +786,7 @@ def _compiled_levels(run: _Run, kinds: frozenset) -> StopReason | None:
         links, at = search.links(), 0
         for m in search.sizes():
             parent = len(run.links[-1])
-            run.links.append(links[at:at + m].astype(np.uint32 if parent * E < (1 << 32) else np.int64))
+            run.links.append(links[at:at + m].astype(_link_dtype(parent * E)))
             run.link_bytes += run.links[-1].nbytes
             run.offsets.append(run.offsets[-1] + parent)
             at += m
