@@ -26,7 +26,7 @@ from typing import Any
 
 from bpverify import BProgram, Event, EventSet, Sync
 
-__all__ = ["OracleError", "freeze", "unfold_program"]
+__all__ = ["OracleError", "TooBig", "freeze", "unfold_program"]
 
 MAX_NODES = 20_000
 MAX_DEPTH = 64
@@ -34,6 +34,10 @@ MAX_DEPTH = 64
 
 class OracleError(Exception):
     """The program is outside what the oracle handles (too big, nondeterministic, or it raised)."""
+
+
+class TooBig(OracleError):
+    """The trees need more nodes than the budget (or are deeper than the cut allows)."""
 
 
 # -- freezing by value ---------------------------------------------------------------------------------------
@@ -184,7 +188,7 @@ def _unfold(spec, alphabet: dict[str, Event], depth: int, keep: list, budget: li
         prefix, parent, via = queue.popleft()
         budget[0] -= 1
         if budget[0] < 0:
-            raise OracleError(f"more than {MAX_NODES} tree nodes: the program is too big (or infinite)")
+            raise TooBig("more tree nodes than the budget: the program is too big (or infinite)")
         out = _replay(spec, prefix, alphabet, keep)
         if out[0] == "sync":
             _, key, y, ev = out
@@ -273,7 +277,7 @@ def unfold_program(program: BProgram, depth: int | None = None,
         for spec, nodes in zip(program.bthreads, trees, strict=True):
             height = max(n.depth for n in nodes)
             if depth is None and any(n.events and n.depth == MAX_DEPTH for n in nodes):
-                raise OracleError(f"{spec.name}: deeper than {MAX_DEPTH}: pass depth= for a cyclic b-thread")
+                raise TooBig(f"{spec.name}: deeper than {MAX_DEPTH}: pass depth= for a cyclic b-thread")
             cls, reps = _quotient(nodes, height if depth is None else depth // 2)
             threads.append({"name": spec.name, "initial": 0, "env": spec.env,
                             "states": [_state(nodes[k], cls) for k in reps]})

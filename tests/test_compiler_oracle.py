@@ -1,0 +1,83 @@
+"""The compiler, in both modes, against the independent oracle of unfold.py on generated b-programs; and the
+oracle itself against the pinned results of ../shared/conformance."""
+
+import functools
+import importlib.util
+import json
+
+import pytest
+from bthread_gen import load_source, programs
+from helpers import CONFORMANCE, summary
+from hypothesis import HealthCheck, assume, given, settings
+from programs import naive_explore
+from unfold import TooBig, unfold_program
+
+from bpverify.compiler import compile_program
+from bpverify.explorer import ENGINES
+from bpverify.lts_json import program_to_json
+
+EXPECTED = json.loads((CONFORMANCE / "expected.json").read_text())
+CASES = [(name, exp) for name, e in EXPECTED.items() if name.endswith(".py")
+         for exp in (e if isinstance(e, list) else [e])]
+MODES = pytest.mark.parametrize("resume", [True, False], ids=["resume", "replay"])
+
+
+def tables(doc: dict) -> dict:
+    """What the oracle and the compiler must agree on: events and b-threads (state labels are free text)."""
+    return {"events": doc["events"],
+            "bthreads": [{"name": b["name"], "initial": b.get("initial", 0), "env": b.get("env", False),
+                          "states": [{k: v for k, v in s.items() if k != "label"} for s in b["states"]]}
+                         for b in doc["bthreads"]]}
+
+
+def conformance_model(name: str):
+    spec = importlib.util.spec_from_file_location(f"conformance_{name[:-3]}", CONFORMANCE / name)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.model()
+
+
+@pytest.mark.parametrize("name,exp", CASES, ids=[f"{n}-{e['strategy']}" for n, e in CASES])
+def test_oracle_reproduces_conformance(name, exp):
+    doc, _ = unfold_program(conformance_model(name), depth=16)  # two of them loop forever: cut and check
+    got = naive_explore(doc, exp["strategy"])
+    assert (got["states"], got["transitions"], got["kinds"]) == (exp["states"], exp["transitions"],
+                                                                  sorted(exp["kinds"]))
+    for kind, trace in exp.get("traces", {}).items():
+        if kind != "hot-cycle":  # the naive search finds hot cycles without a trace
+            assert got["traces"][kind] == trace
+
+
+@MODES
+@pytest.mark.parametrize("name", sorted({n for n, _ in CASES}))
+def test_compiler_matches_oracle_on_conformance(name, resume):
+    doc, _ = unfold_program(conformance_model(name), depth=16)
+    assert tables(program_to_json(compile_program(conformance_model(name), resume=resume))) == tables(doc)
+
+
+@functools.cache
+def oracle(text: str):
+    """The module, the oracle's document and counts, and the naive exploration of that document."""
+    module = load_source(text, "gen")
+    try:
+        doc, counts = unfold_program(module.model(), max_nodes=1500)
+    except TooBig:
+        return None
+    return module, doc, counts, naive_explore(doc)
+
+
+@MODES
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(text=programs())
+def test_compiler_matches_oracle(text, resume):
+    known = oracle(text)
+    assume(known is not None)
+    module, doc, counts, want = known
+    compiled = compile_program(module.model(), resume=resume)
+    got = program_to_json(compiled)
+    assert tables(got) == tables(doc)
+    assert {b["name"]: len(b["states"]) for b in got["bthreads"]} == counts
+    for engine in sorted(ENGINES):
+        s = summary(compiled, engine)
+        assert (s["states"], s["transitions"], s["kinds"]) == (want["states"], want["transitions"], want["kinds"])
+        assert s["traces"] == want["traces"]  # finite programs: no hot cycle
