@@ -14,13 +14,16 @@ from pathlib import Path
 from typing import Any
 
 from .bthreads import BProgram
+from .cache import cached_compile, tracking
 from .compiler import DEFAULT_MAX_BTHREAD_STATES, compile_program
 from .errors import BPError, ModelError
 from .explorer.result import KINDS
 from .lts_json import load_json_model
 from .program import CompiledProgram
 
-__all__ = ["ModelFile", "find_models", "parse_params", "load_bprogram", "load_model"]
+__all__ = ["CompiledModel", "ModelFile", "compile_model", "find_models", "parse_params", "load_bprogram", "load_model"]
+
+_RUN_ONLY = ("deadline", "progress", "report")  # compile options that never change the tables: not in the key
 
 
 @dataclass(frozen=True)
@@ -31,6 +34,18 @@ class ModelFile:
     expect: Any = None  # None, "verified" or a list of kinds
     strategy: str | None = None
     symmetry: tuple = ()  # generators from symmetry(**params) (see bpverify.symmetry)
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledModel:
+    """A Python model compiled: the tables, the b-program they came from, its declarations, the parameters
+    used, and whether the tables came from the compile cache (bpverify.cache)."""
+
+    program: CompiledProgram
+    bprogram: BProgram
+    decl: ModelFile
+    used: dict
+    cached: bool
 
 
 def find_models(paths: list[str]) -> list[Path]:
@@ -78,7 +93,8 @@ def _import(path: Path):
     parent = str(path.resolve().parent)
     sys.path.insert(0, parent)
     try:
-        spec.loader.exec_module(module)
+        with tracking(imports=True):
+            spec.loader.exec_module(module)
     except BPError as exc:
         del sys.modules[name]
         raise ModelError(f"{path}: {exc}") from None
@@ -153,17 +169,28 @@ def _fit(name: str, value: Any, hint: Any, where: str) -> Any:
     return value
 
 
-def load_model(path: Path, params: dict[str, Any], *,
-               max_bthread_states: int = DEFAULT_MAX_BTHREAD_STATES) -> tuple[CompiledProgram, ModelFile, dict]:
-    """Load and compile one model file: (program, declarations, the parameters used)."""
+def load_model(path: Path, params: dict[str, Any], **options: Any) -> tuple[CompiledProgram, ModelFile, dict]:
+    """Load and compile one model file: (program, declarations, the parameters used). `options` go to
+    `compile_program` (``max_bthread_states``, ...); Python models go through the compile cache."""
     if path.suffix == ".json":
         if params:
             raise ModelError(f"{path}: a JSON model takes no parameters, got {sorted(params)}")
         program, expect = load_json_model(path)
         return program, ModelFile(path, _check_expect(expect, str(path)), program.strategy), {}
-    bprogram, decl, used = load_bprogram(path, params)
-    program = compile_program(bprogram, max_bthread_states=max_bthread_states, strategy=decl.strategy)
-    return program, decl, used
+    model = compile_model(path, params, **options)
+    return model.program, model.decl, model.used
+
+
+def compile_model(path: Path, params: dict[str, Any], **options: Any) -> CompiledModel:
+    """Import a Python model, call ``model(**params)`` and compile it, or take its tables from the compile
+    cache when they are there for exactly these inputs. `options` go to `compile_program`."""
+    with tracking() as reads:
+        bprogram, decl, used = load_bprogram(path, params)
+    settings = {"max_bthread_states": DEFAULT_MAX_BTHREAD_STATES, "strategy": decl.strategy,
+                **{k: v for k, v in options.items() if k not in _RUN_ONLY}}
+    program, hit = cached_compile(path, used, lambda: compile_program(bprogram, strategy=decl.strategy, **options),
+                                  settings=settings, reads=reads)
+    return CompiledModel(program, bprogram, decl, used, hit)
 
 
 def load_bprogram(path: Path, params: dict[str, Any]) -> tuple[BProgram, ModelFile, dict]:

@@ -161,6 +161,7 @@ def run(*argv: str) -> int:
 
 def test_run_refuses_an_unchecked_model_and_flies_a_verified_one(small, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("BPVERIFY_CACHE", str(tmp_path / "cache"))  # a record of checks of its own
     assert run(str(small)) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "bpverify check" in err and "--unverified" in err

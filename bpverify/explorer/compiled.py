@@ -27,6 +27,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..cache import private as _private
+from ..cache import user_folders as _cache_folders
+
 if TYPE_CHECKING:
     from .vector import _Tables
 
@@ -87,17 +90,6 @@ def load() -> ctypes.CDLL | None:
             getattr(lib, name).restype = None
         return lib
     return None
-
-
-def _cache_folders() -> list[Path]:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return [Path(base) / "bpverify", Path(tempfile.gettempdir()) / f"bpverify-{os.getuid()}"]
-
-
-def _private(folder: Path) -> bool:
-    """Whether only this user can write in `folder`, so that no one else can plant a library there."""
-    st = folder.stat()
-    return st.st_uid == os.getuid() and not st.st_mode & 0o022
 
 
 def _build(path: Path) -> None:

@@ -16,7 +16,7 @@ from bpverify.errors import BPError
 from ..models import parse_params
 from .engine import STRATEGIES
 from .experiment import BASELINE, FAULTS, Arm, check_arm, run_experiment
-from .monitor import VERIFIED_PATH, require_verified
+from .monitor import require_verified
 from .vehicle import VehicleParams
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_crossing.py"
@@ -108,9 +108,9 @@ def add_commands(subparsers) -> None:
         "run", help="fly a verified navigation model in the simulator (exit 0 landed, 1 otherwise, 2 error)",
         description="Fly MODEL's compiled tables in the kinematic UAV simulation, every event from the world checked "
                     "by the conformance monitor. Refuses a model without a passing `bpverify check` of these "
-                    f"contents (recorded in {VERIFIED_PATH}) unless --unverified, and parameters for which the "
-                    "refinement to the flight is not proved. Exit code: 0 landed, 1 failsafe, collision or "
-                    "timeout, 2 an error.")
+                    "contents (recorded in verified.json in $BPVERIFY_CACHE, else ~/.cache/bpverify) unless "
+                    "--unverified, and parameters for which the refinement to the flight is not proved. Exit code: "
+                    "0 landed, 1 failsafe, collision or timeout, 2 an error.")
     r.add_argument("model", help="a navigation model file (.py)")
     r.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter, as a JSON literal (repeatable)")

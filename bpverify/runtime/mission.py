@@ -42,9 +42,8 @@ import numpy as np
 from bpverify.errors import BPError, InvalidArgument, ModelError
 from nav_bthreads.events import TICK
 
-from ..compiler import compile_program
 from ..events import Event
-from ..models import load_bprogram
+from ..models import compile_model
 from ..program import CompiledProgram
 from .adapter import (
     UAV_ACTIONS,
@@ -187,7 +186,8 @@ _LOADED: dict[tuple, Mission] = {}
 
 
 def load_mission(path: str | os.PathLike, params: dict | None = None) -> Mission:
-    """Load and compile a navigation model file (memoised per process by file, contents' time and params).
+    """Load and compile a navigation model file (memoised per process by file, contents' time and params; the
+    tables come from the compile cache when `bpverify check` compiled them).
 
     Raises `ModelError` when the model is not a navigation model (its b-program has no ``meta["plan"]``).
     """
@@ -201,13 +201,12 @@ def load_mission(path: str | os.PathLike, params: dict | None = None) -> Mission
     params = dict(params or {})
     key = (str(p.resolve()), p.stat().st_mtime_ns, json.dumps(params, sort_keys=True, default=repr))
     if key not in _LOADED:
-        bprogram, decl, used = load_bprogram(p, params)
-        plan = bprogram.meta.get("plan")
+        model = compile_model(p, params)
+        plan = model.bprogram.meta.get("plan")
         if not isinstance(plan, NavPlan):
             raise ModelError(f"{p}: not a navigation model: its b-program has no NavPlan in meta['plan'] "
                              f"(build it with nav_bthreads.program.navigation_program)")
-        program = compile_program(bprogram, strategy=decl.strategy)
-        _LOADED[key] = Mission(str(path), program, plan, used)
+        _LOADED[key] = Mission(str(path), model.program, plan, model.used)
     return _LOADED[key]
 
 

@@ -6,32 +6,34 @@ so `Monitor.check` accepts an event from the world only if the model allows it i
 state (an environment b-thread requests it there and no b-thread blocks it), and otherwise returns an
 `Alarm` naming the event, the state and the assumption that broke; the runtime then fails safe.
 
-`bpverify check` records every check in ``.bpverify/verified.json`` (`record_verified`), keyed by
-`CompiledProgram.fingerprint`; `require_verified` refuses to fly a model whose last check is missing,
-did not verify it, or was of other model contents.
+`bpverify check` records every check in ``verified.json`` in the user's bpverify folder (`verified_path`:
+``$BPVERIFY_CACHE``, else ``~/.cache/bpverify``), keyed by `CompiledProgram.fingerprint`, so the record is
+found from any directory; `require_verified` refuses to fly a model whose last check is missing, did not
+verify it, or was of other model contents.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
 from bpverify.errors import BPError, InvalidArgument
 
+from ..cache import record_folder
 from ..events import Event
 from ..explorer import PROPERTIES
 from ..program import CompiledProgram
 from .engine import Engine, State, bits
 
-__all__ = ["Alarm", "Monitor", "UnverifiedModel", "VERIFIED_PATH", "record_verified", "require_verified",
+__all__ = ["Alarm", "Monitor", "UnverifiedModel", "record_verified", "require_verified", "verified_path",
            "verified_record"]
-
-VERIFIED_PATH = ".bpverify/verified.json"
 
 
 @dataclass(frozen=True)
@@ -144,6 +146,23 @@ class UnverifiedModel(BPError):
     """The model has no passing check of these contents: the runtime refuses to fly it."""
 
 
+def verified_path() -> Path:
+    """The record of checks: ``verified.json`` in `bpverify.cache.record_folder`."""
+    folder = record_folder()
+    if folder is None:
+        raise UnverifiedModel("no private folder for the record of checks: set BPVERIFY_CACHE to a folder only "
+                              "you can write")
+    return folder / "verified.json"
+
+
+@contextmanager
+def _locked(target: Path) -> Iterator[None]:
+    """Hold ``target.lock`` exclusively, so that two checks recording at once both keep their entries."""
+    with open(target.with_name(target.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 def _read(path: Path) -> dict:
     try:
         text = path.read_text()
@@ -162,44 +181,47 @@ def _read(path: Path) -> dict:
     return data
 
 
-def verified_record(program: CompiledProgram, path: str | os.PathLike = VERIFIED_PATH) -> dict | None:
+def verified_record(program: CompiledProgram, path: str | os.PathLike | None = None) -> dict | None:
     """The recorded last check of exactly `program`'s contents, or None when there is none.
 
     Raises `UnverifiedModel` when the file exists but cannot be read.
     """
-    entry = _read(Path(path)).get(program.fingerprint())
+    entry = _read(Path(path or verified_path())).get(program.fingerprint())
     return entry if isinstance(entry, dict) else None
 
 
-def record_verified(program: CompiledProgram, result_json: Mapping, path: str | os.PathLike = VERIFIED_PATH) -> dict:
+def record_verified(program: CompiledProgram, result_json: Mapping, path: str | os.PathLike | None = None) -> dict:
     """Record a check of `program` (one result object of ``bpverify check --format json``) and return the entry.
 
     The entry is ``{"model", "params", "verdict", "passed", "checked_at", "properties"}``; ``passed`` is
     true only for a complete ``verified`` verdict (a model that shows the violations it expects is not
     safe to fly), and ``properties`` lists what the check's passes covered. A later check of the same
-    contents replaces the entry, so a failing re-check withdraws an earlier pass. The file is replaced
-    atomically.
+    contents replaces the entry, so a failing re-check withdraws an earlier pass. ``model`` is the file's
+    absolute path. The file is replaced atomically, under a lock (checks may record side by side).
     """
     if not isinstance(result_json, Mapping) or "verdict" not in result_json:
         raise InvalidArgument(f"result_json must be one result object of `bpverify check --format json`, "
                               f"got {result_json!r}")
-    target = Path(path)
+    target = Path(path or verified_path())
     verdict = result_json["verdict"]
     covered = sorted({p for ps in result_json.get("passes", ()) for p in ps.get("properties", ())})
-    entry = {"model": str(result_json.get("model")), "params": dict(result_json.get("params") or {}),
-             "verdict": verdict, "passed": verdict == "verified" and bool(result_json.get("complete", True)),
+    model = result_json.get("model")
+    entry = {"model": None if model is None else str(Path(model).resolve()),
+             "params": dict(result_json.get("params") or {}), "verdict": verdict,
+             "passed": verdict == "verified" and bool(result_json.get("complete", True)),
              "checked_at": datetime.now(UTC).isoformat(timespec="seconds"), "properties": covered}
     target.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        data = _read(target)
-    except UnverifiedModel:
-        data = {}  # an unreadable record is replaced: the checks it held must be run again
-    data[program.fingerprint()] = entry
-    fd, tmp = tempfile.mkstemp(prefix=".verified-", suffix=".json", dir=target.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1, sort_keys=True)
-        f.write("\n")
-    os.replace(tmp, target)
+    with _locked(target):
+        try:
+            data = _read(target)
+        except UnverifiedModel:
+            data = {}  # an unreadable record is replaced: the checks it held must be run again
+        data[program.fingerprint()] = entry
+        fd, tmp = tempfile.mkstemp(prefix=".verified-", suffix=".json", dir=target.parent)
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1, sort_keys=True)
+            f.write("\n")
+        os.replace(tmp, target)
     return entry
 
 
@@ -210,9 +232,9 @@ def _same_file(a: str, b: str | os.PathLike) -> bool:
         return a == str(b)
 
 
-def require_verified(program: CompiledProgram, model: str | os.PathLike,
-                     path: str | os.PathLike = VERIFIED_PATH) -> dict:
+def require_verified(program: CompiledProgram, model: str | os.PathLike, path: str | os.PathLike | None = None) -> dict:
     """The passing record of `program`; raises `UnverifiedModel` saying why there is none and what to do."""
+    path = path or verified_path()
     fix = f"run `bpverify check {model}` (with the same -p parameters) first, or fly it anyway with --unverified"
     entry = verified_record(program, path)
     if entry is None:
