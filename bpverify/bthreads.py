@@ -10,7 +10,7 @@ from typing import Any
 from .errors import InvalidArgument
 from .events import Event, EventSet, _item_str
 
-__all__ = ["Sync", "sync", "bthread", "BThreadSpec", "BProgram", "assert_that"]
+__all__ = ["Sync", "sync", "bthread", "BThreadSpec", "BProgram", "assert_that", "Memo"]
 
 
 def _events(value: Any, arg: str) -> frozenset[Event]:
@@ -148,3 +148,9 @@ def assert_that(condition: Any, message: str = "assertion failed") -> None:
     """Fail the calling b-thread (a safety violation) with `message` unless `condition` holds."""
     if not condition:
         raise AssertionError(message)
+
+
+class Memo(dict):
+    """A dict for memoising pure functions of their keys: what a b-thread reads through it may be computed
+    lazily during compilation. The compiler does not watch its contents (all other state that b-threads
+    share must stay constant); only store results that depend on nothing but the key."""

@@ -48,7 +48,9 @@ class Event:
         raise AttributeError("Event is immutable")
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Event) and self.name == other.name and self.data == other.data
+        """Equal names, data and strings: ``Event("x", (1,))`` and ``Event("x", (True,))`` are two events."""
+        return (isinstance(other, Event) and self._str == other._str and self.name == other.name
+                and self.data == other.data)
 
     def __hash__(self) -> int:
         return self._hash

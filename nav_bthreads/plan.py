@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
-from bpverify import Event, Sync, sync
+from bpverify import Event, Memo, Sync, sync
 
 from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, seen
 from .planner import neighbors
@@ -61,9 +61,9 @@ class NavPlan:
     options: NavOptions = field(default_factory=NavOptions)
 
     def __post_init__(self):
-        self._dist: dict = {}
-        self._syncs: dict = {}
-        self._views: dict = {}
+        self._dist = Memo()  # memo tables of pure functions: the compiler does not watch them (bpverify.Memo)
+        self._syncs = Memo()
+        self._views = Memo()
         if self.world.grid.dims == 3:
             self.flight_start = self.world.start[:2] + (max(self.world.start[2], self.options.min_height),)
         else:

@@ -3,6 +3,7 @@
 PYTEST_DONT_REWRITE: the b-threads below use plain `assert`, whose messages must stay as written.
 """
 
+import itertools
 import random
 
 import pytest
@@ -130,7 +131,7 @@ def test_refuses_identity_only_locals():
     _refusal("local variable 'token'.*identity", holds_object())
 
 
-def test_refuses_generator_iteration():
+def test_generator_iteration_is_hidden_state():
     def gen():
         yield A
         yield A
@@ -140,7 +141,8 @@ def test_refuses_generator_iteration():
         for e in gen():
             yield sync(request=e)
 
-    _refusal("identity", loops())
+    b = compiled(loops()).bthreads[0]  # e = A at both yields: the helper generator's position splits them
+    assert b.n_states == 3 and b.fail == (None, None, None)
 
 
 SHARED_LOG = []
@@ -161,7 +163,19 @@ def test_refuses_randomness():
         for _ in range(40):  # every replay flips again: a difference shows up at once
             yield sync(request=A if random.random() < 0.5 else B)
 
-    _refusal("behaves differently", coin())
+    _refusal(r"b-thread coin \(.*test_compiler.py:\d+\) called Random.random, a source of nondeterminism", coin())
+
+
+TICKETS = itertools.count()
+
+
+def test_refuses_a_bthread_that_behaves_differently():
+    @bthread
+    def ticket():
+        number = next(TICKETS)  # every run draws another number
+        yield sync(request=Event("ticket", (number,)))
+
+    _refusal("differently", ticket())
 
 
 def test_refuses_over_state_limit():

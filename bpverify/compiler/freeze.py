@@ -1,4 +1,4 @@
-"""Freezing b-thread state into hashable values, and reading a suspended generator's hidden stack.
+"""Freezing b-thread locals into hashable values: the *reported* state identity of DESIGN.md.
 
 DESIGN.md's state identity compares locals *by value* after freezing (list → tuple, dict → sorted items,
 set → frozenset, events by value). A value that can only be compared by identity cannot be frozen:
@@ -7,19 +7,18 @@ set → frozenset, events by value). A value that can only be compared by identi
 
 from __future__ import annotations
 
-import ctypes
+import copy
 import dataclasses
 import enum
-import sys
 import types
 from typing import Any
 
 import numpy as np
 
-from .bthreads import Sync
-from .events import Event, EventSet
+from ..bthreads import Sync
+from ..events import Event, EventSet
 
-__all__ = ["Unfreezable", "freeze", "frame_stack", "STACK_SUPPORTED"]
+__all__ = ["Unfreezable", "freeze"]
 
 _SCALARS = (type(None), bool, int, float, complex, str, bytes, Event, range, type(Ellipsis))
 _ITERATORS = {
@@ -29,7 +28,6 @@ _ITERATORS = {
 }
 _MEMO: dict[int, tuple[Any, Any]] = {}
 _IMMUTABLE = (frozenset, Sync)  # deeply immutable in practice (a tuple may hold a list: not memoised)
-STACK_SUPPORTED = sys.implementation.name == "cpython" and (3, 11) <= sys.version_info[:2] <= (3, 13)
 
 
 class Unfreezable(Exception):
@@ -97,9 +95,24 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
         return (type(value), freeze(value.args, external, d))
     if type(value).__name__ in _ITERATORS and hasattr(value, "__reduce__"):
         return (type(value).__name__, freeze(value.__reduce__()[1:], external, d))
-    if type(value).__eq__ is not object.__eq__ and type(value).__hash__ is not None:
-        return value
+    if type(value).__eq__ is not object.__eq__:
+        if type(value).__hash__ is not None:
+            return value
+        return ("equal to", type(value), _equality_class(value))
     raise Unfreezable(f"a {type(value).__name__} object")
+
+
+_CLASSES: dict[type, list[Any]] = {}  # per type, one representative of each value of unhashable objects seen
+
+
+def _equality_class(value: Any) -> int:
+    """The index of `value`'s class under its own ``__eq__`` among the unhashable values seen so far."""
+    seen = _CLASSES.setdefault(type(value), [])
+    for k, other in enumerate(seen):
+        if value == other:
+            return k
+    seen.append(copy.deepcopy(value))  # a copy: the value itself may change later
+    return len(seen) - 1
 
 
 def _freeze_immutable(value: Any, external: dict[int, str] | None, d: int) -> Any:
@@ -111,30 +124,3 @@ def _freeze_immutable(value: Any, external: dict[int, str] | None, d: int) -> An
 def _freeze_fields(value: Any, external: dict[int, str] | None, d: int) -> Any:
     """A dataclass instance by its type and its frozen fields."""
     return (type(value), tuple(freeze(getattr(value, f.name), external, d) for f in dataclasses.fields(value)))
-
-
-class _Frame(ctypes.Structure):
-    _fields_ = [("ob_refcnt", ctypes.c_ssize_t), ("ob_type", ctypes.c_void_p),
-                ("f_back", ctypes.c_void_p), ("f_frame", ctypes.c_void_p)]
-
-
-_NULL = ("<null>",)
-
-
-def frame_stack(frame: types.FrameType) -> list[Any]:
-    """The values on a suspended frame's evaluation stack (hidden state: loop iterators and the like).
-
-    CPython 3.11–3.13 keep them after the frame's locals in ``_PyInterpreterFrame.localsplus``; the
-    stack depth is ``stacktop``, which both versions place after eight pointers.
-    """
-    code = frame.f_code
-    names = list(code.co_varnames)
-    names += [c for c in code.co_cellvars if c not in names] + list(code.co_freevars)
-    iframe = _Frame.from_address(id(frame)).f_frame
-    top = ctypes.c_int.from_address(iframe + 8 * ctypes.sizeof(ctypes.c_void_p)).value
-    base = iframe + 9 * ctypes.sizeof(ctypes.c_void_p)
-    out = []
-    for k in range(len(names), top):
-        p = ctypes.c_void_p.from_address(base + k * ctypes.sizeof(ctypes.c_void_p)).value
-        out.append(ctypes.cast(p, ctypes.py_object).value if p else _NULL)
-    return out

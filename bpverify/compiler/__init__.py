@@ -1,0 +1,138 @@
+"""Compile Python b-threads to explicit LTSs (`CompiledProgram`), exactly as DESIGN.md's state identity says.
+
+Each b-thread is explored on its own, breadth-first, one local transition at a time (thread.py): a state
+keeps its suspended generator, and each outgoing event runs on a copy of it (`_resume.clone`, native.py),
+so a transition costs O(1) generator steps; where the copy cannot be made exactly the b-thread is replayed
+from its start instead (O(depth) per transition), as it is everywhere without the C extension. Underneath,
+states are identified by *true keys* (keys.py) that determine the future; the states reported are DESIGN's
+coarsest partition consistent with the future (partition.py). What b-threads may only read is watched
+(constants.py): a change is refused, and so are calls of random, clocks and the like.
+
+The alphabet is the least fixed point of requested events: when a b-thread requests a new event, every
+b-thread's `wait_for` predicates are evaluated on it and the states it reaches are explored too.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+
+from ..bthreads import BProgram
+from ..errors import CompileError, InvalidArgument
+from ..events import Event
+from ..limits import STEP_SECONDS, TimeLimit, Watchdog
+from ..program import CompiledProgram
+from . import native
+from .constants import Constants, Guard
+from .frames import STACK_SUPPORTED
+from .keys import Copier, Keys
+from .partition import refine, states
+from .thread import CannotResume, Shared, ThreadCompiler
+
+__all__ = ["compile_program", "refine", "DEFAULT_MAX_BTHREAD_STATES", "CompileReport"]
+
+DEFAULT_MAX_BTHREAD_STATES = 200_000
+
+Progress = Callable[[str, int, int], None]  # (b-thread, its local states so far, transitions so far)
+
+
+class CompileReport(list):
+    """One line per b-thread compiled by replaying rather than resuming, and why (shown with ``-v``)."""
+
+
+def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_BTHREAD_STATES,
+                    strategy: str | None = None, resume: bool | None = None, deadline: float | None = None,
+                    step_seconds: float = STEP_SECONDS, progress: Progress | None = None,
+                    report: CompileReport | None = None) -> CompiledProgram:
+    """Compile every b-thread of `program` to an LTS over the program's alphabet.
+
+    `resume`: copy suspended generators (True), replay them (False), or copy where the C extension can be
+    had (None). `deadline`: a `time.monotonic()` time; `step_seconds`: how long one step of a b-thread may
+    run without yielding. Limits reached give `CompileError`.
+
+    >>> from bpverify import BProgram, Event, bthread, sync
+    >>> @bthread
+    ... def ab():
+    ...     yield sync(request=Event("A"))
+    ...     yield sync(request=Event("B"))
+    >>> p = compile_program(BProgram([ab()], name="ab"))
+    >>> p.events, p.bthreads[0].n_states
+    (('A', 'B'), 3)
+    """
+    if not STACK_SUPPORTED:
+        raise CompileError("compiling Python b-threads needs CPython 3.11-3.13 (it reads suspended "
+                           f"generators' frames); this is {sys.implementation.name} {sys.version.split()[0]}; "
+                           "export the model to JSON on a supported interpreter instead")
+    if isinstance(max_bthread_states, bool) or not isinstance(max_bthread_states, int) or max_bthread_states < 1:
+        raise InvalidArgument(f"max_bthread_states must be a positive int, got {max_bthread_states!r}")
+    r = native.load() if resume is not False else None
+    if resume and r is None:
+        raise CompileError("resuming b-threads needs the _resume extension (CPython 3.11 and a C compiler)")
+    t0 = time.perf_counter()
+    with Watchdog(deadline, step_seconds) as dog:
+        try:
+            comps, alphabet = _explore(program, max_bthread_states, r, dog, progress, report)
+        except TimeLimit:
+            raise CompileError(f"program {program.name}: stopped at the time limit while compiling") from None
+    events = sorted(alphabet, key=str)
+    strings = [str(e) for e in events]
+    for a, b in zip(events, events[1:], strict=False):
+        if str(a) == str(b):
+            raise CompileError(f"program {program.name}: two different events {a!r} and {b!r} are both "
+                               f"written {str(a)!r}; give them different names or data")
+    index = {e: i for i, e in enumerate(events)}
+    threads = []
+    for spec, c in zip(program.bthreads, comps, strict=True):
+        initial, specs = states(c, events, index)
+        threads.append((spec.name, spec.env, initial, specs))
+    _finish(comps)
+    return CompiledProgram.build(program.name, strings, threads, events, strategy, time.perf_counter() - t0)
+
+
+def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress | None,
+             report: CompileReport | None) -> tuple[list[ThreadCompiler], set[Event]]:
+    """Every b-thread's local states over the alphabet's fixed point; those that cannot resume replay."""
+    constants = Constants(program.bthreads)
+    keys = Keys(constants.objects)
+    guard = Guard()
+    alphabet: set[Event] = set()
+    members: dict = {}
+    comps: list[ThreadCompiler] = []
+    for spec in program.bthreads:
+        copier = Copier(constants.objects, r) if r is not None else None
+        comps.append(ThreadCompiler(spec, Shared(constants, keys, copier, guard, dog, limit, alphabet, members,
+                                                 progress)))
+    while True:
+        for k, c in enumerate(comps):
+            try:
+                c.run()
+            except CannotResume as why:
+                if report is not None:
+                    report.append(f"b-thread {c.spec.name}: replayed, not resumed: {why}")
+                c.finish()
+                shared = Shared(constants, keys, None, guard, dog, limit, alphabet, members, progress)
+                comps[k] = c = ThreadCompiler(c.spec, shared)
+                c.run()
+            c.check_constants()
+        new = set().union(*(c.requested for c in comps)) - alphabet
+        if not new:
+            break
+        alphabet |= new
+        for c in comps:
+            c.react_to(new)
+    for c in comps:
+        c.verify_pristine()
+    return comps, alphabet
+
+
+def _finish(comps: list[ThreadCompiler]) -> None:
+    """Let go of every generator; replayed ones may run `finally` code now, which no longer matters."""
+    old = sys.unraisablehook
+    sys.unraisablehook = lambda u: None
+    try:
+        for c in comps:
+            c.finish()
+            c.s.graveyard.clear()
+    finally:
+        sys.unraisablehook = old

@@ -1,0 +1,291 @@
+"""What b-threads may read but must not change, and the sources of nondeterminism they must not reach.
+
+`Constants` collects, for every b-thread, its *roots*: the globals its code (and nested code) names, its
+closure variables, defaults and arguments; then everything reachable from them: containers, instance
+attributes, and through the helpers it can call (user-defined functions' globals, closures and defaults,
+user-defined classes' attributes, user modules' attributes that some code names). Library code (the
+standard library, site-packages, bpverify) is not followed. Every reachable object is a constant of the
+compilation (`Keys` writes it by identity, `Copier` never copies it), and `changed()` compares a by-value
+snapshot of every watched value with the one taken before compiling: any difference is a refusal.
+
+Two memoisation idioms are allowed to change: a `functools.cached_property` filling in its attribute,
+and a `bpverify.Memo` (a dict for memoising pure functions, whose contents are not watched).
+
+`Guard` refuses calls of random, secrets, uuid, os.urandom, clocks and `id` while user code runs: in C
+(`_resume.guard`) where the extension is built, else with `sys.setprofile`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import functools
+import os
+import random
+import sys
+import sysconfig
+import time
+import types
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..bthreads import BThreadSpec, Memo
+from . import native
+from .keys import T_CONST, Keys, Unkeyable
+
+__all__ = ["Constants", "Guard", "Nondeterminism"]
+
+_LIBRARY = tuple({str(Path(p).resolve()) for k in ("stdlib", "platstdlib", "purelib", "platlib")
+                  if (p := sysconfig.get_paths().get(k))} | {str(Path(__file__).resolve().parents[1])})
+
+
+@functools.cache
+def _user_file(filename: str | None) -> bool:
+    if not filename:
+        return False
+    try:
+        path = str(Path(filename).resolve())
+    except OSError:
+        return False
+    return not path.startswith(_LIBRARY) and not filename.startswith("<")
+
+
+def _user_module(name: str | None) -> bool:
+    m = sys.modules.get(name or "")
+    return m is not None and _user_file(getattr(m, "__file__", None))
+
+
+def _code_names(code: types.CodeType) -> set[str]:
+    names: set[str] = set()
+    stack = [code]
+    while stack:
+        c = stack.pop()
+        names.update(c.co_names)
+        stack.extend(k for k in c.co_consts if isinstance(k, types.CodeType))
+    return names
+
+
+def _cached_properties(cls: type) -> frozenset[str]:
+    return frozenset(n for c in cls.__mro__ for n, v in vars(c).items() if isinstance(v, functools.cached_property))
+
+
+class _SnapshotKeys(Keys):
+    """Keys by value, where memo tables and cached properties not yet computed do not count."""
+
+    def _enc_object(self, v: Any, t: type, out: list, memo: dict[int, int]) -> None:
+        if isinstance(v, Memo):
+            out += (T_CONST, "memo")
+        else:
+            super()._enc_object(v, t, out, memo)
+
+    def _enc_instance(self, v: Any, t: type, names: tuple[str, ...], out: list, memo: dict[int, int]) -> None:
+        lazy = _cached_properties(t)
+        d = getattr(v, "__dict__", None)
+        if lazy and d is not None and lazy & d.keys():
+            view = object.__new__(_View)
+            view.__dict__.update((k, x) for k, x in d.items() if k not in lazy)
+            v, t = view, _View
+        super()._enc_instance(v, t, names, out, memo)
+
+
+class _View:
+    """An object's attributes less its cached properties (in snapshots only)."""
+
+
+_ABSENT = ("<absent>",)
+
+
+class Constants:
+    """The constants of one compilation: what each b-thread reads, everything reachable, and a snapshot.
+
+    A watched *binding* is re-read at every check (a global, a closure cell, a class's or a module's
+    attribute), so rebinding it counts as a change as much as mutating what it holds."""
+
+    def __init__(self, specs: list[BThreadSpec]):
+        self.objects: dict[int, Any] = {}
+        self.watch: list[tuple[str, str, Callable[[], Any]]] = []  # (b-thread, what, read the value)
+        self._names: set[str] = set()
+        self._modules: dict[int, tuple[str, types.ModuleType, set[str]]] = {}
+        for spec in specs:
+            self._roots(spec)
+        done = 0
+        while done < len(self.watch):
+            done = self._grow(done)
+            for owner, module, watched in self._modules.values():
+                for name in sorted(self._names - watched):
+                    if hasattr(module, name):
+                        watched.add(name)
+                        self.watch.append((owner, f"global {name} of module {module.__name__}",
+                                           functools.partial(getattr, module, name)))
+        self.names = {i: f"constant {k}" for k, i in enumerate(self.objects)}  # for DESIGN.md's keys
+        self._keys = _SnapshotKeys({})
+        self.baseline = [self._encode(read) for _, _, read in self.watch]
+
+    def _roots(self, spec: BThreadSpec) -> None:
+        func = getattr(spec.func, "__wrapped__", spec.func)
+        code = func.__code__
+        self._globals_of(spec.name, func, "")
+        for name, cell in zip(code.co_freevars, func.__closure__ or (), strict=False):
+            self.objects[id(cell)] = cell  # the frame's free variables: shared by every copy
+            self.watch.append((spec.name, f"closure variable {name}", functools.partial(_contents, cell)))
+        for k, v in enumerate(func.__defaults__ or ()):
+            self.watch.append((spec.name, f"default {k}", functools.partial(_value, v)))
+        for k, v in (func.__kwdefaults__ or {}).items():
+            self.watch.append((spec.name, f"default of {k}", functools.partial(_value, v)))
+        params = code.co_varnames[:code.co_argcount + code.co_kwonlyargcount]
+        for k, v in enumerate(spec.args):
+            self.watch.append((spec.name, f"argument {params[k] if k < len(params) else k}",
+                               functools.partial(_value, v)))
+        for k, v in spec.kwargs:
+            self.watch.append((spec.name, f"argument {k}", functools.partial(_value, v)))
+
+    def _globals_of(self, owner: str, func: types.FunctionType, reader: str) -> None:
+        names = _code_names(func.__code__)
+        self._names |= names
+        g = func.__globals__
+        for name in sorted(names):
+            if name in g:
+                self.watch.append((owner, f"global {name}{reader}", functools.partial(g.get, name, _ABSENT)))
+
+    def _grow(self, start: int) -> int:
+        """Register every object reachable from the watched values from `start` on; watch what helpers read."""
+        k = start
+        while k < len(self.watch):
+            owner, _, read = self.watch[k]
+            k += 1
+            stack = [read()]
+            while stack:
+                v = stack.pop()
+                if type(v) in (int, float, bool, str, bytes, type(None)) or id(v) in self.objects:
+                    continue
+                self.objects[id(v)] = v
+                stack.extend(self._children(v, owner))
+        return k
+
+    def _children(self, v: Any, owner: str) -> list:  # noqa: C901 - one dispatch on type
+        if isinstance(v, Memo):
+            return []
+        if isinstance(v, (tuple, list, set, frozenset)):
+            return list(v)
+        if isinstance(v, dict):
+            return [x for kv in v.items() for x in kv]
+        if isinstance(v, types.CellType):
+            return [_contents(v)]
+        if isinstance(v, types.FunctionType):
+            if _user_file(v.__code__.co_filename):
+                self._globals_of(owner, v, f" (read by {v.__qualname__})")
+            return (list(v.__closure__ or ()) + list(v.__defaults__ or ())
+                    + list((v.__kwdefaults__ or {}).values()) + list(v.__dict__.values()))
+        if isinstance(v, types.MethodType):
+            return [v.__func__, v.__self__]
+        if isinstance(v, type):
+            if not _user_module(v.__module__):
+                return []
+            self.watch.append((owner, f"class {v.__qualname__}", functools.partial(_class_attributes, v)))
+            return list(_class_attributes(v).values())
+        if isinstance(v, types.ModuleType):
+            if _user_file(getattr(v, "__file__", None)):
+                self._modules.setdefault(id(v), (owner, v, set()))
+            return []
+        out = [type(v)]
+        d = getattr(v, "__dict__", None)
+        if isinstance(d, dict):
+            out += list(d.values())
+        for c in type(v).__mro__:
+            for n in c.__dict__.get("__slots__", ()):
+                if isinstance(n, str) and hasattr(v, n):
+                    out.append(getattr(v, n))
+        return out
+
+    def _encode(self, read: Callable[[], Any]) -> tuple | str:
+        try:
+            return self._keys.key([read()])
+        except (Unkeyable, RecursionError) as exc:
+            return f"unwatchable: {exc}"
+
+    def changed(self, owner: str | None = None) -> tuple[str, str] | None:
+        """(b-thread, what) of the first watched value that differs from the snapshot; None when none does."""
+        for (who, what, read), before in zip(self.watch, self.baseline, strict=True):
+            if (owner is None or who == owner) and self._encode(read) != before:
+                return who, what
+        return None
+
+
+def _contents(cell: types.CellType) -> Any:
+    try:
+        return cell.cell_contents
+    except ValueError:
+        return _ABSENT
+
+
+def _value(v: Any) -> Any:
+    return v
+
+
+_CLASS_CACHES = ("__dict__", "__weakref__", "__doc__", "__slotnames__")  # __slotnames__: copyreg's cache
+
+
+def _class_attributes(cls: type) -> dict:
+    return {k: x for k, x in vars(cls).items() if k not in _CLASS_CACHES}
+
+
+class Nondeterminism(Exception):
+    """A b-thread called a source of nondeterminism (the message names the call)."""
+
+
+def _sources() -> list[Any]:
+    rng = random.Random()
+    base = super(random.Random, rng)
+    funcs = [base.random, base.getrandbits, base.seed, base.getstate, base.setstate, os.urandom, id]
+    funcs += [getattr(time, n) for n in ("time", "time_ns", "monotonic", "monotonic_ns", "perf_counter",
+                                         "perf_counter_ns", "process_time", "process_time_ns", "thread_time",
+                                         "thread_time_ns", "clock_gettime", "clock_gettime_ns", "localtime",
+                                         "gmtime", "ctime", "asctime", "strftime") if hasattr(time, n)]
+    funcs += [datetime.datetime.now, datetime.datetime.utcnow, datetime.datetime.today, datetime.date.today]
+    if hasattr(os, "getrandom"):
+        funcs.append(os.getrandom)
+    return funcs
+
+
+class Guard:
+    """While entered, a call of a source of nondeterminism raises `Nondeterminism`."""
+
+    def __init__(self) -> None:
+        self.r = native.load()
+        if self.r is not None:
+            _install(self.r)
+            self.on = functools.partial(self.r.guard, True)
+            self.off = functools.partial(self.r.guard, False)
+        else:
+            self.names = {(_owner(f), f.__name__) for f in _sources()}
+            self.on = functools.partial(sys.setprofile, self._profile)
+            self.off = functools.partial(sys.setprofile, None)
+
+    def _profile(self, frame: Any, event: str, arg: Any) -> None:
+        if (event == "c_call" and (_owner(arg), getattr(arg, "__name__", "")) in self.names
+                and _refused_from(frame.f_code.co_filename)):
+            sys.setprofile(None)
+            raise Nondeterminism(f"{_owner(arg)}.{arg.__name__}")
+
+
+_WRAPPERS = frozenset({"random.py", "secrets.py", "uuid.py", "tempfile.py"})  # library code that draws for its caller
+
+
+@functools.cache
+def _refused_from(filename: str) -> bool:
+    """Whether a call of a source of nondeterminism from `filename` is refused: from user code, or from the
+    library modules that wrap those sources; not from library code that merely runs meanwhile (a test
+    runner's garbage-collection hook, say)."""
+    return _user_file(filename) or os.path.basename(filename) in _WRAPPERS
+
+
+@functools.cache
+def _install(r: Any) -> None:
+    r.guard_install(tuple(_sources()), Nondeterminism, _refused_from)
+
+
+def _owner(f: Any) -> str:
+    s = getattr(f, "__self__", None)
+    if isinstance(s, types.ModuleType) or s is None:
+        return getattr(s, "__name__", "builtins")
+    return type(s).__name__ if not isinstance(s, type) else s.__name__

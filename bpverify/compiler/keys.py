@@ -1,0 +1,393 @@
+"""Faithful keys of suspended b-threads, and copies of their state to resume them from.
+
+A *true key* is a flat tuple that determines a suspended generator's future: every value is written with
+its type (``1``, ``1.0`` and ``True`` differ, a list is not a tuple, floats by their bits), containers in
+their order (dict insertion order; a set's hash-table layout, hence its iteration order now and after any
+later operation), mutable objects once and then by reference (so two names for one list differ from two
+equal lists, as pickle's memo does), objects with every attribute, functions with their closures, and
+generators (loop iterators, ``yield from``) with their own frames. Objects reachable from what a b-thread
+may only read (its globals, closure, defaults and arguments: `Externals`) are constants: they are written
+by identity and never copied. A value that cannot be written faithfully raises `Unkeyable`.
+
+`Copier` copies a frame's slots for `_resume.clone`: immutable values and constants are shared, the rest is
+copied with aliasing kept; a value it can copy only through Python's generic ``__reduce_ex__`` protocol
+is flagged, and the compiler then checks the copy's key against the original's.
+"""
+
+from __future__ import annotations
+
+import copy
+import enum
+import struct
+import types
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from ..bthreads import Sync
+from ..events import Event, EventSet
+from . import frames
+
+__all__ = ["Unkeyable", "CannotCopy", "Keys", "Copier"]
+
+(T_NONE, T_TRUE, T_FALSE, T_INT, T_FLOAT, T_STR, T_BYTES, T_TUPLE, T_LIST, T_DICT, T_SET, T_FROZENSET, T_REF,
+ T_EXT, T_CONST, T_EVENT, T_EVENTSET, T_SYNC, T_CELL, T_EMPTY, T_FUNC, T_METHOD, T_BMETHOD, T_GEN, T_NULL,
+ T_OBJ, T_REDUCE, T_ARRAY, T_NPSCALAR, T_COMPLEX, T_RANGE, T_INTERN, T_BYTEARRAY, T_EXC) = range(34)
+
+_pack = struct.Struct("<d").pack
+_CONST_TYPES = (type, types.ModuleType, types.CodeType, types.BuiltinFunctionType, types.MethodDescriptorType,
+                types.WrapperDescriptorType, types.ClassMethodDescriptorType, types.GetSetDescriptorType,
+                types.MemberDescriptorType, enum.Enum, type(Ellipsis), type(NotImplemented))
+_ATOMIC = frozenset({int, float, bool, str, bytes, type(None), complex, range, Event, types.CodeType, type,
+                     types.ModuleType, type(Ellipsis), type(NotImplemented)})
+_INTERN_MIN = 4  # tuples and frozensets this long are interned by identity (their keys computed once)
+_INTERN_MAX = 200_000
+
+
+class Unkeyable(Exception):
+    """A value whose state cannot be written faithfully (``what`` describes it)."""
+
+    def __init__(self, what: str):
+        super().__init__(what)
+        self.what = what
+
+
+class CannotCopy(Exception):
+    """A value the copier cannot reproduce exactly: the b-thread is compiled by replaying instead."""
+
+
+def _plain_class(cls: type) -> bool:
+    """Instances are their ``__dict__`` and slots: no custom pickling, copying or builtin base but object."""
+    return (cls.__reduce_ex__ is object.__reduce_ex__ and cls.__reduce__ is object.__reduce__
+            and getattr(cls, "__getstate__", object.__getstate__) is object.__getstate__
+            and not hasattr(cls, "__deepcopy__") and not hasattr(cls, "__setstate__")
+            and all(b is object or b.__flags__ & (1 << 9) for b in cls.__mro__))  # Py_TPFLAGS_HEAPTYPE
+
+
+_SLOTS: dict[type, tuple[str, ...] | None] = {}
+
+
+def _slot_names(cls: type) -> tuple[str, ...] | None:
+    """The slot names of a plain class (None when it is not plain)."""
+    if cls in _SLOTS:
+        return _SLOTS[cls]
+    out: tuple[str, ...] | None = None
+    if _plain_class(cls):
+        names = []
+        for c in cls.__mro__:
+            s = c.__dict__.get("__slots__", ())
+            names += [s] if isinstance(s, str) else [n for n in s if n not in ("__dict__", "__weakref__")]
+        out = tuple(names)
+    _SLOTS[cls] = out
+    return out
+
+
+_MISSING = object()
+
+
+class Keys:
+    """The true-key encoder of one compilation (`externals`: id -> object of the constant objects)."""
+
+    def __init__(self, externals: dict[int, Any]):
+        self.ext = externals
+        self.ext_index = {i: k for k, i in enumerate(externals)}
+        self._interned: dict[int, tuple[Any, int]] = {}
+        self._tokens: dict[tuple, int] = {}
+        self._refs = 0
+
+    def key(self, values: Iterable[Any]) -> tuple:
+        """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
+        out: list = []
+        memo: dict[int, int] = {}
+        enc = self._enc
+        for v in values:
+            enc(v, out, memo)
+        return tuple(out)
+
+    def _enc(self, v: Any, out: list, memo: dict[int, int]) -> None:  # noqa: C901 - one dispatch on type
+        t = type(v)
+        if t is int:
+            out += (T_INT, v)
+        elif t is str:
+            out += (T_STR, v)
+        elif v is None:
+            out.append(T_NONE)
+        elif t is bool:
+            out.append(T_TRUE if v else T_FALSE)
+        elif t is tuple:
+            if len(v) >= _INTERN_MIN:
+                self._interned_or(v, out, memo, T_TUPLE)
+            else:
+                out += (T_TUPLE, len(v))
+                for x in v:
+                    self._enc(x, out, memo)
+        elif t is Event:
+            out += (T_EVENT, v.name)
+            self._enc(v.data, out, memo)
+        elif t is float:
+            out += (T_FLOAT, _pack(v))
+        elif t is frozenset:
+            if len(v) >= _INTERN_MIN:
+                self._interned_or(v, out, memo, T_FROZENSET)
+            else:
+                out += (T_FROZENSET, frames.set_layout(v))
+                for x in v:
+                    self._enc(x, out, memo)
+        elif t is frames.NULL.__class__ and v is frames.NULL:
+            out.append(T_NULL)
+        else:
+            i = id(v)
+            ref = memo.get(i)
+            if ref is not None:
+                self._refs += 1
+                out += (T_REF, ref)
+                return
+            if i in self.ext:
+                out += (T_EXT, self.ext_index[i])
+                return
+            if t in _ATOMIC or isinstance(v, _CONST_TYPES) and not (t is types.BuiltinFunctionType
+                                                                    and _bound(v)):
+                if t is complex:
+                    out += (T_COMPLEX, _pack(v.real), _pack(v.imag))
+                elif t is range:
+                    out += (T_RANGE, v.start, v.stop, v.step)
+                elif t is bytes:
+                    out += (T_BYTES, v)
+                else:
+                    out += (T_CONST, v)
+                return
+            memo[i] = len(memo)
+            self._enc_object(v, t, out, memo)
+
+    def _interned_or(self, v: tuple | frozenset, out: list, memo: dict[int, int], tag: int) -> None:
+        """Immutable containers: once their key is known to hold no mutable object, reuse it by identity."""
+        hit = self._interned.get(id(v))
+        if hit is not None and hit[0] is v:
+            out += (T_INTERN, hit[1])
+            return
+        start, refs, size = len(out), self._refs, len(memo)
+        if tag is T_TUPLE:
+            out += (T_TUPLE, len(v))
+        else:
+            out += (T_FROZENSET, frames.set_layout(v))
+        for x in v:
+            self._enc(x, out, memo)
+        if self._refs == refs and len(memo) == size:
+            sub = tuple(out[start:])
+            token = self._tokens.setdefault(sub, len(self._tokens))
+            if len(self._interned) > _INTERN_MAX:
+                self._interned.clear()
+            self._interned[id(v)] = (v, token)
+            del out[start:]
+            out += (T_INTERN, token)
+
+    def _enc_object(self, v: Any, t: type, out: list, memo: dict[int, int]) -> None:  # noqa: C901
+        enc = self._enc
+        if t is list:
+            out += (T_LIST, len(v))
+            for x in v:
+                enc(x, out, memo)
+        elif t is dict:
+            out += (T_DICT, len(v))
+            for k, x in v.items():
+                enc(k, out, memo)
+                enc(x, out, memo)
+        elif t is set:
+            out += (T_SET, frames.set_layout(v))
+            for x in v:
+                enc(x, out, memo)
+        elif t is Sync:
+            out += (T_SYNC, v.hot)
+            for x in (v.request, v.wait_for, v.block, v.cost):
+                enc(x, out, memo)
+        elif t is EventSet:
+            out += (T_EVENTSET, v.name)
+            enc(v.predicate, out, memo)
+        elif t is types.CellType:
+            out.append(T_CELL)
+            try:
+                contents = v.cell_contents
+            except ValueError:
+                out.append(T_EMPTY)
+            else:
+                enc(contents, out, memo)
+        elif t is types.FunctionType:
+            out += (T_FUNC, v.__code__, id(v.__globals__), v.__name__)
+            for x in (v.__defaults__, v.__kwdefaults__, v.__closure__, v.__dict__ or None):
+                enc(x, out, memo)
+        elif t is types.MethodType:
+            out.append(T_METHOD)
+            enc(v.__func__, out, memo)
+            enc(v.__self__, out, memo)
+        elif t in (types.BuiltinFunctionType, types.MethodWrapperType):
+            out += (T_BMETHOD, v.__name__)
+            enc(v.__self__, out, memo)
+        elif t is types.GeneratorType:
+            state, lasti, values = frames.slots(v)
+            out += (T_GEN, v.gi_code, state, lasti, len(values))
+            for x in values:
+                enc(x, out, memo)
+        elif t is bytearray:
+            out += (T_BYTEARRAY, bytes(v))
+        elif t is np.ndarray:
+            if v.base is not None:
+                raise Unkeyable("a numpy array that is a view of another")
+            out += (T_ARRAY, v.dtype.str, v.shape, v.flags.writeable, v.tobytes())
+        elif isinstance(v, np.generic):
+            out += (T_NPSCALAR, v.dtype.str, v.tobytes())
+        elif isinstance(v, BaseException):
+            out += (T_EXC, t)
+            for x in (v.args, v.__dict__ or None, v.__cause__, v.__context__):
+                enc(x, out, memo)
+        else:
+            names = _slot_names(t)
+            if names is not None:
+                self._enc_instance(v, t, names, out, memo)
+                return
+            try:
+                rv = v.__reduce_ex__(4)
+            except Exception as exc:  # noqa: BLE001 - whatever the object's pickling raises
+                raise Unkeyable(f"a {t.__name__} object") from exc
+            if isinstance(rv, str) or not isinstance(rv, tuple):
+                out += (T_CONST, v)  # pickled by reference: a module-level singleton
+                return
+            rv = tuple(rv) + (None,) * (5 - len(rv))
+            out += (T_REDUCE, t)
+            for x in (rv[0], rv[1], rv[2], None if rv[3] is None else list(rv[3]),
+                      None if rv[4] is None else list(rv[4])):
+                enc(x, out, memo)
+
+
+    def _enc_instance(self, v: Any, t: type, names: tuple[str, ...], out: list, memo: dict[int, int]) -> None:
+        """An instance of a plain class: its type, its ``__dict__`` in order and its slots."""
+        d = getattr(v, "__dict__", None)
+        out += (T_OBJ, t, len(names), -1 if d is None else len(d))
+        if d is not None:
+            for k, x in d.items():
+                self._enc(k, out, memo)
+                self._enc(x, out, memo)
+        for n in names:
+            x = getattr(v, n, _MISSING)
+            if x is _MISSING:
+                out.append(T_EMPTY)
+            else:
+                self._enc(x, out, memo)
+
+
+def _bound(v: Any) -> bool:
+    """A builtin method bound to an object (``lst.append``), not a module's function (``len``)."""
+    s = getattr(v, "__self__", None)
+    return s is not None and not isinstance(s, types.ModuleType)
+
+
+class _Memo(dict):
+    """`copy.deepcopy`'s memo, where the constants map to themselves."""
+
+    def __init__(self, ext: dict[int, Any]):
+        super().__init__()
+        self.ext = ext
+
+    def get(self, key, default=None):
+        v = dict.get(self, key, _MISSING)
+        if v is not _MISSING:
+            return v
+        return self.ext.get(key, default)
+
+
+class Copier:
+    """Copies of frame slots for resuming: the state a clone may change is its own; constants are shared."""
+
+    def __init__(self, externals: dict[int, Any], native: Any):
+        self.ext = externals
+        self.r = native
+        self.generic = False  # whether the last copy went through `copy.deepcopy` for some value
+
+    def copy_slots(self, values: tuple) -> tuple:
+        self.generic = False
+        memo = _Memo(self.ext)
+        try:
+            return tuple(self._copy(v, memo) for v in values)
+        except RecursionError:
+            raise CannotCopy("a value that contains itself") from None
+
+    def _copy(self, v: Any, memo: _Memo) -> Any:  # noqa: C901 - one dispatch on type
+        t = type(v)
+        if t in _ATOMIC or v is frames.NULL:
+            return v
+        i = id(v)
+        hit = memo.get(i, _MISSING)
+        if hit is not _MISSING:
+            return hit
+        cp = self._copy
+        if t is tuple:
+            items = [cp(x, memo) for x in v]
+            return v if all(a is b for a, b in zip(items, v, strict=True)) else tuple(items)
+        if t is frozenset:
+            if all(cp(x, memo) is x for x in v):
+                return v
+            raise CannotCopy("a frozenset of mutable objects")
+        if isinstance(v, _CONST_TYPES) and not (t is types.BuiltinFunctionType and _bound(v)):
+            return v
+        if t is list:
+            new: Any = []
+            memo[i] = new
+            new.extend(cp(x, memo) for x in v)
+        elif t is dict:
+            new = memo[i] = {}
+            for k, x in v.items():
+                new[cp(k, memo)] = cp(x, memo)
+        elif t is set:
+            new = memo[i] = self.r.set_copy(v, tuple(cp(x, memo) for x in v))
+        elif t is types.CellType:
+            new = memo[i] = types.CellType()
+            try:
+                new.cell_contents = cp(v.cell_contents, memo)
+            except ValueError:
+                pass
+        elif t is types.FunctionType:
+            pending, cells = [], []
+            for c in v.__closure__ or ():
+                nc = memo.get(id(c), _MISSING)
+                if nc is _MISSING:
+                    nc = memo[id(c)] = types.CellType()
+                    pending.append((c, nc))
+                cells.append(nc)
+            new = memo[i] = types.FunctionType(v.__code__, v.__globals__, v.__name__,
+                                               cp(v.__defaults__, memo), tuple(cells) or None)
+            for c, nc in pending:
+                try:
+                    nc.cell_contents = cp(c.cell_contents, memo)
+                except ValueError:
+                    pass
+            new.__kwdefaults__ = cp(v.__kwdefaults__, memo)
+            new.__qualname__ = v.__qualname__
+            if v.__dict__:
+                new.__dict__.update(cp(v.__dict__, memo))
+        elif t is types.MethodType:
+            new = memo[i] = types.MethodType(cp(v.__func__, memo), cp(v.__self__, memo))
+        elif t in (types.BuiltinFunctionType, types.MethodWrapperType):
+            new = memo[i] = getattr(cp(v.__self__, memo), v.__name__)
+        elif t is types.GeneratorType:
+            state, _, values = frames.slots(v)
+            if state >= 0:
+                return v  # finished: nothing left to change
+            new = memo[i] = self.r.clone(v, tuple(cp(x, memo) for x in values))
+        elif t is np.ndarray:
+            new = memo[i] = v.copy(order="K")
+        elif t is Sync or t is EventSet or _slot_names(t) is not None:
+            new = memo[i] = object.__new__(t)
+            d = getattr(v, "__dict__", None)
+            if d is not None:
+                new.__dict__.update({k: cp(x, memo) for k, x in d.items()})
+            for n in _slot_names(t) or ():
+                x = getattr(v, n, _MISSING)
+                if x is not _MISSING:
+                    object.__setattr__(new, n, cp(x, memo))
+        else:
+            self.generic = True
+            try:
+                new = copy.deepcopy(v, memo)
+            except Exception as exc:  # noqa: BLE001 - whatever the object's copying raises
+                raise CannotCopy(f"a {t.__name__} object that copy.deepcopy cannot copy") from exc
+        return new

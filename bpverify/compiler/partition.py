@@ -1,0 +1,96 @@
+"""From explored local states to DESIGN.md's states: the coarsest partition consistent with the future.
+
+The classes start from "same DESIGN key (yield positions and locals by value) and same evaluated sync
+statement" and are refined (Moore) until states of one class move to one class on every event; hidden
+state thus splits states only where it changes the future. Classes are numbered breadth-first from the
+initial state, events in string order.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+from ..events import Event
+from ..program import StateSpec
+from .thread import ThreadCompiler
+
+__all__ = ["refine", "states"]
+
+
+def refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:
+    """Moore refinement: the coarsest partition finer than `labels` where equal blocks have equal successors."""
+    ids: dict[Any, int] = {}
+    block = [ids.setdefault(lab, len(ids)) for lab in labels]
+    while True:
+        ids = {}
+        new = [ids.setdefault((block[k], tuple((e, block[t]) for e, t in edges[k])), len(ids))
+               for k in range(len(labels))]
+        if len(ids) == len(set(block)):
+            return new
+        block = new
+
+
+def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) -> tuple[int, list[StateSpec]]:
+    """(initial, states) of b-thread `c`'s coarsest consistent partition, numbered breadth-first."""
+    labels = []
+    for k, n in enumerate(c.nodes):
+        if n.sync is None:
+            labels.append((n.design,))
+            continue
+        s = n.sync
+        req = frozenset(index[e] for e in s.request)
+        wait = frozenset(index[e] for e in n.reacts) - req
+        block = frozenset(index[e] for e in c.members(s.block, alphabet, "block", k))
+        cost = frozenset((index[e], v) for e, v in s.cost.items() if e in index and v != 0.0)
+        labels.append((n.design, req, wait, block, s.hot, cost))
+    edges = [sorted((index[e], t) for e, t in n.edges.items()) for n in c.nodes]
+    block_of = refine(labels, edges)
+    order = {block_of[0]: 0}
+    queue = deque([0])
+    rep = [0]
+    while queue:
+        k = queue.popleft()
+        for _, t in edges[k]:
+            if block_of[t] not in order:
+                order[block_of[t]] = len(order)
+                rep.append(t)
+                queue.append(t)
+    shown = [_locals(c, k) for k in rep]
+    varying = _varying(shown, [c.nodes[k].sync is not None for k in rep])
+    specs = []
+    for k, loc in zip(rep, shown, strict=True):
+        n, lab = c.nodes[k], labels[k]
+        text = c.label(k)
+        detail = ", ".join(f"{v}={loc[v]}" for v in varying if v in loc)
+        text += f" ({detail})" if detail else ""
+        if n.sync is None:
+            specs.append(StateSpec(fail=n.fail, label=text))
+            continue
+        _, req, wait, block, hot, cost = lab
+        nxt = {e: order[block_of[t]] for e, t in edges[k]}
+        specs.append(StateSpec(req, wait, block, nxt, hot, None, dict(cost), text))
+    return 0, specs
+
+
+def _locals(c: ThreadCompiler, k: int) -> dict[str, str]:
+    """The outermost frame's locals of a state, shortened, for its label."""
+    n = c.nodes[k]
+    if n.sync is None:
+        return {}
+    return {name: _short(v) for name, v in n.design[0][3]}
+
+
+def _varying(shown: list[dict[str, str]], live: list[bool]) -> list[str]:
+    """Locals whose value differs between states: the ones worth showing in a state's label."""
+    values: dict[str, set[str]] = {}
+    for loc in shown:
+        for name, v in loc.items():
+            values.setdefault(name, set()).add(v)
+    return [name for name, vs in values.items()
+            if len(vs) > 1 or any(name not in loc for loc, on in zip(shown, live, strict=True) if on)]
+
+
+def _short(v: Any) -> str:
+    s = repr(v)
+    return s if len(s) <= 40 else s[:37] + "..."

@@ -1,0 +1,316 @@
+/* Resuming suspended b-thread generators without replaying them (CPython 3.11).
+ *
+ * The compiler keeps one suspended generator per local state and explores each outgoing event on a copy:
+ *   slots(gen)          the generator's frame: (frame state, last instruction, locals + cells + free vars +
+ *                       value stack), NULL slots as the module's NULL marker;
+ *   clone(gen, values)  a new suspended generator of the same code at the same instruction whose slots are
+ *                       `values` (the Python side copies the mutable ones);
+ *   discard(gen)        mark a generator finished without running its `finally` code;
+ *   set_layout(s)       a set's or frozenset's hash table (mask, fill, finger, slot of each element in
+ *                       iteration order, dummy slots): two sets with equal elements and equal layouts
+ *                       behave alike under every later operation;
+ *   set_copy(s, keys)   a set with exactly the table of `s`, its elements replaced by `keys` (in order);
+ *   guard_install(funcs, exc, decide), guard(on)
+ *                       while on, a call of a builtin in `funcs` (random, clocks, urandom, ...) from a file
+ *                       that `decide` refuses raises `exc` naming it, at the caller's line.
+ */
+#define PY_SSIZE_T_CLEAN
+#define Py_BUILD_CORE_MODULE
+#include <Python.h>
+#include "internal/pycore_frame.h"
+
+#if PY_VERSION_HEX < 0x030B0000 || PY_VERSION_HEX >= 0x030C0000
+#error "resume.c supports CPython 3.11 only"
+#endif
+
+static PyObject *null_marker;  /* stands for a NULL slot (an unbound local) */
+
+static int is_generator(PyObject *o) { return PyGen_CheckExact(o); }
+
+static PyObject *slots(PyObject *self, PyObject *arg) {
+    if (!is_generator(arg)) {
+        PyErr_SetString(PyExc_TypeError, "slots() takes a generator");
+        return NULL;
+    }
+    PyGenObject *gen = (PyGenObject *)arg;
+    if (gen->gi_frame_state >= FRAME_EXECUTING)
+        return Py_BuildValue("(iiO)", (int)gen->gi_frame_state, -1, Py_None);
+    _PyInterpreterFrame *f = (_PyInterpreterFrame *)gen->gi_iframe;
+    PyObject *out = PyTuple_New(f->stacktop);
+    if (out == NULL)
+        return NULL;
+    for (int i = 0; i < f->stacktop; i++) {
+        PyObject *v = f->localsplus[i];
+        if (v == NULL)
+            v = null_marker;
+        Py_INCREF(v);
+        PyTuple_SET_ITEM(out, i, v);
+    }
+    PyObject *res = Py_BuildValue("(iiN)", (int)gen->gi_frame_state, _PyInterpreterFrame_LASTI(f), out);
+    return res;
+}
+
+static PyObject *gen_clone(PyObject *self, PyObject *args) {
+    PyObject *src_obj, *values;
+    if (!PyArg_ParseTuple(args, "OO!", &src_obj, &PyTuple_Type, &values))
+        return NULL;
+    if (!is_generator(src_obj)) {
+        PyErr_SetString(PyExc_TypeError, "clone() takes a generator");
+        return NULL;
+    }
+    PyGenObject *src = (PyGenObject *)src_obj;
+    if (src->gi_frame_state != FRAME_SUSPENDED && src->gi_frame_state != FRAME_CREATED) {
+        PyErr_SetString(PyExc_ValueError, "clone() takes a created or suspended generator");
+        return NULL;
+    }
+    _PyInterpreterFrame *sf = (_PyInterpreterFrame *)src->gi_iframe;
+    Py_ssize_t n = PyTuple_GET_SIZE(values);
+    if (n != sf->stacktop) {
+        PyErr_SetString(PyExc_ValueError, "clone(): one value per frame slot");
+        return NULL;
+    }
+    PyCodeObject *code = (PyCodeObject *)src->gi_code;
+    PyGenObject *gen = PyObject_GC_NewVar(PyGenObject, &PyGen_Type, code->co_nlocalsplus + code->co_stacksize);
+    if (gen == NULL)
+        return NULL;
+    gen->gi_code = (PyCodeObject *)Py_NewRef(src->gi_code);
+    gen->gi_weakreflist = NULL;
+    gen->gi_name = Py_NewRef(src->gi_name);
+    gen->gi_qualname = Py_NewRef(src->gi_qualname);
+    gen->gi_exc_state.exc_value = Py_XNewRef(src->gi_exc_state.exc_value);
+    gen->gi_exc_state.previous_item = NULL;
+    gen->gi_origin_or_finalizer = NULL;  /* coroutines' and async generators' only (not set for generators) */
+    gen->gi_hooks_inited = 0;
+    gen->gi_closed = 0;
+    gen->gi_running_async = 0;
+    gen->gi_frame_state = src->gi_frame_state;
+    _PyInterpreterFrame *df = (_PyInterpreterFrame *)gen->gi_iframe;
+    df->f_func = (PyFunctionObject *)Py_NewRef(sf->f_func);
+    df->f_globals = sf->f_globals;
+    df->f_builtins = sf->f_builtins;
+    df->f_locals = NULL;
+    df->f_code = (PyCodeObject *)Py_NewRef(sf->f_code);
+    df->frame_obj = NULL;
+    df->previous = NULL;
+    df->prev_instr = sf->prev_instr;
+    df->stacktop = sf->stacktop;
+    df->is_entry = false;
+    df->owner = FRAME_OWNED_BY_GENERATOR;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = PyTuple_GET_ITEM(values, i);
+        df->localsplus[i] = v == null_marker ? NULL : Py_NewRef(v);
+    }
+    PyObject_GC_Track(gen);
+    return (PyObject *)gen;
+}
+
+static PyObject *discard(PyObject *self, PyObject *arg) {
+    if (!is_generator(arg)) {
+        PyErr_SetString(PyExc_TypeError, "discard() takes a generator");
+        return NULL;
+    }
+    PyGenObject *gen = (PyGenObject *)arg;
+    if (gen->gi_frame_state == FRAME_SUSPENDED || gen->gi_frame_state == FRAME_CREATED)
+        gen->gi_frame_state = FRAME_COMPLETED;  /* its frame is cleared when it is freed; no close() */
+    Py_RETURN_NONE;
+}
+
+static PyObject *set_layout(PyObject *self, PyObject *arg) {
+    if (!PyAnySet_Check(arg)) {
+        PyErr_SetString(PyExc_TypeError, "set_layout() takes a set or frozenset");
+        return NULL;
+    }
+    PySetObject *s = (PySetObject *)arg;
+    PyObject *used = PyTuple_New(s->used), *dummies = PyList_New(0);
+    if (used == NULL || dummies == NULL) {
+        Py_XDECREF(used);
+        Py_XDECREF(dummies);
+        return NULL;
+    }
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i <= s->mask; i++) {
+        PyObject *key = s->table[i].key;
+        if (key == NULL)
+            continue;
+        PyObject *pos = PyLong_FromSsize_t(i);
+        if (pos == NULL)
+            goto fail;
+        if (key == _PySet_Dummy) {
+            int r = PyList_Append(dummies, pos);
+            Py_DECREF(pos);
+            if (r < 0)
+                goto fail;
+        } else if (k < s->used) {
+            PyTuple_SET_ITEM(used, k++, pos);
+        } else {
+            Py_DECREF(pos);
+        }
+    }
+    return Py_BuildValue("(nnnNN)", s->mask, s->fill, s->finger, used, PyList_AsTuple(dummies));
+fail:
+    Py_DECREF(used);
+    Py_DECREF(dummies);
+    return NULL;
+}
+
+static PyObject *set_copy(PyObject *self, PyObject *args) {
+    PyObject *src_obj, *keys;
+    if (!PyArg_ParseTuple(args, "O!O!", &PySet_Type, &src_obj, &PyTuple_Type, &keys))
+        return NULL;
+    PySetObject *src = (PySetObject *)src_obj;
+    if (PyTuple_GET_SIZE(keys) != src->used) {
+        PyErr_SetString(PyExc_ValueError, "set_copy(): one key per element");
+        return NULL;
+    }
+    PySetObject *dst = (PySetObject *)PySet_New(NULL);
+    if (dst == NULL)
+        return NULL;
+    setentry *table = dst->smalltable;
+    if (src->table != src->smalltable) {
+        table = PyMem_New(setentry, (size_t)src->mask + 1);
+        if (table == NULL) {
+            Py_DECREF(dst);
+            return PyErr_NoMemory();
+        }
+    }
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i <= src->mask; i++) {
+        PyObject *key = src->table[i].key;
+        table[i].hash = src->table[i].hash;
+        if (key == NULL || key == _PySet_Dummy) {
+            table[i].key = key;
+        } else {
+            PyObject *copy = PyTuple_GET_ITEM(keys, k++);
+            table[i].key = Py_NewRef(copy);
+        }
+    }
+    dst->table = table;
+    dst->mask = src->mask;
+    dst->fill = src->fill;
+    dst->used = src->used;
+    dst->finger = src->finger;
+    return (PyObject *)dst;
+}
+
+/* -- the guard against sources of nondeterminism -------------------------------------------------------
+ * While on, the C entry points of the refused functions (random, clocks, urandom, ...) are swapped for stubs
+ * that raise `guard_exc` naming the function: every caller sees the stub, however it got hold of the
+ * function (a module attribute, a name bound at import, a bound method of its own Random instance), and
+ * nothing else pays anything. A stub asks `decide` whether its caller's file is one whose calls are refused
+ * (the user's code, random.py, ...); if not (a test runner's or debugger's hook that happens to run
+ * meanwhile), it forwards its arguments, whatever the calling convention, to the original. */
+#define MAX_GUARDED 64
+static PyMethodDef *guarded_def[MAX_GUARDED];
+static PyCFunction guarded_orig[MAX_GUARDED];
+static PyObject *guarded_name[MAX_GUARDED];
+static int n_guarded;
+static PyObject *guard_exc;
+static PyObject *guard_decide;  /* decide(filename of the calling frame) -> whether the call is refused */
+typedef PyObject *(*any_call)(PyObject *, PyObject *, PyObject *, PyObject *, PyObject *);
+
+static PyObject *refuse_or_call(int k, PyObject *s, PyObject *a, PyObject *b, PyObject *c, PyObject *d) {
+    PyFrameObject *frame = PyEval_GetFrame();
+    int refuse = 1;
+    if (frame != NULL) {
+        PyCodeObject *code = PyFrame_GetCode(frame);
+        PyObject *r = PyObject_CallOneArg(guard_decide, code->co_filename);
+        Py_DECREF(code);
+        if (r == NULL)
+            return NULL;
+        refuse = PyObject_IsTrue(r);
+        Py_DECREF(r);
+    }
+    if (refuse < 0)
+        return NULL;
+    if (!refuse)
+        return ((any_call)guarded_orig[k])(s, a, b, c, d);
+    PyErr_SetObject(guard_exc, guarded_name[k]);
+    return NULL;
+}
+
+#define STUB(k, j) static PyObject *stub_##k##j(PyObject *s, PyObject *a, PyObject *b, PyObject *c, PyObject *d) \
+    { return refuse_or_call(8 * k + j, s, a, b, c, d); }
+#define STUB8(k) STUB(k, 0) STUB(k, 1) STUB(k, 2) STUB(k, 3) STUB(k, 4) STUB(k, 5) STUB(k, 6) STUB(k, 7)
+STUB8(0) STUB8(1) STUB8(2) STUB8(3) STUB8(4) STUB8(5) STUB8(6) STUB8(7)
+#define REF8(k) (PyCFunction)stub_##k##0, (PyCFunction)stub_##k##1, (PyCFunction)stub_##k##2, \
+    (PyCFunction)stub_##k##3, (PyCFunction)stub_##k##4, (PyCFunction)stub_##k##5, (PyCFunction)stub_##k##6, \
+    (PyCFunction)stub_##k##7
+static PyCFunction stubs[MAX_GUARDED] = {REF8(0), REF8(1), REF8(2), REF8(3), REF8(4), REF8(5), REF8(6), REF8(7)};
+static int guard_on;
+
+static PyObject *guard_install(PyObject *self, PyObject *args) {
+    PyObject *funcs, *exc, *decide;
+    if (!PyArg_ParseTuple(args, "O!OO", &PyTuple_Type, &funcs, &exc, &decide))
+        return NULL;
+    if (guard_on || n_guarded) {
+        PyErr_SetString(PyExc_RuntimeError, "guard_install(): already installed");
+        return NULL;
+    }
+    Py_ssize_t n = PyTuple_GET_SIZE(funcs);
+    if (n > MAX_GUARDED) {
+        PyErr_SetString(PyExc_ValueError, "guard_install(): too many functions");
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *f = PyTuple_GET_ITEM(funcs, i);
+        if (!PyCFunction_Check(f)) {
+            PyErr_SetString(PyExc_TypeError, "guard_install() takes builtin functions and methods");
+            return NULL;
+        }
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyCFunctionObject *f = (PyCFunctionObject *)PyTuple_GET_ITEM(funcs, i);
+        PyObject *owner = f->m_self;
+        const char *where = owner == NULL ? "builtins" : PyModule_Check(owner) ? PyModule_GetName(owner)
+                            : PyType_Check(owner) ? ((PyTypeObject *)owner)->tp_name : Py_TYPE(owner)->tp_name;
+        if (where == NULL)
+            return NULL;
+        guarded_def[i] = f->m_ml;
+        guarded_orig[i] = f->m_ml->ml_meth;
+        guarded_name[i] = PyUnicode_FromFormat("%s.%s", where, f->m_ml->ml_name);
+        if (guarded_name[i] == NULL)
+            return NULL;
+        n_guarded = (int)i + 1;
+    }
+    guard_exc = Py_NewRef(exc);
+    guard_decide = Py_NewRef(decide);
+    Py_RETURN_NONE;
+}
+
+static PyObject *guard(PyObject *self, PyObject *arg) {
+    int on = PyObject_IsTrue(arg);
+    if (on < 0)
+        return NULL;
+    if (on != guard_on) {
+        for (int i = 0; i < n_guarded; i++)
+            guarded_def[i]->ml_meth = on ? stubs[i] : guarded_orig[i];
+        guard_on = on;
+    }
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"slots", slots, METH_O, "(frame state, last instruction, slots) of a generator"},
+    {"clone", gen_clone, METH_VARARGS, "a copy of a suspended generator with the given slot values"},
+    {"discard", discard, METH_O, "mark a generator finished without running its finally code"},
+    {"set_layout", set_layout, METH_O, "(mask, fill, finger, element slots, dummy slots) of a set"},
+    {"set_copy", set_copy, METH_VARARGS, "a set with the same table as the given one"},
+    {"guard_install", guard_install, METH_VARARGS,
+     "the builtins that guard(True) refuses, the exception, and decide(caller's file) -> refuse?"},
+    {"guard", guard, METH_O, "refuse (True) or allow (False) calls of the installed builtins"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_resume", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit__resume(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL)
+        return NULL;
+    null_marker = PyObject_CallNoArgs((PyObject *)&PyBaseObject_Type);
+    if (null_marker == NULL || PyModule_AddObjectRef(m, "NULL", null_marker) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -1,0 +1,390 @@
+"""Exploring one b-thread's local states: every transition runs twice, on generators resumed or replayed.
+
+Each local state (*node*) keeps the generator that first reached it, suspended and never resumed: its
+*pristine* generator, so that its sync statement (and the EventSet predicates in it, which may close over
+its locals) keeps seeing the state as it was at the yield. A transition on event e runs on a fresh
+generator in the node's state: a copy of the pristine one (`_resume.clone`: O(frame size)) or, in replay
+mode, a new generator driven along the node's prefix (O(depth)). It runs twice; two outcomes with
+different true keys mean the b-thread is not a function of its events. Generators the compiler is done
+with are marked finished without running their `finally` code.
+"""
+
+from __future__ import annotations
+
+import traceback
+import types
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..bthreads import BThreadSpec, Sync
+from ..errors import CompileError
+from ..events import Event, EventSet
+from ..limits import StepLimit, TimeLimit, Watchdog
+from . import frames
+from .constants import Constants, Guard, Nondeterminism
+from .freeze import Unfreezable, freeze
+from .keys import CannotCopy, Copier, Keys, Unkeyable
+
+__all__ = ["ThreadCompiler", "Shared", "CannotResume"]
+
+
+class CannotResume(Exception):
+    """This b-thread's state cannot be copied exactly: compile it by replaying instead."""
+
+
+@dataclass
+class Shared:
+    """What the b-threads of one compilation share."""
+
+    constants: Constants
+    keys: Keys
+    copier: Copier | None  # None: replay mode
+    guard: Guard
+    watchdog: Watchdog
+    limit: int
+    alphabet: set[Event] = field(default_factory=set)
+    members: dict[Any, dict[Event, bool]] = field(default_factory=dict)  # EventSet key -> event -> in it
+    progress: Callable[[str, int, int], None] | None = None
+    transitions: int = 0
+    graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
+
+
+@dataclass
+class _Node:
+    parent: int
+    event: Event | None
+    key: Any
+    design: Any = None  # DESIGN.md's key: yield positions and locals by value; ("done",) / ("fail", line, msg)
+    sync: Sync | None = None
+    fail: str | None = None
+    gen: Any = None  # the pristine generator
+    slots: tuple = ()
+    frame_key: tuple | None = None
+    edges: dict[Event, int] = field(default_factory=dict)
+    reacts: set[Event] = field(default_factory=set)
+
+
+class ThreadCompiler:
+    """The local states of one b-thread, found breadth-first over the alphabet known so far."""
+
+    def __init__(self, spec: BThreadSpec, shared: Shared):
+        self.spec = spec
+        self.s = shared
+        self.func = getattr(spec.func, "__wrapped__", spec.func)
+        self.code = self.func.__code__
+        self.where = f"{self.code.co_filename}:{self.code.co_firstlineno}"
+        self.nodes: list[_Node] = []
+        self.by_key: dict[Any, int] = {}
+        self.pending: deque[tuple[int, Event]] = deque()
+        self.requested: set[Event] = set()
+        self.replays = 0
+        first = [self._start() for _ in range(2)]
+        self._same(first, None)
+        self._discard(first[1][0])
+        self._add(first[0], -1, None)
+
+    # -- running user code --------------------------------------------------------------------------------
+    def _start(self) -> tuple:
+        """A fresh generator, started: (generator, outcome)."""
+        try:
+            gen = self.spec.instantiate()
+        except Exception as exc:  # noqa: BLE001 - the user's code failed
+            raise self._error(exc, "while starting") from None
+        return gen, self._run(gen, None)
+
+    def _run(self, gen: Any, event: Event | None, node: int | None = None) -> tuple:
+        """Run one step of user code: ("sync", y), ("done",) or ("fail", line, message)."""
+        dog, guard = self.s.watchdog, self.s.guard
+        inner = gen.gi_yieldfrom
+        while type(inner) is types.GeneratorType:
+            inner = inner.gi_yieldfrom
+        sent = event if inner is None or hasattr(inner, "send") else None  # `yield from [syncs]`: its next()
+        dog.step_started = dog.ticks
+        guard.on()
+        try:
+            y = gen.send(sent)
+        except StopIteration:
+            return ("done",)
+        except AssertionError as exc:
+            return ("fail", self._line_of(exc), str(exc) or "assertion failed")
+        except Nondeterminism as exc:
+            raise CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}) called {exc}, a source of "
+                               "nondeterminism: a b-thread must be a function of its arguments and events") from None
+        except StepLimit:
+            raise CompileError(f"b-thread {self.spec.name} ({self._user_line_now(gen)}) ran for more than "
+                               f"{dog.step_seconds:g} s without yielding {self._when(node, event)}") from None
+        except (TimeLimit, CompileError):
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise self._error(exc, self._when(node, event)) from None
+        finally:
+            guard.off()
+            dog.step_started = None
+        if not isinstance(y, Sync):
+            line = gen.gi_frame.f_lineno if gen.gi_frame else "?"
+            raise CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}) yielded {y!r}; "
+                               "a b-thread yields only sync(request=..., wait_for=..., block=...)")
+        return ("sync", y)
+
+    def _when(self, node: int | None, event: Event | None) -> str:
+        if node is None:
+            return "at its start"
+        return f"on events {[str(x) for x in self._prefix(node) + [event]]}"
+
+    def _line_of(self, exc: BaseException) -> int:
+        """The line of the b-thread's own source that the assertion came through."""
+        line, tb = self.code.co_firstlineno, exc.__traceback__
+        while tb is not None:
+            if tb.tb_frame.f_code is self.code:
+                line = tb.tb_lineno
+            tb = tb.tb_next
+        return line
+
+    def _user_line(self, exc: BaseException) -> str:
+        """FILE:LINE of the innermost frame of the b-thread's own file that `exc` came through."""
+        tb = [fs for fs in traceback.extract_tb(exc.__traceback__) if fs.filename == self.code.co_filename]
+        return f"{self.code.co_filename}:{tb[-1].lineno if tb else self.code.co_firstlineno}"
+
+    def _user_line_now(self, gen: Any) -> str:
+        return f"{self.code.co_filename}:{gen.gi_frame.f_lineno if gen.gi_frame else self.code.co_firstlineno}"
+
+    def _error(self, exc: BaseException, when: str) -> CompileError:
+        return CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}) raised "
+                            f"{type(exc).__name__}: {exc} {when}")
+
+    def _nondeterministic(self, k: int, event: Event | None) -> CompileError:
+        prefix = [str(e) for e in self._prefix(k)] + ([str(event)] if event is not None else [])
+        return CompileError(f"b-thread {self.spec.name} ({self.where}) behaves differently on the same events "
+                            f"{prefix} (randomness, time or outside input?): a b-thread must be a function "
+                            "of its arguments and the events it is given")
+
+    # -- keys -----------------------------------------------------------------------------------------------
+    def _key(self, gen: Any, outcome: tuple) -> Any:
+        if outcome[0] != "sync":
+            return outcome
+        _, lasti, values = frames.slots(gen)
+        try:
+            return (lasti,) + self.s.keys.key(values + (outcome[1],))
+        except Unkeyable as u:
+            raise self._refusal(gen, u.what) from None
+        except RecursionError:
+            raise self._refusal(gen, "a value nested too deeply") from None
+
+    def _refusal(self, gen: Any, what: str) -> CompileError:
+        line = gen.gi_frame.f_lineno if gen.gi_frame else self.code.co_firstlineno
+        return CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}): its state at this yield "
+                            f"holds {what}, which cannot be written faithfully as a state")
+
+    def _same(self, runs: list[tuple], k: int | None, event: Event | None = None) -> Any:
+        """The true key the two runs of one step agree on."""
+        keys = [self._key(g, out) for g, out in runs]
+        if keys[0] != keys[1]:
+            raise self._nondeterministic(k, event) if k is not None else CompileError(
+                f"b-thread {self.spec.name} ({self.where}) starts differently on two runs (randomness, time or "
+                "outside input?): a b-thread must be a function of its arguments and the events it is given")
+        return keys[0]
+
+    # -- nodes ------------------------------------------------------------------------------------------------
+    def _add(self, run: tuple, parent: int, event: Event | None, key: Any = None) -> int:
+        gen, out = run
+        key = self._key(gen, out) if key is None else key
+        k = self.by_key.get(key)
+        if k is not None:
+            self._discard(gen)
+            return k
+        if len(self.nodes) >= self.s.limit:
+            raise CompileError(f"b-thread {self.spec.name} ({self.where}) has more than {self.s.limit} states; "
+                               "raise the limit with --max-bthread-states, or abstract its locals")
+        node = _Node(parent, event, key)
+        k = len(self.nodes)
+        if out[0] == "sync":
+            node.sync, node.gen = out[1], gen
+            node.slots = frames.slots(gen)[2]
+            node.design = self._design(gen)
+        else:
+            self._discard(gen)
+            node.design = out if out[0] == "done" else ("fail", out[1], out[2])
+            node.fail = None if out[0] == "done" else out[2]
+        self.by_key[key] = k
+        self.nodes.append(node)
+        if node.sync is not None:
+            self.requested |= node.sync.request
+            node.reacts |= node.sync.request
+            for e in sorted(node.sync.request):
+                self.pending.append((k, e))
+            self._follow(k, self.s.alphabet)
+        return k
+
+    def _design(self, gen: Any) -> tuple:
+        """DESIGN.md's key: for each frame down the ``yield from`` chain, the yield's position and locals."""
+        parts = []
+        while gen is not None and type(gen).__name__ == "generator" and gen.gi_frame is not None:
+            code = gen.gi_code
+            _, lasti, values = frames.slots(gen)
+            names, kinds, n = frames.slot_names(code)
+            line, col = frames.position(code, lasti)
+            local = []
+            for name, kind, v in zip(names, kinds, values[:n], strict=True):
+                if kind == "free" or v is frames.NULL:
+                    continue
+                if kind == "cell":
+                    try:
+                        v = v.cell_contents
+                    except ValueError:
+                        continue
+                try:
+                    local.append((name, freeze(v, self.s.constants.names)))
+                except Unfreezable as u:
+                    raise CompileError(
+                        f"b-thread {self.spec.name} ({code.co_filename}:{line}): local variable {name!r} holds "
+                        f"{u.what}, which can only be compared by identity; keep plain values in locals "
+                        "(numbers, strings, tuples, Events, frozen dataclasses)") from None
+            parts.append((code.co_filename, line, col, tuple(sorted(local))))
+            gen = gen.gi_yieldfrom
+        return tuple(parts)
+
+    def _discard(self, gen: Any) -> None:
+        if self.s.copier is not None:
+            self.s.copier.r.discard(gen)
+        else:
+            self.s.graveyard.append(gen)
+
+    def _ancestor(self, k: int, up: int) -> int:
+        for _ in range(up):
+            k = self.nodes[k].parent
+        return k
+
+    def _prefix(self, k: int | None) -> list[Event]:
+        out = []
+        while k is not None and k >= 0:
+            n = self.nodes[k]
+            if n.event is not None:
+                out.append(n.event)
+            k = n.parent
+        return out[::-1]
+
+    # -- transitions ------------------------------------------------------------------------------------------
+    def _generator_at(self, k: int) -> Any:
+        """A new generator in node k's state, the pristine one untouched."""
+        node = self.nodes[k]
+        copier = self.s.copier
+        if copier is not None:
+            try:
+                gen = copier.r.clone(node.gen, copier.copy_slots(node.slots))
+            except CannotCopy as exc:
+                raise CannotResume(str(exc)) from None
+            if copier.generic and self._frame_key(gen) != self._node_frame_key(node):
+                raise CannotResume("a value whose copy differs from the original")
+            return gen
+        self.replays += 1
+        gen, out = self._start()
+        prefix = self._prefix(k)
+        for j, e in enumerate(prefix):
+            if out[0] != "sync":
+                raise self._nondeterministic(k, None)
+            out = self._run(gen, e, self._ancestor(k, len(prefix) - j))
+        if out[0] != "sync" or self._frame_key(gen) != self._node_frame_key(node):
+            raise self._nondeterministic(k, None)
+        return gen
+
+    def _frame_key(self, gen: Any) -> tuple:
+        _, lasti, values = frames.slots(gen)
+        return (lasti,) + self.s.keys.key(values)
+
+    def _node_frame_key(self, node: _Node) -> tuple:
+        if node.frame_key is None:
+            node.frame_key = self._frame_key(node.gen)
+        return node.frame_key
+
+    def _follow(self, k: int, events: Iterable[Event]) -> None:
+        """Queue the transitions of node k on the alphabet `events` it waits for."""
+        n = self.nodes[k]
+        for e in sorted(self.members(n.sync.wait_for, events, "wait_for", k) - n.reacts):
+            n.reacts.add(e)
+            self.pending.append((k, e))
+
+    def react_to(self, events: set[Event]) -> None:
+        """Newly known alphabet events: follow the states that wait for them."""
+        for k, n in enumerate(self.nodes):
+            if n.sync is not None:
+                self._follow(k, events)
+
+    def members(self, s: Any, events: Iterable[Event], what: str, k: int) -> set[Event]:
+        """The events of `events` in `s` (a frozenset of Events, or an EventSet evaluated as at the yield)."""
+        if not isinstance(s, EventSet):
+            return s & set(events)
+        cache_key = self.s.keys.key([s])
+        known = self.s.members.setdefault(cache_key, {})
+        out = set()
+        guard = self.s.guard
+        for e in events:
+            hit = known.get(e)
+            if hit is None:
+                guard.on()
+                try:
+                    hit = known[e] = e in s
+                except Nondeterminism as exc:
+                    raise CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}): the {what} EventSet "
+                                       f"{s.name} called {exc}, a source of nondeterminism") from None
+                except Exception as exc:  # noqa: BLE001
+                    raise CompileError(f"b-thread {self.spec.name} ({self.where}, {self.label(k)}): the {what} "
+                                       f"EventSet {s.name} raised {type(exc).__name__}: {exc} on event {e}") from None
+                finally:
+                    guard.off()
+            if hit:
+                out.add(e)
+        return out
+
+    def run(self) -> None:
+        """Follow every pending transition (each on two fresh generators)."""
+        s = self.s
+        while self.pending:
+            k, e = self.pending.popleft()
+            node = self.nodes[k]
+            if e in node.edges:
+                continue
+            runs = []
+            for _ in range(2):
+                gen = self._generator_at(k)
+                runs.append((gen, self._run(gen, e, k)))
+            key = self._same(runs, k, e)
+            self._discard(runs[1][0])
+            node.edges[e] = self._add(runs[0], k, e, key)
+            s.transitions += 1
+            if s.transitions & (s.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
+                self.check_constants()
+            if s.transitions & 1023 == 0:
+                s.watchdog.check()
+                if s.progress is not None:
+                    s.progress(self.spec.name, len(self.nodes), s.transitions)
+
+    def check_constants(self) -> None:
+        hit = self.s.constants.changed()
+        if hit is not None:
+            who, what = hit
+            raise CompileError(f"b-thread {self.spec.name} ({self.where}): {what} changed while compiling "
+                               f"(read by b-thread {who}): globals, closure variables, defaults and arguments "
+                               "are shared by every instance and must stay constant; keep the b-thread's state "
+                               "in its local variables")
+
+    def verify_pristine(self) -> None:
+        """Every pristine generator still has the state it was keyed by (nothing shared was changed)."""
+        for n in self.nodes:
+            if n.gen is not None and n.frame_key is not None and self._frame_key(n.gen) != n.frame_key:
+                raise CompileError(f"b-thread {self.spec.name} ({self.where}): a state changed after its yield "
+                                   "(an EventSet predicate with side effects, or state shared between states)")
+
+    def label(self, k: int) -> str:
+        n = self.nodes[k]
+        if n.sync is None:
+            return "done" if n.fail is None else f"failed at line {n.design[1]}: {n.fail}"
+        return f"line {n.design[0][1]}"
+
+    def finish(self) -> None:
+        """Let go of the pristine generators (without running their `finally` code)."""
+        for n in self.nodes:
+            if n.gen is not None:
+                self._discard(n.gen)
+                n.gen = None
