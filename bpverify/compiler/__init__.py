@@ -26,7 +26,7 @@ from ..program import CompiledProgram
 from . import native
 from .constants import Constants, Guard
 from .frames import STACK_SUPPORTED
-from .keys import Copier, Keys
+from .keys import Copier, Immutables, Keys
 from .partition import refine, states
 from .thread import CannotResume, Shared, ThreadCompiler
 
@@ -94,27 +94,30 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
              report: CompileReport | None) -> tuple[list[ThreadCompiler], set[Event]]:
     """Every b-thread's local states over the alphabet's fixed point; those that cannot resume replay."""
     constants = Constants(program.bthreads)
-    keys = Keys(constants.objects)
+    immutables = Immutables(constants.objects)
+    keys = Keys(constants.objects, immutables)
     guard = Guard()
     alphabet: set[Event] = set()
     members: dict = {}
+    member_keys = Keys(constants.objects)  # an event set's key on its own: its own verdicts on immutability
     comps: list[ThreadCompiler] = []
     for spec in program.bthreads:
-        copier = Copier(constants.objects, r) if r is not None else None
+        copier = Copier(constants.objects, r, immutables) if r is not None else None
         comps.append(ThreadCompiler(spec, Shared(constants, keys, copier, guard, dog, limit, alphabet, members,
-                                                 progress)))
+                                                 member_keys, progress)))
     while True:
         for k, c in enumerate(comps):
             try:
-                c.run()
+                moved = c.run()
             except CannotResume as why:
                 if report is not None:
                     report.append(f"b-thread {c.spec.name}: replayed, not resumed: {why}")
                 c.finish()
-                shared = Shared(constants, keys, None, guard, dog, limit, alphabet, members, progress)
+                shared = Shared(constants, keys, None, guard, dog, limit, alphabet, members, member_keys, progress)
                 comps[k] = c = ThreadCompiler(c.spec, shared)
-                c.run()
-            c.check_constants()
+                moved = c.run() + 1
+            if moved:
+                c.check_constants()
         new = set().union(*(c.requested for c in comps)) - alphabet
         if not new:
             break

@@ -23,6 +23,7 @@ import os
 import random
 import sys
 import sysconfig
+import threading
 import time
 import types
 from collections.abc import Callable
@@ -75,6 +76,8 @@ class _SnapshotKeys(Keys):
     def _enc_object(self, v: Any, t: type, out: list, memo: dict[int, int]) -> None:
         if isinstance(v, Memo):
             out += (T_CONST, "memo")
+        elif isinstance(v, _BY_IDENTITY):
+            out += (T_CONST, id(v))
         else:
             super()._enc_object(v, t, out, memo)
 
@@ -86,6 +89,10 @@ class _SnapshotKeys(Keys):
             view.__dict__.update((k, x) for k, x in d.items() if k not in lazy)
             v, t = view, _View
         super()._enc_instance(v, t, names, out, memo)
+
+
+_BY_IDENTITY = (functools.cached_property, property, classmethod, staticmethod, types.MappingProxyType,
+                type(threading.Lock()), type(threading.RLock()))  # descriptors and library internals
 
 
 class _View:
@@ -104,6 +111,7 @@ class Constants:
     def __init__(self, specs: list[BThreadSpec]):
         self.objects: dict[int, Any] = {}
         self.watch: list[tuple[str, str, Callable[[], Any]]] = []  # (b-thread, what, read the value)
+        self._watched: set[tuple] = set()
         self._names: set[str] = set()
         self._modules: dict[int, tuple[str, types.ModuleType, set[str]]] = {}
         for spec in specs:
@@ -115,8 +123,8 @@ class Constants:
                 for name in sorted(self._names - watched):
                     if hasattr(module, name):
                         watched.add(name)
-                        self.watch.append((owner, f"global {name} of module {module.__name__}",
-                                           functools.partial(getattr, module, name)))
+                        self._watch((id(module.__dict__), name), owner, f"global {name} of module {module.__name__}",
+                                    functools.partial(getattr, module, name))
         self.names = {i: f"constant {k}" for k, i in enumerate(self.objects)}  # for DESIGN.md's keys
         self._keys = _SnapshotKeys({})
         self.baseline = [self._encode(read) for _, _, read in self.watch]
@@ -127,17 +135,23 @@ class Constants:
         self._globals_of(spec.name, func, "")
         for name, cell in zip(code.co_freevars, func.__closure__ or (), strict=False):
             self.objects[id(cell)] = cell  # the frame's free variables: shared by every copy
-            self.watch.append((spec.name, f"closure variable {name}", functools.partial(_contents, cell)))
+            self._watch(("cell", id(cell)), spec.name, f"closure variable {name}", functools.partial(_contents, cell))
         for k, v in enumerate(func.__defaults__ or ()):
-            self.watch.append((spec.name, f"default {k}", functools.partial(_value, v)))
+            self._watch(("value", id(v)), spec.name, f"default {k}", functools.partial(_value, v))
         for k, v in (func.__kwdefaults__ or {}).items():
-            self.watch.append((spec.name, f"default of {k}", functools.partial(_value, v)))
+            self._watch(("value", id(v)), spec.name, f"default of {k}", functools.partial(_value, v))
         params = code.co_varnames[:code.co_argcount + code.co_kwonlyargcount]
         for k, v in enumerate(spec.args):
-            self.watch.append((spec.name, f"argument {params[k] if k < len(params) else k}",
-                               functools.partial(_value, v)))
+            self._watch(("value", id(v)), spec.name, f"argument {params[k] if k < len(params) else k}",
+                        functools.partial(_value, v))
         for k, v in spec.kwargs:
-            self.watch.append((spec.name, f"argument {k}", functools.partial(_value, v)))
+            self._watch(("value", id(v)), spec.name, f"argument {k}", functools.partial(_value, v))
+
+    def _watch(self, key: tuple, owner: str, what: str, read: Callable[[], Any]) -> None:
+        """Watch a binding or value once, however many b-threads read it (the first is named)."""
+        if key not in self._watched:
+            self._watched.add(key)
+            self.watch.append((owner, what, read))
 
     def _globals_of(self, owner: str, func: types.FunctionType, reader: str) -> None:
         names = _code_names(func.__code__)
@@ -145,7 +159,7 @@ class Constants:
         g = func.__globals__
         for name in sorted(names):
             if name in g:
-                self.watch.append((owner, f"global {name}{reader}", functools.partial(g.get, name, _ABSENT)))
+                self._watch((id(g), name), owner, f"global {name}{reader}", functools.partial(g.get, name, _ABSENT))
 
     def _grow(self, start: int) -> int:
         """Register every object reachable from the watched values from `start` on; watch what helpers read."""
@@ -181,7 +195,7 @@ class Constants:
         if isinstance(v, type):
             if not _user_module(v.__module__):
                 return []
-            self.watch.append((owner, f"class {v.__qualname__}", functools.partial(_class_attributes, v)))
+            self._watch(("class", id(v)), owner, f"class {v.__qualname__}", functools.partial(_class_attributes, v))
             return list(_class_attributes(v).values())
         if isinstance(v, types.ModuleType):
             if _user_file(getattr(v, "__file__", None)):

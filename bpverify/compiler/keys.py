@@ -20,7 +20,6 @@ import copy
 import enum
 import struct
 import types
-from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -29,7 +28,7 @@ from ..bthreads import Sync
 from ..events import Event, EventSet
 from . import frames
 
-__all__ = ["Unkeyable", "CannotCopy", "Keys", "Copier"]
+__all__ = ["Unkeyable", "CannotCopy", "Immutables", "Keys", "Copier", "frame_cells"]
 
 (T_NONE, T_TRUE, T_FALSE, T_INT, T_FLOAT, T_STR, T_BYTES, T_TUPLE, T_LIST, T_DICT, T_SET, T_FROZENSET, T_REF,
  T_EXT, T_CONST, T_EVENT, T_EVENTSET, T_SYNC, T_CELL, T_EMPTY, T_FUNC, T_METHOD, T_BMETHOD, T_GEN, T_NULL,
@@ -84,26 +83,93 @@ def _slot_names(cls: type) -> tuple[str, ...] | None:
 
 
 _MISSING = object()
+_CLOSED = (Sync, EventSet, types.FunctionType)  # keyed once and shared by copies when deeply immutable
+
+
+class Immutables:
+    """Which values are deeply immutable: tuples and frozensets of such, syncs, event sets, and functions
+    whose defaults and closures hold such and none of the frame's own cells (`frame_cells`: ids). Positive
+    verdicts are kept by identity; the objects are kept alive with them."""
+
+    def __init__(self, externals: dict[int, Any]):
+        self.ext = externals
+        self.known: dict[int, Any] = {}
+
+    def check(self, v: Any, frame_cells: Any) -> bool:  # noqa: C901 - one dispatch on type
+        t = type(v)
+        if t in _ATOMIC or v is frames.NULL:
+            return True
+        i = id(v)
+        if i in self.known or i in self.ext:
+            return True
+        if i in frame_cells:
+            return False
+        ck = self.check
+        if t is tuple or t is frozenset:
+            ok = all(ck(x, frame_cells) for x in v)
+        elif t is Sync:
+            ok = (ck(v.request, frame_cells) and ck(v.wait_for, frame_cells) and ck(v.block, frame_cells)
+                  and all(ck(k, frame_cells) and ck(c, frame_cells) for k, c in v.cost.items()))
+        elif t is EventSet:
+            ok = ck(v.predicate, frame_cells)
+        elif t is types.FunctionType:
+            ok = not v.__dict__ and not v.__kwdefaults__ and ck(v.__defaults__, frame_cells) and all(
+                id(c) not in frame_cells and ck(_cell_value(c), frame_cells) for c in v.__closure__ or ())
+        else:
+            return isinstance(v, _CONST_TYPES) and not (t is types.BuiltinFunctionType and _bound(v))
+        if ok:
+            if len(self.known) > _INTERN_MAX:
+                self.known.clear()
+            self.known[i] = v
+        return ok
+
+
+def frame_cells(values: tuple, out: set[int] | None = None) -> set[int]:
+    """The ids of the cells among a frame's slots and those of the generators on its stack."""
+    out = set() if out is None else out
+    for v in values:
+        t = type(v)
+        if t is types.CellType:
+            out.add(id(v))
+        elif t is types.GeneratorType:
+            frame_cells(frames.slots(v)[2], out)
+    return out
 
 
 class Keys:
     """The true-key encoder of one compilation (`externals`: id -> object of the constant objects)."""
 
-    def __init__(self, externals: dict[int, Any]):
+    def __init__(self, externals: dict[int, Any], immutables: Immutables | None = None):
         self.ext = externals
         self.ext_index = {i: k for k, i in enumerate(externals)}
+        self.imm = immutables or Immutables(externals)
         self._interned: dict[int, tuple[Any, int]] = {}
         self._tokens: dict[tuple, int] = {}
         self._refs = 0
+        self._cells: set[int] = set()
 
-    def key(self, values: Iterable[Any]) -> tuple:
+    def key(self, values: tuple) -> tuple:
         """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
         out: list = []
         memo: dict[int, int] = {}
         enc = self._enc
+        self._cells = frame_cells(values)
         for v in values:
             enc(v, out, memo)
         return tuple(out)
+
+    def _token(self, v: Any) -> int:
+        """The interned key of a deeply immutable sync, event set or function, written on its own."""
+        hit = self._interned.get(id(v))
+        if hit is not None and hit[0] is v:
+            return hit[1]
+        sub: list = []
+        self._enc_object(v, type(v), sub, {})
+        token = self._tokens.setdefault(tuple(sub), len(self._tokens))
+        if len(self._interned) > _INTERN_MAX:
+            self._interned.clear()
+        self._interned[id(v)] = (v, token)
+        return token
 
     def _enc(self, v: Any, out: list, memo: dict[int, int]) -> None:  # noqa: C901 - one dispatch on type
         t = type(v)
@@ -145,6 +211,9 @@ class Keys:
                 return
             if i in self.ext:
                 out += (T_EXT, self.ext_index[i])
+                return
+            if t in _CLOSED and self.imm.check(v, self._cells):
+                out += (T_INTERN, self._token(v))
                 return
             if t in _ATOMIC or isinstance(v, _CONST_TYPES) and not (t is types.BuiltinFunctionType
                                                                     and _bound(v)):
@@ -296,20 +365,49 @@ class _Memo(dict):
 
 
 class Copier:
-    """Copies of frame slots for resuming: the state a clone may change is its own; constants are shared."""
+    """Copies of frame slots for resuming: the state a clone may change is its own; constants are shared.
 
-    def __init__(self, externals: dict[int, Any], native: Any):
+    Deeply immutable values (tuples and frozensets of such, syncs, event sets, functions whose closures
+    hold such and none of the frame's own cells) are shared too: a state's copy then holds the same objects,
+    whose keys are computed once. Sharing something a b-thread could still change (a cell rebound through
+    another closure) would make its states interfere; the compiler's last check of every state's key
+    against its never-resumed generator turns that into an error, not a verdict."""
+
+    def __init__(self, externals: dict[int, Any], native: Any, immutables: Immutables):
         self.ext = externals
         self.r = native
+        self.imm = immutables
         self.generic = False  # whether the last copy went through `copy.deepcopy` for some value
 
     def copy_slots(self, values: tuple) -> tuple:
         self.generic = False
         memo = _Memo(self.ext)
+        pending: list = []
+        self._new_cells(values, memo, pending)
         try:
-            return tuple(self._copy(v, memo) for v in values)
+            out = tuple(self._copy(v, memo) for v in values)
+            for c, nc in pending:
+                try:
+                    nc.cell_contents = self._copy(c.cell_contents, memo)
+                except ValueError:
+                    pass
         except RecursionError:
             raise CannotCopy("a value that contains itself") from None
+        return out
+
+    def _new_cells(self, values: tuple, memo: _Memo, pending: list) -> None:
+        """New cells for the frame's cells and those of the generators on its stack, registered before any
+        value is copied: a closure over one of them, wherever it is found, is rebuilt over the new cell."""
+        for v in values:
+            t = type(v)
+            if t is types.CellType and id(v) not in memo and id(v) not in self.ext:
+                nc = memo[id(v)] = types.CellType()
+                pending.append((v, nc))
+            elif t is types.GeneratorType:
+                self._new_cells(frames.slots(v)[2], memo, pending)
+
+    def _shareable(self, v: Any, memo: _Memo) -> bool:
+        return self.imm.check(v, _Ids(memo))
 
     def _copy(self, v: Any, memo: _Memo) -> Any:  # noqa: C901 - one dispatch on type
         t = type(v)
@@ -319,15 +417,19 @@ class Copier:
         hit = memo.get(i, _MISSING)
         if hit is not _MISSING:
             return hit
+        if i in self.imm.known:
+            return v
         cp = self._copy
         if t is tuple:
             items = [cp(x, memo) for x in v]
             return v if all(a is b for a, b in zip(items, v, strict=True)) else tuple(items)
         if t is frozenset:
-            if all(cp(x, memo) is x for x in v):
+            if self._shareable(v, memo):
                 return v
             raise CannotCopy("a frozenset of mutable objects")
         if isinstance(v, _CONST_TYPES) and not (t is types.BuiltinFunctionType and _bound(v)):
+            return v
+        if t in (Sync, EventSet, types.FunctionType) and self._shareable(v, memo):
             return v
         if t is list:
             new: Any = []
@@ -391,3 +493,22 @@ class Copier:
             except Exception as exc:  # noqa: BLE001 - whatever the object's copying raises
                 raise CannotCopy(f"a {t.__name__} object that copy.deepcopy cannot copy") from exc
         return new
+
+
+class _Ids:
+    """A copy's memo as the set of ids it has seen (frame cells first among them)."""
+
+    __slots__ = ("memo",)
+
+    def __init__(self, memo: _Memo):
+        self.memo = memo
+
+    def __contains__(self, i: int) -> bool:
+        return dict.__contains__(self.memo, i)
+
+
+def _cell_value(c: types.CellType) -> Any:
+    try:
+        return c.cell_contents
+    except ValueError:
+        return None

@@ -34,6 +34,7 @@ def refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:
 def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) -> tuple[int, list[StateSpec]]:
     """(initial, states) of b-thread `c`'s coarsest consistent partition, numbered breadth-first."""
     labels = []
+    known = set(alphabet)
     for k, n in enumerate(c.nodes):
         if n.sync is None:
             labels.append((n.design,))
@@ -41,7 +42,7 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
         s = n.sync
         req = frozenset(index[e] for e in s.request)
         wait = frozenset(index[e] for e in n.reacts) - req
-        block = frozenset(index[e] for e in c.members(s.block, alphabet, "block", k))
+        block = frozenset(index[e] for e in c.members(s.block, known, "block", k))
         cost = frozenset((index[e], v) for e, v in s.cost.items() if e in index and v != 0.0)
         labels.append((n.design, req, wait, block, s.hot, cost))
     edges = [sorted((index[e], t) for e, t in n.edges.items()) for n in c.nodes]
@@ -91,6 +92,33 @@ def _varying(shown: list[dict[str, str]], live: list[bool]) -> list[str]:
             if len(vs) > 1 or any(name not in loc for loc, on in zip(shown, live, strict=True) if on)]
 
 
-def _short(v: Any) -> str:
+def _short(v: Any, width: int = 40) -> str:
+    """`repr(v)` cut to `width` characters, without writing out large containers first."""
+    out: list[str] = []
+    _write(v, out, width + 1)
+    s = "".join(out)
+    return s if len(s) <= width else s[:width - 3] + "..."
+
+
+def _write(v: Any, out: list[str], left: int) -> int:
+    """Append v's repr to `out` until `left` characters are written; the characters left."""
+    if left <= 0:
+        return left
+    if type(v) in (tuple, list, frozenset, set) and v:
+        opener, closer = {tuple: "()", list: "[]", frozenset: ("frozenset({", "})"), set: "{}"}[type(v)]
+        out.append(opener)
+        left -= len(opener)
+        for k, x in enumerate(v):
+            if left <= 0:
+                return left
+            if k:
+                out.append(", ")
+                left -= 2
+            left = _write(x, out, left)
+        if type(v) is tuple and len(v) == 1:
+            out.append(",")
+        out.append(closer)
+        return left - len(closer)
     s = repr(v)
-    return s if len(s) <= 40 else s[:37] + "..."
+    out.append(s[:left])
+    return left - len(s)

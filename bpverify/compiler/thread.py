@@ -14,7 +14,7 @@ from __future__ import annotations
 import traceback
 import types
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,6 +46,7 @@ class Shared:
     limit: int
     alphabet: set[Event] = field(default_factory=set)
     members: dict[Any, dict[Event, bool]] = field(default_factory=dict)  # EventSet key -> event -> in it
+    member_keys: Keys = field(default_factory=lambda: Keys({}))  # keys of event sets apart from any frame
     progress: Callable[[str, int, int], None] | None = None
     transitions: int = 0
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
@@ -298,7 +299,7 @@ class ThreadCompiler:
             node.frame_key = self._frame_key(node.gen)
         return node.frame_key
 
-    def _follow(self, k: int, events: Iterable[Event]) -> None:
+    def _follow(self, k: int, events: set[Event]) -> None:
         """Queue the transitions of node k on the alphabet `events` it waits for."""
         n = self.nodes[k]
         for e in sorted(self.members(n.sync.wait_for, events, "wait_for", k) - n.reacts):
@@ -311,11 +312,11 @@ class ThreadCompiler:
             if n.sync is not None:
                 self._follow(k, events)
 
-    def members(self, s: Any, events: Iterable[Event], what: str, k: int) -> set[Event]:
+    def members(self, s: Any, events: set[Event] | list[Event], what: str, k: int) -> set[Event]:
         """The events of `events` in `s` (a frozenset of Events, or an EventSet evaluated as at the yield)."""
         if not isinstance(s, EventSet):
-            return s & set(events)
-        cache_key = self.s.keys.key([s])
+            return s & events if isinstance(events, set) else s & set(events)
+        cache_key = self.s.member_keys.key((s,))
         known = self.s.members.setdefault(cache_key, {})
         out = set()
         guard = self.s.guard
@@ -337,9 +338,10 @@ class ThreadCompiler:
                 out.add(e)
         return out
 
-    def run(self) -> None:
-        """Follow every pending transition (each on two fresh generators)."""
+    def run(self) -> int:
+        """Follow every pending transition (each on two fresh generators); how many there were."""
         s = self.s
+        done = 0
         while self.pending:
             k, e = self.pending.popleft()
             node = self.nodes[k]
@@ -353,12 +355,14 @@ class ThreadCompiler:
             self._discard(runs[1][0])
             node.edges[e] = self._add(runs[0], k, e, key)
             s.transitions += 1
+            done += 1
             if s.transitions & (s.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
                 self.check_constants()
             if s.transitions & 1023 == 0:
                 s.watchdog.check()
                 if s.progress is not None:
                     s.progress(self.spec.name, len(self.nodes), s.transitions)
+        return done
 
     def check_constants(self) -> None:
         hit = self.s.constants.changed()
@@ -372,7 +376,7 @@ class ThreadCompiler:
     def verify_pristine(self) -> None:
         """Every pristine generator still has the state it was keyed by (nothing shared was changed)."""
         for n in self.nodes:
-            if n.gen is not None and n.frame_key is not None and self._frame_key(n.gen) != n.frame_key:
+            if n.gen is not None and self._key(n.gen, ("sync", n.sync)) != n.key:
                 raise CompileError(f"b-thread {self.spec.name} ({self.where}): a state changed after its yield "
                                    "(an EventSet predicate with side effects, or state shared between states)")
 
