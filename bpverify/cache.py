@@ -219,6 +219,9 @@ def _store(entry: Path, prefix: str, deps: list, program: CompiledProgram) -> No
     except Exception:  # noqa: BLE001 - e.g. a full disk or unpicklable event data: the next run compiles
         os.unlink(tmp)
         return
+    except BaseException:  # a time limit (bpverify.limits) or an interrupt: leave no temporary file
+        os.unlink(tmp)
+        raise
     for old in entry.parent.glob(f"{prefix}-*.pickle"):
         if old != entry:
             old.unlink(missing_ok=True)

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from .compiler import CompileReport
 from .errors import BPError, KernelError
 from .explorer import ENGINES, PROPERTIES, Exploration, Settings
 from .kernel import Kernel
-from .models import load_model
+from .limits import TimeLimit, Watchdog, deadline_after
+from .models import _user_line, compile_model, load_model
 from .program import CompiledProgram
 from .reduce import minimise_program
 from .symmetry import group_of
@@ -33,6 +36,9 @@ class CheckOptions:
     reduce: bool = False  # minimise each b-thread (bisimulation) before the product
     symmetry: bool = False  # explore one state per orbit of the model's declared symmetry
     progress: Any = field(default=None, compare=False)
+    max_step_seconds: float | None = None  # None: the compiler's STEP_SECONDS
+    compile_progress: Any = field(default=None, compare=False)  # (b-thread, local states, transitions)
+    report: bool = False  # collect the compile report (b-threads replayed rather than resumed)
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,8 @@ class CheckResult:
     passes: tuple[dict, ...] = ()
     warnings: tuple[str, ...] = ()
     program: CompiledProgram | None = field(default=None, compare=False, repr=False)
+    compile_report: tuple[str, ...] = ()  # with CheckOptions.report; empty when the tables were cached
+    cached: bool = False  # the tables came from the compile cache
 
     @property
     def passed(self) -> bool:
@@ -151,25 +159,89 @@ def _judge(expect: Any, verdict: str, kinds: set[str], options: CheckOptions) ->
     return kinds == wanted
 
 
+GRACE = 0.5  # seconds past --max-seconds before the watchdog stops an exploration that did not stop itself
+_EARLY = 0.2  # a watchdog may fire up to a timer tick before its deadline
+
+
+def _load(path: Path, params: dict, options: CheckOptions, deadline: float | None,
+          phase: list[str]) -> tuple[CompiledProgram, Any, dict, tuple[str, ...], bool]:
+    """Load and compile (through the compile cache): (program, declarations, parameters used, compile report,
+    whether the tables were cached)."""
+    if path.suffix == ".json":
+        program, decl, used = load_model(path, params)
+        return program, decl, used, (), False
+    extra: dict[str, Any] = {"deadline": deadline}
+    if options.max_bthread_states is not None:
+        extra["max_bthread_states"] = options.max_bthread_states
+    if options.max_step_seconds is not None:
+        extra["step_seconds"] = options.max_step_seconds
+    if options.compile_progress is not None:
+        extra["progress"] = options.compile_progress
+    report = CompileReport() if options.report else None
+    if report is not None:
+        extra["report"] = report
+    m = compile_model(path, params, phase=phase.append, **extra)
+    return m.program, m.decl, m.used, tuple(report or ()), m.cached
+
+
+def _stopped(path: Path, options: CheckOptions, phase: str, exc: BaseException | None = None) -> str:
+    """The message of a check stopped at --max-seconds while loading, naming the file (and line)."""
+    where = str(path)
+    if exc is not None and phase in ("importing", "model()"):
+        line = _user_line(exc, path)
+        where += "" if line == "?" else f":{line}"
+    doing = {"importing": "importing the model", "model()": "calling model()",
+             "loading": "loading the model"}.get(phase, "compiling")
+    return f"{where}: stopped at --max-seconds={options.max_seconds:g} while {doing}"
+
+
 def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
-    """Check one model file; every problem becomes a result with a message, never an exception."""
+    """Check one model file; every problem becomes a result with a message, never an exception.
+
+    `options.max_seconds` covers importing, ``model()``, compiling and exploring: a limit met before the
+    exploration gives verdict error, one met while exploring incomplete. A signal timer (bpverify.limits)
+    holds it inside user code too; an exploration that does not stop itself is stopped `GRACE` s later."""
     t0 = time.perf_counter()
     model = str(path)
+    deadline = deadline_after(options.max_seconds)
+
+    def dog(at: float | None) -> contextlib.AbstractContextManager:
+        return contextlib.nullcontext() if at is None else Watchdog(at)
+
+    phase = ["loading"]
+    program = None
     try:
-        extra = {} if options.max_bthread_states is None else {"max_bthread_states": options.max_bthread_states}
-        program, decl, used = load_model(path, params, **extra)
-    except BPError as exc:
-        return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0, None,
-                           str(exc))
-    try:
-        explorations, violations = check_program(program, options, decl.symmetry)
-    except KernelError as exc:
-        return CheckResult(model, program.name, used, "error", False, None, None, time.perf_counter() - t0,
-                           None, f"internal error: the kernel rejected a counterexample: {exc}",
-                           program=program)
-    except BPError as exc:
-        return CheckResult(model, program.name, used, "error", False, None, None, time.perf_counter() - t0,
-                           None, str(exc), program=program)
+        with dog(None if deadline is None else deadline + GRACE):
+            try:
+                with dog(deadline):
+                    program, decl, used, report, cached = _load(path, params, options, deadline, phase)
+            except TimeLimit as exc:
+                return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0,
+                                   None, _stopped(path, options, phase[-1], exc))
+            except BPError as exc:
+                late = deadline is not None and time.monotonic() >= deadline - _EARLY and phase[-1] == "compiling"
+                message = _stopped(path, options, phase[-1]) if late else str(exc)
+                return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0,
+                                   None, message)
+            explore = options if deadline is None else replace(options, max_seconds=max(0.0, deadline -
+                                                                                        time.monotonic()))
+            try:
+                explorations, violations = check_program(program, explore, decl.symmetry)
+            except KernelError as exc:
+                return CheckResult(model, program.name, used, "error", False, None, None,
+                                   time.perf_counter() - t0, None,
+                                   f"internal error: the kernel rejected a counterexample: {exc}", program=program)
+            except BPError as exc:
+                return CheckResult(model, program.name, used, "error", False, None, None,
+                                   time.perf_counter() - t0, None, str(exc), program=program)
+    except TimeLimit as exc:  # the exploration overran its own limit by GRACE
+        if program is None:  # (only if loading outlived its own watchdog)
+            return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0, None,
+                               _stopped(path, options, phase[-1], exc))
+        return CheckResult(model, program.name, used, "incomplete", False, None, None, time.perf_counter() - t0,
+                           None if decl.expect is None else False,
+                           f"stopped at --max-seconds={options.max_seconds:g} while exploring", program=program,
+                           compile_report=report, cached=cached)
     complete = all(ex.complete for ex in explorations) and bool(explorations)
     if violations:
         verdict = "violation"
@@ -197,4 +269,4 @@ def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
                        first.states if first else 0, first.transitions if first else 0,
                        time.perf_counter() - t0, _judge(decl.expect, verdict, kinds, options), message,
                        tuple(violations), program.compile_seconds, passes, tuple(env_block_warnings(program)),
-                       program)
+                       program, report, cached)

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-from .check import CheckOptions, check_model
+from .check import CheckOptions, CheckResult, check_model
 from .errors import BPError
 from .explorer import ENGINES, PROPERTIES
+from .limits import STEP_SECONDS, TimeLimit, Watchdog, deadline_after
 from .models import find_models, load_model, parse_params
 from .report import format_json, format_junit, format_text
 from .runtime.commands import add_commands
@@ -20,28 +23,68 @@ __all__ = ["main"]
 
 
 class Progress:
-    """A live progress line on stderr (states, rate, depth), shown once a check has run for a second."""
+    """A live progress line on stderr, shown once a model has taken a second and refreshed at most five times
+    a second: the exploration's states, rate and depth (call it), or the compile's b-thread (`compiling`)."""
 
     def __init__(self, label: str, stream=sys.stderr):
         self.label = label
         self.stream = stream
         self.shown = False
         self.last = 0.0
+        self.started = time.monotonic()
+        self._compile_from: tuple[float, int] | None = None  # (time, transitions) at the first compile report
+        self._counts: dict[str, int] = {}  # the last transition count of each b-thread's compiler
+        self._compiled = 0  # transitions compiled, over every b-thread
 
-    def __call__(self, states: int, transitions: int, depth: int, elapsed: float) -> None:
+    def _show(self, text: str, elapsed: float) -> None:
         now = time.monotonic()
         if elapsed < 1.0 or now - self.last < 0.2:
             return
         self.last = now
         self.shown = True
-        rate = states / elapsed if elapsed else 0.0
-        self.stream.write(f"\r{self.label}: {states:,} states, {rate:,.0f} states/s, depth {depth}   ")
+        self.stream.write(f"\r{self.label}: {text}\x1b[K")
         self.stream.flush()
 
+    def __call__(self, states: int, transitions: int, depth: int, elapsed: float) -> None:
+        rate = states / elapsed if elapsed else 0.0
+        self._show(f"{states:,} states, {rate:,.0f} states/s, depth {depth}", elapsed)
+
+    def compiling(self, bthread: str, local_states: int, transitions: int) -> None:
+        """The compiler's `progress` callback (every 1024 local transitions; `transitions` counts those of
+        `bthread`'s compiler, which starts again from 0 when a b-thread is replayed)."""
+        now = time.monotonic()
+        last = self._counts.get(bthread, 0)
+        self._counts[bthread] = transitions
+        self._compiled += transitions - last if transitions > last else transitions
+        if self._compile_from is None:
+            self._compile_from = (now, self._compiled)
+        t, n = self._compile_from
+        rate = (self._compiled - n) / (now - t) if now > t + 0.5 else self._compiled / max(now - self.started, 1e-9)
+        self._show(f"compiling {bthread}: {local_states:,} local states, {rate:,.0f} transitions/s",
+                   now - self.started)
+
     def done(self) -> None:
+        """Clear the line (if it was shown)."""
         if self.shown:
             self.stream.write("\r\x1b[K")
             self.stream.flush()
+            self.shown = False
+
+
+def _positive(kind: type) -> Callable[[str], float]:
+    """An argparse type: a number of `kind` (int or float) greater than zero."""
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not value > 0 or value == float("inf"):
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what} > 0, got {text!r}")
+        return value
+
+    parse.__name__ = f"positive {kind.__name__}"
+    return parse
 
 
 def _properties(text: str) -> frozenset[str]:
@@ -56,9 +99,31 @@ def _memory(text: str) -> int:
     units = {"k": 2**10, "m": 2**20, "g": 2**30}
     t = text.strip().lower().rstrip("b")
     try:
-        return int(float(t[:-1]) * units[t[-1]]) if t and t[-1] in units else int(t)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--max-memory {text!r}: give bytes or a size like 8G, 512M") from None
+        size = int(float(t[:-1]) * units[t[-1]]) if t and t[-1] in units else int(t)
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"{text!r}: give bytes or a size like 8G, 512M") from None
+    if size <= 0:
+        raise argparse.ArgumentTypeError(f"expected a size > 0, got {text!r}")
+    return size
+
+
+def _verbose(result: CheckResult, stream=None) -> None:
+    """-v: how the model was compiled (time, local transitions per b-thread, b-threads replayed and why)."""
+    program = result.program
+    if program is None:
+        return
+    if Path(result.model).suffix == ".json":
+        head = "a JSON model, not compiled"
+    elif result.cached:
+        head = f"tables from the compile cache (compiled in {result.compile_seconds:.2f} s)"
+    else:
+        head = f"compiled in {result.compile_seconds:.2f} s"
+    lines = [f"{result.model}: {head}"]
+    for b in program.bthreads:
+        lines.append(f"  b-thread {b.name}{' (env)' if b.env else ''}: {b.n_states:,} states, "
+                     f"{int((b.next >= 0).sum()):,} local transitions")
+    lines += [f"  {line}" for line in result.compile_report]
+    print("\n".join(lines), file=stream or sys.stderr)
 
 
 def _cmd_check(args) -> int:
@@ -77,12 +142,17 @@ def _cmd_check(args) -> int:
         progress = Progress(str(path)) if tty else None
         options = CheckOptions(args.strategy, args.check, args.max_states, args.max_seconds, args.max_memory,
                                args.fail_fast, args.engine, args.max_bthread_states, args.reduce, args.symmetry,
-                               progress)
-        results.append(check_model(path, params if path.suffix == ".py" else {}, options))
+                               progress, args.max_step_seconds, progress.compiling if progress else None,
+                               args.verbose)
+        try:
+            results.append(check_model(path, params if path.suffix == ".py" else {}, options))
+        finally:
+            if progress:
+                progress.done()
         if results[-1].program is not None:  # every check is recorded: a failing re-check withdraws a pass
             record_verified(results[-1].program, results[-1].to_json())
-        if progress:
-            progress.done()
+        if args.verbose:
+            _verbose(results[-1])
     text = {"text": format_text, "json": format_json, "junit": format_junit}[args.format](results)
     print(text)
     if any(r.verdict in ("error", "incomplete") for r in results):
@@ -93,9 +163,22 @@ def _cmd_check(args) -> int:
 def _cmd_export(args) -> int:
     from .lts_json import program_to_json
 
+    deadline = deadline_after(args.max_seconds)
+    progress = Progress(args.model) if sys.stderr.isatty() else None
+    options = {"step_seconds": args.max_step_seconds, "deadline": deadline}
+    if progress:
+        options["progress"] = progress.compiling
     try:
         params = parse_params(args.param)
-        program, decl, _ = load_model(Path(args.model), params)
+        try:
+            with Watchdog(deadline) if deadline is not None else contextlib.nullcontext():
+                program, decl, _ = load_model(Path(args.model), params, **options)
+        except TimeLimit:
+            raise BPError(f"{args.model}: stopped at --max-seconds={args.max_seconds:g} while loading and "
+                          "compiling") from None
+        finally:
+            if progress:
+                progress.done()
         if args.to == "json":
             text = json.dumps(program_to_json(program, decl.expect), indent=1)
         else:
@@ -143,12 +226,22 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: the model's STRATEGY for liveness, all for deadlock and safety")
     c.add_argument("--check", type=_properties, default=frozenset(PROPERTIES), metavar="PROPS",
                    help="comma-separated properties: deadlock,safety,liveness (default: all)")
-    c.add_argument("--max-states", type=int, default=None, metavar="N")
-    c.add_argument("--max-seconds", type=float, default=None, metavar="S")
+    c.add_argument("--max-states", type=_positive(int), default=None, metavar="N",
+                   help="end the check as incomplete when the product needs more states")
+    c.add_argument("--max-seconds", type=_positive(float), default=None, metavar="S",
+                   help="seconds per model, for importing, model(), compiling and exploring (each model of "
+                        "the run gets its own S): met before exploring, the verdict is error; while "
+                        "exploring, incomplete")
     c.add_argument("--max-memory", type=_memory, default=None, metavar="SIZE",
                    help="end the check as incomplete before the visited set needs more (e.g. 8G)")
-    c.add_argument("--max-bthread-states", type=int, default=None, metavar="N",
+    c.add_argument("--max-bthread-states", type=_positive(int), default=None, metavar="N",
                    help="per-b-thread state limit while compiling Python b-threads")
+    c.add_argument("--max-step-seconds", type=_positive(float), default=STEP_SECONDS, metavar="S",
+                   help=f"how long one b-thread step may run without yielding while compiling (default "
+                        f"{STEP_SECONDS:g}): longer is an error naming the b-thread and line")
+    c.add_argument("-v", "--verbose", action="store_true",
+                   help="also print, on stderr, how each model was compiled: seconds, local transitions per "
+                        "b-thread, b-threads replayed rather than resumed and why")
     c.add_argument("--fail-fast", action="store_true", help="stop at the first violation")
     c.add_argument("--reduce", action="store_true",
                    help="minimise each b-thread (bisimulation) before the product: same verdicts and traces, "
@@ -166,6 +259,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE")
     e.add_argument("--to", choices=["json", "promela"], default="json")
     e.add_argument("-o", "--output", default=None, help="file to write (default: standard output)")
+    e.add_argument("--max-seconds", type=_positive(float), default=None, metavar="S",
+                   help="seconds for importing, model() and compiling")
+    e.add_argument("--max-step-seconds", type=_positive(float), default=STEP_SECONDS, metavar="S",
+                   help=f"how long one b-thread step may run without yielding (default {STEP_SECONDS:g})")
     e.set_defaults(func=_cmd_export)
 
     pl = sub.add_parser("plan", help="run the A* planner on a Moving AI map's scenarios")

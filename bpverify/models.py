@@ -9,6 +9,7 @@ import inspect
 import json
 import sys
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from .cache import cached_compile, tracking
 from .compiler import DEFAULT_MAX_BTHREAD_STATES, compile_program
 from .errors import BPError, ModelError
 from .explorer.result import KINDS
+from .limits import STEP_SECONDS
 from .lts_json import load_json_model
 from .program import CompiledProgram
 
@@ -105,12 +107,16 @@ def _import(path: Path):
         del sys.modules[name]
         line = _user_line(exc, path)
         raise ModelError(f"{path}:{line}: importing the model raised {type(exc).__name__}: {exc}") from None
+    except BaseException:  # a time limit (bpverify.limits) or an interrupt: no half-imported module stays
+        sys.modules.pop(name, None)
+        raise
     finally:
         sys.path.remove(parent)
     return module
 
 
 def _user_line(exc: BaseException, path: Path) -> str:
+    """The last line of `path` in `exc`'s traceback ("?" when the model file is not in it)."""
     import traceback
 
     lines = [fs.lineno for fs in traceback.extract_tb(exc.__traceback__) if Path(fs.filename) == path]
@@ -181,20 +187,31 @@ def load_model(path: Path, params: dict[str, Any], **options: Any) -> tuple[Comp
     return model.program, model.decl, model.used
 
 
-def compile_model(path: Path, params: dict[str, Any], **options: Any) -> CompiledModel:
+def compile_model(path: Path, params: dict[str, Any], *, phase: Callable[[str], None] | None = None,
+                  **options: Any) -> CompiledModel:
     """Import a Python model, call ``model(**params)`` and compile it, or take its tables from the compile
-    cache when they are there for exactly these inputs. `options` go to `compile_program`."""
+    cache when they are there for exactly these inputs. `options` go to `compile_program` (its `progress`
+    callback is called only on a miss); `phase` is told "importing", "model()" and "compiling" as each
+    begins (what a time limit interrupted)."""
     with tracking() as reads:
-        bprogram, decl, used = load_bprogram(path, params)
+        bprogram, decl, used = load_bprogram(path, params, phase)
+    if phase is not None:
+        phase("compiling")
     settings = {"max_bthread_states": DEFAULT_MAX_BTHREAD_STATES, "strategy": decl.strategy,
                 **{k: v for k, v in options.items() if k not in _RUN_ONLY}}
+    if settings.get("step_seconds") == STEP_SECONDS:  # the default: the same entry as without the option
+        del settings["step_seconds"]
     program, hit = cached_compile(path, used, lambda: compile_program(bprogram, strategy=decl.strategy, **options),
                                   settings=settings, reads=reads)
     return CompiledModel(program, bprogram, decl, used, hit)
 
 
-def load_bprogram(path: Path, params: dict[str, Any]) -> tuple[BProgram, ModelFile, dict]:
-    """Import a Python model and call ``model(**params)``: (b-program, declarations, parameters used)."""
+def load_bprogram(path: Path, params: dict[str, Any],
+                  phase: Callable[[str], None] | None = None) -> tuple[BProgram, ModelFile, dict]:
+    """Import a Python model and call ``model(**params)``: (b-program, declarations, parameters used).
+    `phase` is told "importing" and "model()" as each begins."""
+    if phase is not None:
+        phase("importing")
     module = _import(path)
     fn = getattr(module, "model", None)
     if not callable(fn):
@@ -214,6 +231,8 @@ def load_bprogram(path: Path, params: dict[str, Any]) -> tuple[BProgram, ModelFi
     if strategy not in (None, "all", "priority"):
         raise ModelError(f"{path}: STRATEGY must be \"all\" or \"priority\", got {strategy!r}")
     expect = _check_expect(getattr(module, "EXPECT", None), str(path))
+    if phase is not None:
+        phase("model()")
     try:
         bprogram = fn(**used)
     except BPError as exc:

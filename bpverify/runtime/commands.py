@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bpverify.errors import BPError
+from bpverify.errors import BPError, ModelError
 
 from ..models import parse_params
 from .engine import STRATEGIES
@@ -218,6 +218,7 @@ def _error(command: str, exc: BPError | OSError) -> int:
 
 def run_command(args: argparse.Namespace) -> int:
     """``bpverify run``: 0 landed, 1 failsafe, collision or timeout, 2 an error (one message, no traceback)."""
+    from ..cli import Progress
     from .mission import fly, load_mission  # the simulator loads only when a mission flies
 
     try:
@@ -226,7 +227,13 @@ def run_command(args: argparse.Namespace) -> int:
             from .plot import require_matplotlib
 
             require_matplotlib()
-        mission = load_mission(args.model, parse_params(args.param))
+        params = parse_params(args.param)
+        progress = Progress(args.model) if sys.stderr.isatty() else None
+        try:
+            mission = load_mission(args.model, params, progress.compiling if progress else None)
+        finally:
+            if progress:
+                progress.done()
         if args.unverified:
             print(f"bpverify run: warning: flying {args.model} without checking that it was verified",
                   file=sys.stderr)
@@ -253,6 +260,9 @@ def experiment_command(args: argparse.Namespace) -> int:
     try:
         params = parse_params(args.param)
         arms = [Arm("bp", params), Arm("baseline", {**params, **BASELINE})]
+        if args.runs < 1 or args.jobs < 1:  # before the check of the bp arm, which takes a while
+            raise ModelError(f"experiment: --runs and --jobs must be at least 1, got runs={args.runs}, "
+                             f"jobs={args.jobs}")
         check_arm(args.model, arms[0])
         out = Path(args.out) if args.out else None
         summaries = run_experiment(args.model, arms, args.runs, args.seed, args.jobs,

@@ -33,6 +33,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -185,9 +186,11 @@ class Mission:
 _LOADED: dict[tuple, Mission] = {}
 
 
-def load_mission(path: str | os.PathLike, params: dict | None = None) -> Mission:
+def load_mission(path: str | os.PathLike, params: dict | None = None,
+                 progress: Callable[[str, int, int], None] | None = None) -> Mission:
     """Load and compile a navigation model file (memoised per process by file, contents' time and params; the
-    tables come from the compile cache when `bpverify check` compiled them).
+    tables come from the compile cache when `bpverify check` compiled them). `progress` is the compiler's
+    callback (b-thread, local states, transitions), called only when it compiles.
 
     Raises `ModelError` when the model is not a navigation model (its b-program has no ``meta["plan"]``).
     """
@@ -201,7 +204,7 @@ def load_mission(path: str | os.PathLike, params: dict | None = None) -> Mission
     params = dict(params or {})
     key = (str(p.resolve()), p.stat().st_mtime_ns, json.dumps(params, sort_keys=True, default=repr))
     if key not in _LOADED:
-        model = compile_model(p, params)
+        model = compile_model(p, params, **({} if progress is None else {"progress": progress}))
         plan = model.bprogram.meta.get("plan")
         if not isinstance(plan, NavPlan):
             raise ModelError(f"{p}: not a navigation model: its b-program has no NavPlan in meta['plan'] "
