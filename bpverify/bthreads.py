@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 from .errors import InvalidArgument
@@ -42,7 +43,8 @@ def _event_set(value: Any, arg: str) -> frozenset[Event] | EventSet:
 
 @dataclass(frozen=True)
 class Sync:
-    """What a b-thread yields: its requested, waited-for and blocked events, hotness and event costs."""
+    """What a b-thread yields: its requested, waited-for and blocked events, hotness and event costs
+    (read-only: `sync()` gives one object for equal statements)."""
 
     request: frozenset[Event]
     wait_for: frozenset[Event] | EventSet
@@ -69,8 +71,18 @@ def sync(request: Any = None, wait_for: Any = None, block: Any = None, hot: bool
             if not isinstance(e, Event) or isinstance(c, bool) or not isinstance(c, (int, float)):
                 raise InvalidArgument(f"sync(cost=...) maps Events to numbers, got {e!r}: {c!r}")
             costs[e] = float(c)
-    return Sync(_events(request, "request"), _event_set(wait_for, "wait_for"), _event_set(block, "block"),
-                hot, costs)
+    req, wait, blk = _events(request, "request"), _event_set(wait_for, "wait_for"), _event_set(block, "block")
+    key = (req, wait, blk, hot, tuple(costs.items()))
+    s = _SYNCS.get(key)
+    if s is None:
+        if len(_SYNCS) >= _MAX_SYNCS:
+            _SYNCS.clear()
+        s = _SYNCS[key] = Sync(req, wait, blk, hot, MappingProxyType(costs))
+    return s
+
+
+_SYNCS: dict[tuple, Sync] = {}  # equal sync statements are one object (the compiler keys each object once)
+_MAX_SYNCS = 100_000
 
 
 @dataclass(frozen=True)

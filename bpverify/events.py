@@ -39,33 +39,40 @@ class Event:
             raise InvalidArgument(
                 f"Event data must be hashable, got data={data!r} for event {name!r}: use tuples, not lists"
             ) from exc
-        object.__setattr__(self, "name", name)
-        object.__setattr__(self, "data", data)
-        object.__setattr__(self, "_hash", h)
-        object.__setattr__(self, "_str", name if not data else f"{name}({','.join(map(_item_str, data))})")
+        _set_name(self, name)
+        _set_data(self, data)
+        _set_hash(self, h)  # the string is written on first use (most events made by b-threads are not printed)
 
     def __setattr__(self, key, value):
         raise AttributeError("Event is immutable")
 
     def __eq__(self, other: object) -> bool:
         """Equal names, data and strings: ``Event("x", (1,))`` and ``Event("x", (True,))`` are two events."""
-        return (isinstance(other, Event) and self._str == other._str and self.name == other.name
-                and self.data == other.data)
+        return (isinstance(other, Event) and self.name == other.name and self.data == other.data
+                and str(self) == str(other))
 
     def __hash__(self) -> int:
         return self._hash
 
     def __str__(self) -> str:
-        return self._str
+        try:
+            return self._str
+        except AttributeError:
+            s = self.name if not self.data else f"{self.name}({','.join(map(_item_str, self.data))})"
+            _set_str(self, s)
+            return s
 
     def __repr__(self) -> str:
         return f"Event({self.name!r}, {self.data!r})" if self.data else f"Event({self.name!r})"
 
     def __lt__(self, other: Event) -> bool:
-        return self._str < other._str
+        return str(self) < str(other)
 
     def __reduce__(self):
         return (Event, (self.name, self.data))
+
+
+_set_name, _set_data, _set_hash, _set_str = (Event.__dict__[k].__set__ for k in ("name", "data", "_hash", "_str"))
 
 
 class EventSet:

@@ -14,6 +14,7 @@ b-thread's `wait_for` predicates are evaluated on it and the states it reaches a
 
 from __future__ import annotations
 
+import gc
 import sys
 import time
 from collections.abc import Callable
@@ -70,11 +71,16 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
     if resume and r is None:
         raise CompileError("resuming b-threads needs the _resume extension (CPython 3.11 and a C compiler)")
     t0 = time.perf_counter()
-    with Watchdog(deadline, step_seconds) as dog:
-        try:
+    collecting = gc.isenabled()
+    gc.disable()  # full collections would traverse every state kept so far: ThreadCompiler.run collects young ones
+    try:
+        with Watchdog(deadline, step_seconds) as dog:
             comps, alphabet = _explore(program, max_bthread_states, r, dog, progress, report)
-        except TimeLimit:
-            raise CompileError(f"program {program.name}: stopped at the time limit while compiling") from None
+    except TimeLimit:
+        raise CompileError(f"program {program.name}: stopped at the time limit while compiling") from None
+    finally:
+        if collecting:
+            gc.enable()
     events = sorted(alphabet, key=str)
     strings = [str(e) for e in events]
     for a, b in zip(events, events[1:], strict=False):

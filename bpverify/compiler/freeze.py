@@ -62,7 +62,7 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
         return tuple(freeze(x, external, d) for x in value)
     if isinstance(value, (set, frozenset)):
         return frozenset(freeze(x, external, d) for x in value)
-    if isinstance(value, dict):
+    if isinstance(value, (dict, types.MappingProxyType)):
         items = [(freeze(k, external, d), freeze(v, external, d)) for k, v in value.items()]
         try:
             return ("dict", tuple(sorted(items)))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import enum
+import functools
 import struct
 import types
 from typing import Any
@@ -26,7 +27,7 @@ import numpy as np
 
 from ..bthreads import Sync
 from ..events import Event, EventSet
-from . import frames
+from . import frames, native
 
 __all__ = ["Unkeyable", "CannotCopy", "Immutables", "Keys", "Copier", "frame_cells"]
 
@@ -147,6 +148,10 @@ class Keys:
         self._tokens: dict[tuple, int] = {}
         self._refs = 0
         self._cells: set[int] = set()
+        r = native.load()
+        if r is not None:  # the C fast path for common values; it hands the rest to _enc_slow
+            _init_fast(r)
+            self._enc = functools.partial(r.enc, self)
 
     def key(self, values: tuple) -> tuple:
         """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
@@ -172,6 +177,7 @@ class Keys:
         return token
 
     def _enc(self, v: Any, out: list, memo: dict[int, int]) -> None:  # noqa: C901 - one dispatch on type
+        """Append v's key to `out` (memo: id -> index of the mutable objects written so far)."""
         t = type(v)
         if t is int:
             out += (T_INT, v)
@@ -268,7 +274,11 @@ class Keys:
                 enc(x, out, memo)
         elif t is Sync:
             out += (T_SYNC, v.hot)
-            for x in (v.request, v.wait_for, v.block, v.cost):
+            for x in (v.request, v.wait_for, v.block):
+                enc(x, out, memo)
+            out.append(len(v.cost))
+            for k, x in v.cost.items():
+                enc(k, out, memo)
                 enc(x, out, memo)
         elif t is EventSet:
             out += (T_EVENTSET, v.name)
@@ -342,6 +352,15 @@ class Keys:
                 out.append(T_EMPTY)
             else:
                 self._enc(x, out, memo)
+
+
+    _enc_slow = _enc  # what the C fast path hands back (this method, whatever `_enc` is bound to)
+
+
+@functools.cache
+def _init_fast(r: Any) -> None:
+    tags = {k: v for k, v in globals().items() if k.startswith("T_")}
+    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN}, Event)
 
 
 def _bound(v: Any) -> bool:
@@ -477,6 +496,8 @@ class Copier:
             new = memo[i] = self.r.clone(v, tuple(cp(x, memo) for x in values))
         elif t is np.ndarray:
             new = memo[i] = v.copy(order="K")
+        elif t is types.MappingProxyType:
+            new = memo[i] = types.MappingProxyType(cp(dict(v), memo))
         elif t is Sync or t is EventSet or _slot_names(t) is not None:
             new = memo[i] = object.__new__(t)
             d = getattr(v, "__dict__", None)

@@ -10,6 +10,8 @@
  *                       iteration order, dummy slots): two sets with equal elements and equal layouts
  *                       behave alike under every later operation;
  *   set_copy(s, keys)   a set with exactly the table of `s`, its elements replaced by `keys` (in order);
+ *   enc(keys, value, out, memo), enc_init(tags, Event)
+ *                       the fast path of the true-key encoder (keys.py);
  *   guard_install(funcs, exc, decide), guard(on)
  *                       while on, a call of a builtin in `funcs` (random, clocks, urandom, ...) from a file
  *                       that `decide` refuses raises `exc` naming it, at the caller's line.
@@ -289,6 +291,186 @@ static PyObject *guard(PyObject *self, PyObject *arg) {
     Py_RETURN_NONE;
 }
 
+
+/* -- the fast path of keys.Keys._enc ----------------------------------------------------------------------
+ * enc(keys, value, out, memo) appends value's key to the list `out` exactly as keys.Keys._enc does for
+ * ints, strings, None, bools, floats, short tuples, events, the NULL marker, interned values, references
+ * and constants; anything else is handed to keys._enc_slow(value, out, memo), which calls back here for
+ * the values inside. The tags are keys.py's (set by enc_init). */
+static long T_NONE_, T_TRUE_, T_FALSE_, T_INT_, T_FLOAT_, T_STR_, T_TUPLE_, T_REF_, T_EXT_, T_EVENT_, T_NULL_,
+    T_INTERN_, INTERN_MIN_;
+static PyObject *tag_obj[64];
+static PyTypeObject *event_type;
+static PyObject *str_enc_slow, *str_interned, *str_ext_index, *str_name, *str_data, *str_refs;
+
+static int append_tag(PyObject *out, long tag) { return PyList_Append(out, tag_obj[tag]); }
+
+static int append2(PyObject *out, long tag, PyObject *v) {
+    if (append_tag(out, tag) < 0)
+        return -1;
+    return PyList_Append(out, v);
+}
+
+static int enc_value(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo);
+
+static int enc_slow(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo) {
+    PyObject *r = PyObject_CallMethodObjArgs(keys, str_enc_slow, v, out, memo, NULL);
+    if (r == NULL)
+        return -1;
+    Py_DECREF(r);
+    return 0;
+}
+
+static int enc_value(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo) {
+    PyTypeObject *t = Py_TYPE(v);
+    if (t == &PyLong_Type)
+        return append2(out, T_INT_, v);
+    if (t == &PyUnicode_Type)
+        return append2(out, T_STR_, v);
+    if (v == Py_None)
+        return append_tag(out, T_NONE_);
+    if (t == &PyBool_Type)
+        return append_tag(out, v == Py_True ? T_TRUE_ : T_FALSE_);
+    if (v == null_marker)
+        return append_tag(out, T_NULL_);
+    if (t == &PyFloat_Type) {
+        double d = PyFloat_AS_DOUBLE(v);
+        unsigned char buf[8];
+        if (PyFloat_Pack8(d, (char *)buf, 1) < 0)
+            return -1;
+        PyObject *b = PyBytes_FromStringAndSize((const char *)buf, 8);
+        if (b == NULL)
+            return -1;
+        int r = append2(out, T_FLOAT_, b);
+        Py_DECREF(b);
+        return r;
+    }
+    if (t == &PyTuple_Type && PyTuple_GET_SIZE(v) < INTERN_MIN_) {
+        Py_ssize_t n = PyTuple_GET_SIZE(v);
+        PyObject *len = PyLong_FromSsize_t(n);
+        if (len == NULL)
+            return -1;
+        int r = append2(out, T_TUPLE_, len);
+        Py_DECREF(len);
+        if (r < 0)
+            return -1;
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (enc_value(keys, PyTuple_GET_ITEM(v, i), out, memo) < 0)
+                return -1;
+        return 0;
+    }
+    if (t == event_type) {
+        PyObject *name = PyObject_GetAttr(v, str_name);
+        if (name == NULL)
+            return -1;
+        int r = append2(out, T_EVENT_, name);
+        Py_DECREF(name);
+        if (r < 0)
+            return -1;
+        PyObject *data = PyObject_GetAttr(v, str_data);
+        if (data == NULL)
+            return -1;
+        r = enc_value(keys, data, out, memo);
+        Py_DECREF(data);
+        return r;
+    }
+    PyObject *id = PyLong_FromVoidPtr(v);
+    if (id == NULL)
+        return -1;
+    int r = 1;  /* 1: not handled here */
+    if (t == &PyTuple_Type || t == &PyFrozenSet_Type) {
+        PyObject *interned = PyObject_GetAttr(keys, str_interned);
+        if (interned == NULL) {
+            Py_DECREF(id);
+            return -1;
+        }
+        PyObject *hit = PyDict_GetItemWithError(interned, id);  /* borrowed: (object, token) */
+        if (hit != NULL && PyTuple_GET_ITEM(hit, 0) == v)
+            r = append2(out, T_INTERN_, PyTuple_GET_ITEM(hit, 1));
+        Py_DECREF(interned);
+        if (r == 1 && PyErr_Occurred())
+            r = -1;
+    } else {
+        PyObject *ref = PyDict_GetItemWithError(memo, id);
+        if (ref != NULL) {
+            r = append2(out, T_REF_, ref);
+            if (r == 0) {  /* keys._refs += 1: interning must see that a value refers outside itself */
+                PyObject *n = PyObject_GetAttr(keys, str_refs);
+                PyObject *n1 = n == NULL ? NULL : PyNumber_Add(n, tag_obj[1]);
+                r = n1 == NULL ? -1 : PyObject_SetAttr(keys, str_refs, n1);
+                Py_XDECREF(n);
+                Py_XDECREF(n1);
+            }
+        } else if (!PyErr_Occurred()) {
+            PyObject *ext_index = PyObject_GetAttr(keys, str_ext_index);
+            if (ext_index == NULL) {
+                Py_DECREF(id);
+                return -1;
+            }
+            PyObject *k = PyDict_GetItemWithError(ext_index, id);
+            if (k != NULL)
+                r = append2(out, T_EXT_, k);
+            else if (PyErr_Occurred())
+                r = -1;
+            Py_DECREF(ext_index);
+        } else {
+            r = -1;
+        }
+    }
+    Py_DECREF(id);
+    if (r != 1)
+        return r;
+    return enc_slow(keys, v, out, memo);
+}
+
+static PyObject *enc(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4 || !PyList_Check(args[2]) || !PyDict_Check(args[3])) {
+        PyErr_SetString(PyExc_TypeError, "enc(keys, value, out: list, memo: dict)");
+        return NULL;
+    }
+    if (enc_value(args[0], args[1], args[2], args[3]) < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *enc_init(PyObject *self, PyObject *args) {
+    PyObject *tags, *etype;
+    if (!PyArg_ParseTuple(args, "O!O!", &PyDict_Type, &tags, &PyType_Type, &etype))
+        return NULL;
+    struct { const char *name; long *slot; } names[] = {
+        {"T_NONE", &T_NONE_}, {"T_TRUE", &T_TRUE_}, {"T_FALSE", &T_FALSE_}, {"T_INT", &T_INT_},
+        {"T_FLOAT", &T_FLOAT_}, {"T_STR", &T_STR_}, {"T_TUPLE", &T_TUPLE_}, {"T_REF", &T_REF_},
+        {"T_EXT", &T_EXT_}, {"T_EVENT", &T_EVENT_}, {"T_NULL", &T_NULL_}, {"T_INTERN", &T_INTERN_},
+        {"INTERN_MIN", &INTERN_MIN_}};
+    for (size_t i = 0; i < sizeof(names) / sizeof(names[0]); i++) {
+        PyObject *v = PyDict_GetItemString(tags, names[i].name);
+        if (v == NULL) {
+            PyErr_Format(PyExc_KeyError, "enc_init(): no %s", names[i].name);
+            return NULL;
+        }
+        *names[i].slot = PyLong_AsLong(v);
+        if (*names[i].slot < 0 || (*names[i].slot >= 64 && names[i].slot != &INTERN_MIN_)) {
+            PyErr_SetString(PyExc_ValueError, "enc_init(): tags are 0..63");
+            return NULL;
+        }
+    }
+    for (int i = 0; i < 64; i++) {
+        Py_XSETREF(tag_obj[i], PyLong_FromLong(i));
+        if (tag_obj[i] == NULL)
+            return NULL;
+    }
+    Py_XSETREF(event_type, (PyTypeObject *)Py_NewRef(etype));
+    str_enc_slow = PyUnicode_InternFromString("_enc_slow");
+    str_interned = PyUnicode_InternFromString("_interned");
+    str_ext_index = PyUnicode_InternFromString("ext_index");
+    str_name = PyUnicode_InternFromString("name");
+    str_data = PyUnicode_InternFromString("data");
+    str_refs = PyUnicode_InternFromString("_refs");
+    if (!str_enc_slow || !str_interned || !str_ext_index || !str_name || !str_data || !str_refs)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"slots", slots, METH_O, "(frame state, last instruction, slots) of a generator"},
     {"clone", gen_clone, METH_VARARGS, "a copy of a suspended generator with the given slot values"},
@@ -298,6 +480,8 @@ static PyMethodDef methods[] = {
     {"guard_install", guard_install, METH_VARARGS,
      "the builtins that guard(True) refuses, the exception, and decide(caller's file) -> refuse?"},
     {"guard", guard, METH_O, "refuse (True) or allow (False) calls of the installed builtins"},
+    {"enc", (PyCFunction)(void (*)(void))enc, METH_FASTCALL, "keys.Keys._enc's fast path"},
+    {"enc_init", enc_init, METH_VARARGS, "the tags of keys.py and the Event type, for enc()"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -11,6 +11,7 @@ with are marked finished without running their `finally` code.
 
 from __future__ import annotations
 
+import gc
 import traceback
 import types
 from collections import deque
@@ -359,6 +360,7 @@ class ThreadCompiler:
             if s.transitions & (s.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
                 self.check_constants()
             if s.transitions & 1023 == 0:
+                gc.collect(1)  # the young generations only: the states kept so far are not traversed again
                 s.watchdog.check()
                 if s.progress is not None:
                     s.progress(self.spec.name, len(self.nodes), s.transitions)
