@@ -66,6 +66,7 @@ def _code_names(code: types.CodeType) -> set[str]:
     return names
 
 
+@functools.cache
 def _cached_properties(cls: type) -> frozenset[str]:
     return frozenset(n for c in cls.__mro__ for n, v in vars(c).items() if isinstance(v, functools.cached_property))
 

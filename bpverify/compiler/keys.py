@@ -360,7 +360,7 @@ class Keys:
 @functools.cache
 def _init_fast(r: Any) -> None:
     tags = {k: v for k, v in globals().items() if k.startswith("T_")}
-    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN}, Event)
+    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN}, Event, Sync, EventSet)
 
 
 def _bound(v: Any) -> bool:
@@ -404,7 +404,7 @@ class Copier:
         pending: list = []
         self._new_cells(values, memo, pending)
         try:
-            out = tuple(self._copy(v, memo) for v in values)
+            out = self.r.copy_fast(self, values, memo, self.imm.known, self.ext)
             for c, nc in pending:
                 try:
                     nc.cell_contents = self._copy(c.cell_contents, memo)

@@ -10,8 +10,10 @@
  *                       iteration order, dummy slots): two sets with equal elements and equal layouts
  *                       behave alike under every later operation;
  *   set_copy(s, keys)   a set with exactly the table of `s`, its elements replaced by `keys` (in order);
- *   enc(keys, value, out, memo), enc_init(tags, Event)
+ *   enc(keys, value, out, memo), enc_init(tags, Event, Sync, EventSet)
  *                       the fast path of the true-key encoder (keys.py);
+ *   copy_fast(copier, values, memo, known, ext)
+ *                       the fast path of copying a frame's slots (keys.py);
  *   guard_install(funcs, exc, decide), guard(on)
  *                       while on, a call of a builtin in `funcs` (random, clocks, urandom, ...) from a file
  *                       that `decide` refuses raises `exc` naming it, at the caller's line.
@@ -298,9 +300,9 @@ static PyObject *guard(PyObject *self, PyObject *arg) {
  * and constants; anything else is handed to keys._enc_slow(value, out, memo), which calls back here for
  * the values inside. The tags are keys.py's (set by enc_init). */
 static long T_NONE_, T_TRUE_, T_FALSE_, T_INT_, T_FLOAT_, T_STR_, T_TUPLE_, T_REF_, T_EXT_, T_EVENT_, T_NULL_,
-    T_INTERN_, INTERN_MIN_;
+    T_INTERN_, T_FROZENSET_, INTERN_MIN_;
 static PyObject *tag_obj[64];
-static PyTypeObject *event_type;
+static PyTypeObject *event_type, *sync_type, *eventset_type;
 static PyObject *str_enc_slow, *str_interned, *str_ext_index, *str_name, *str_data, *str_refs;
 
 static int append_tag(PyObject *out, long tag) { return PyList_Append(out, tag_obj[tag]); }
@@ -378,7 +380,8 @@ static int enc_value(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo)
     if (id == NULL)
         return -1;
     int r = 1;  /* 1: not handled here */
-    if (t == &PyTuple_Type || t == &PyFrozenSet_Type) {
+    if (t == &PyTuple_Type || t == &PyFrozenSet_Type || t == sync_type || t == eventset_type
+            || t == &PyFunction_Type) {
         PyObject *interned = PyObject_GetAttr(keys, str_interned);
         if (interned == NULL) {
             Py_DECREF(id);
@@ -390,7 +393,18 @@ static int enc_value(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo)
         Py_DECREF(interned);
         if (r == 1 && PyErr_Occurred())
             r = -1;
-    } else {
+        if (r == 1 && t == &PyFrozenSet_Type && PySet_GET_SIZE(v) < INTERN_MIN_) {
+            PyObject *layout = set_layout(NULL, v);
+            r = layout == NULL ? -1 : append2(out, T_FROZENSET_, layout);
+            Py_XDECREF(layout);
+            Py_ssize_t pos = 0;
+            PyObject *key;
+            Py_hash_t hash;
+            while (r == 0 && _PySet_NextEntry(v, &pos, &key, &hash))
+                r = enc_value(keys, key, out, memo);
+        }
+    }
+    if (r == 1 && t != &PyTuple_Type && t != &PyFrozenSet_Type) {
         PyObject *ref = PyDict_GetItemWithError(memo, id);
         if (ref != NULL) {
             r = append2(out, T_REF_, ref);
@@ -433,15 +447,60 @@ static PyObject *enc(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     Py_RETURN_NONE;
 }
 
+/* copy_fast(copier, values, memo, known, ext): the copies of `values` as keys.Copier._copy makes them:
+ * atomic values, the NULL marker, values known to be deeply immutable and constants are themselves, values
+ * already copied are their copies; the rest is copier._copy(value, memo). */
+static PyObject *str_copy;
+
+static PyObject *copy_fast(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5 || !PyTuple_Check(args[1]) || !PyDict_Check(args[2]) || !PyDict_Check(args[3])
+            || !PyDict_Check(args[4])) {
+        PyErr_SetString(PyExc_TypeError, "copy_fast(copier, values: tuple, memo: dict, known: dict, ext: dict)");
+        return NULL;
+    }
+    PyObject *values = args[1], *memo = args[2], *known = args[3], *ext = args[4];
+    Py_ssize_t n = PyTuple_GET_SIZE(values);
+    PyObject *out = PyTuple_New(n);
+    if (out == NULL)
+        return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = PyTuple_GET_ITEM(values, i), *c = NULL;
+        PyTypeObject *t = Py_TYPE(v);
+        if (v == null_marker || v == Py_None || t == &PyLong_Type || t == &PyUnicode_Type || t == &PyFloat_Type
+                || t == &PyBool_Type || t == event_type) {
+            c = Py_NewRef(v);
+        } else {
+            PyObject *id = PyLong_FromVoidPtr(v);
+            if (id == NULL)
+                goto fail;
+            PyObject *hit = PyDict_GetItemWithError(memo, id);
+            if (hit == NULL && !PyErr_Occurred() && (PyDict_Contains(known, id) == 1 || PyDict_Contains(ext, id) == 1))
+                hit = v;
+            Py_DECREF(id);
+            if (PyErr_Occurred())
+                goto fail;
+            c = hit != NULL ? Py_NewRef(hit) : PyObject_CallMethodObjArgs(args[0], str_copy, v, memo, NULL);
+            if (c == NULL)
+                goto fail;
+        }
+        PyTuple_SET_ITEM(out, i, c);
+    }
+    return out;
+fail:
+    Py_DECREF(out);
+    return NULL;
+}
+
 static PyObject *enc_init(PyObject *self, PyObject *args) {
-    PyObject *tags, *etype;
-    if (!PyArg_ParseTuple(args, "O!O!", &PyDict_Type, &tags, &PyType_Type, &etype))
+    PyObject *tags, *etype, *stype, *estype;
+    if (!PyArg_ParseTuple(args, "O!O!O!O!", &PyDict_Type, &tags, &PyType_Type, &etype, &PyType_Type, &stype,
+                          &PyType_Type, &estype))
         return NULL;
     struct { const char *name; long *slot; } names[] = {
         {"T_NONE", &T_NONE_}, {"T_TRUE", &T_TRUE_}, {"T_FALSE", &T_FALSE_}, {"T_INT", &T_INT_},
         {"T_FLOAT", &T_FLOAT_}, {"T_STR", &T_STR_}, {"T_TUPLE", &T_TUPLE_}, {"T_REF", &T_REF_},
         {"T_EXT", &T_EXT_}, {"T_EVENT", &T_EVENT_}, {"T_NULL", &T_NULL_}, {"T_INTERN", &T_INTERN_},
-        {"INTERN_MIN", &INTERN_MIN_}};
+        {"T_FROZENSET", &T_FROZENSET_}, {"INTERN_MIN", &INTERN_MIN_}};
     for (size_t i = 0; i < sizeof(names) / sizeof(names[0]); i++) {
         PyObject *v = PyDict_GetItemString(tags, names[i].name);
         if (v == NULL) {
@@ -460,13 +519,16 @@ static PyObject *enc_init(PyObject *self, PyObject *args) {
             return NULL;
     }
     Py_XSETREF(event_type, (PyTypeObject *)Py_NewRef(etype));
+    Py_XSETREF(sync_type, (PyTypeObject *)Py_NewRef(stype));
+    Py_XSETREF(eventset_type, (PyTypeObject *)Py_NewRef(estype));
     str_enc_slow = PyUnicode_InternFromString("_enc_slow");
     str_interned = PyUnicode_InternFromString("_interned");
     str_ext_index = PyUnicode_InternFromString("ext_index");
     str_name = PyUnicode_InternFromString("name");
     str_data = PyUnicode_InternFromString("data");
     str_refs = PyUnicode_InternFromString("_refs");
-    if (!str_enc_slow || !str_interned || !str_ext_index || !str_name || !str_data || !str_refs)
+    str_copy = PyUnicode_InternFromString("_copy");
+    if (!str_enc_slow || !str_interned || !str_ext_index || !str_name || !str_data || !str_refs || !str_copy)
         return NULL;
     Py_RETURN_NONE;
 }
@@ -481,7 +543,8 @@ static PyMethodDef methods[] = {
      "the builtins that guard(True) refuses, the exception, and decide(caller's file) -> refuse?"},
     {"guard", guard, METH_O, "refuse (True) or allow (False) calls of the installed builtins"},
     {"enc", (PyCFunction)(void (*)(void))enc, METH_FASTCALL, "keys.Keys._enc's fast path"},
-    {"enc_init", enc_init, METH_VARARGS, "the tags of keys.py and the Event type, for enc()"},
+    {"enc_init", enc_init, METH_VARARGS, "the tags of keys.py and the Event, Sync and EventSet types, for enc()"},
+    {"copy_fast", (PyCFunction)(void (*)(void))copy_fast, METH_FASTCALL, "keys.Copier._copy's fast path"},
     {NULL, NULL, 0, NULL},
 };
 
