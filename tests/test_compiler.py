@@ -264,3 +264,23 @@ def test_predicates_closing_over_locals_keep_their_state():
     p = compiled(window(), clock())
     assert summary(p)["states"] == summary(program_from_json(program_to_json(p)))["states"]
     assert p.bthreads[0].n_states == 3
+
+
+CLOSED = []
+
+
+def test_no_finally_runs_in_helpers_while_compiling():
+    def forever():
+        try:
+            while True:
+                yield sync(request=A)
+        finally:
+            CLOSED.append("closed")  # would be a change of a global, refused, had the compiler closed a copy
+
+    @bthread
+    def delegating():
+        yield from forever()
+
+    assert compiled(delegating(), resume=True).bthreads[0].n_states == 1
+    assert CLOSED == []  # copies are let go without running their finally code, the helper's included
+    assert compiled(delegating(), resume=False).bthreads[0].n_states == 1  # replayed copies close at the end

@@ -38,7 +38,7 @@ static PyObject *slots(PyObject *self, PyObject *arg) {
     }
     PyGenObject *gen = (PyGenObject *)arg;
     if (gen->gi_frame_state >= FRAME_EXECUTING)
-        return Py_BuildValue("(iiO)", (int)gen->gi_frame_state, -1, Py_None);
+        return Py_BuildValue("(ii())", (int)gen->gi_frame_state, -1);
     _PyInterpreterFrame *f = (_PyInterpreterFrame *)gen->gi_iframe;
     PyObject *out = PyTuple_New(f->stacktop);
     if (out == NULL)

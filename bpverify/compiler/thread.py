@@ -248,10 +248,17 @@ class ThreadCompiler:
         return tuple(parts)
 
     def _discard(self, gen: Any) -> None:
-        if self.s.copier is not None:
-            self.s.copier.r.discard(gen)
-        else:
+        """Let go of a generator without running `finally` code: its own, or that of the generators it
+        holds on its stack (`yield from`, a `for` loop over a generator). Replaying, they wait till the end."""
+        if self.s.copier is None:
             self.s.graveyard.append(gen)
+            return
+        r = self.s.copier.r
+        stack = [gen]
+        while stack:
+            g = stack.pop()
+            stack.extend(v for v in frames.slots(g)[2] if type(v) is types.GeneratorType)
+            r.discard(g)
 
     def _ancestor(self, k: int, up: int) -> int:
         for _ in range(up):
