@@ -284,3 +284,24 @@ def test_no_finally_runs_in_helpers_while_compiling():
     assert compiled(delegating(), resume=True).bthreads[0].n_states == 1
     assert CLOSED == []  # copies are let go without running their finally code, the helper's included
     assert compiled(delegating(), resume=False).bthreads[0].n_states == 1  # replayed copies close at the end
+
+
+TALLY = {"n": 0}
+
+
+def _count():
+    TALLY["n"] += 1
+
+
+def test_a_change_of_shared_state_names_the_line_that_made_it():
+    @bthread
+    def counting():
+        for _ in range(3):
+            yield sync(request=A)
+            _count()
+
+    line = _count.__code__.co_firstlineno + 1
+    for resume in (True, False):
+        with pytest.raises(CompileError, match=rf"b-thread counting \(.*test_compiler.py:{line}\): global TALLY "
+                                               r"\(read by _count\) changed"):
+            compiled(counting(), resume=resume)

@@ -218,12 +218,16 @@ class Constants:
         except (Unkeyable, RecursionError) as exc:
             return f"unwatchable: {exc}"
 
-    def changed(self, owner: str | None = None) -> tuple[str, str] | None:
+    def changed(self) -> tuple[str, str] | None:
         """(b-thread, what) of the first watched value that differs from the snapshot; None when none does."""
         for (who, what, read), before in zip(self.watch, self.baseline, strict=True):
-            if (owner is None or who == owner) and self._encode(read) != before:
+            if self._encode(read) != before:
                 return who, what
         return None
+
+    def rebase(self) -> None:
+        """Take the snapshot anew (to find where a change that was seen happens again)."""
+        self.baseline = [self._encode(read) for _, _, read in self.watch]
 
 
 def _contents(cell: types.CellType) -> Any:

@@ -12,6 +12,7 @@ with are marked finished without running their `finally` code.
 from __future__ import annotations
 
 import gc
+import sys
 import traceback
 import types
 from collections import deque
@@ -29,6 +30,10 @@ from .freeze import Unfreezable, freeze
 from .keys import CannotCopy, Copier, Keys, Unkeyable
 
 __all__ = ["ThreadCompiler", "Shared", "CannotResume"]
+
+
+class _Found(BaseException):
+    """The line that changed a watched value (`ThreadCompiler._locate`)."""
 
 
 class CannotResume(Exception):
@@ -81,6 +86,7 @@ class ThreadCompiler:
         self.by_key: dict[Any, int] = {}
         self.pending: deque[tuple[int, Event]] = deque()
         self.requested: set[Event] = set()
+        self.since_check: list[tuple[int, Event]] = []  # transitions since shared state was last seen unchanged
         self.replays = 0
         first = [self._start() for _ in range(2)]
         self._same(first, None)
@@ -362,6 +368,7 @@ class ThreadCompiler:
             key = self._same(runs, k, e)
             self._discard(runs[1][0])
             node.edges[e] = self._add(runs[0], k, e, key)
+            self.since_check.append((k, e))
             s.transitions += 1
             done += 1
             if s.transitions & (s.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
@@ -374,13 +381,47 @@ class ThreadCompiler:
         return done
 
     def check_constants(self) -> None:
+        """Refuse a change of what b-threads may only read, naming the line that made it where it can be found
+        again: each transition since the last check is run once more, line by line on a tracer, on a copy."""
         hit = self.s.constants.changed()
-        if hit is not None:
-            who, what = hit
-            raise CompileError(f"b-thread {self.spec.name} ({self.where}): {what} changed while compiling "
-                               f"(read by b-thread {who}): globals, closure variables, defaults and arguments "
-                               "are shared by every instance and must stay constant; keep the b-thread's state "
-                               "in its local variables")
+        if hit is None:
+            self.since_check.clear()
+            return
+        who, what = hit
+        where = self._locate() or f"{self.where}, in a step from the yield at line {self._lines_since_check()}"
+        raise CompileError(f"b-thread {self.spec.name} ({where}): {what} changed while compiling (read by b-thread "
+                           f"{who}): globals, closure variables, defaults and arguments are shared by every "
+                           "instance and must stay constant; keep the b-thread's state in its local variables")
+
+    def _lines_since_check(self) -> str:
+        return " or ".join(str(n) for n in sorted({self.nodes[k].design[0][1] for k, _ in self.since_check})) or "?"
+
+    def _locate(self) -> str | None:
+        """FILE:LINE of the line that changes a watched value when a transition since the last check runs again."""
+        constants = self.s.constants
+        constants.rebase()
+        last: list[str] = []
+
+        def tracer(frame: Any, event: str, arg: Any) -> Any:
+            if event in ("line", "return"):
+                if last and constants.changed() is not None:
+                    raise _Found(last[-1])
+                last.append(f"{frame.f_code.co_filename}:{frame.f_lineno}")
+            return tracer
+
+        for k, e in self.since_check:
+            gen = self._generator_at(k)
+            sys.settrace(tracer)
+            try:
+                self._run(gen, e, k)
+            except _Found as found:
+                return str(found)
+            except CompileError:
+                pass
+            finally:
+                sys.settrace(None)
+            last.clear()
+        return None
 
     def verify_pristine(self) -> None:
         """Every pristine generator still has the state it was keyed by (nothing shared was changed)."""
