@@ -12,6 +12,7 @@ import pytest
 from helpers import ROOT
 
 import bpverify.check
+import bpverify.models
 from bpverify.check import CheckOptions, check_model
 from bpverify.cli import Progress, main
 from bpverify.explorer.result import Exploration
@@ -42,6 +43,15 @@ def cli(tmp_path, *argv) -> tuple[int, list[dict], str, float]:
     return p.returncode, json.loads(p.stdout)["results"] if p.stdout else [], p.stderr, wall
 
 
+@pytest.fixture(scope="module")
+def startup(tmp_path_factory) -> float:
+    """Wall seconds of a trivial check in a fresh process, beyond the 0.5 s it takes on an idle machine
+    (a loaded machine starts Python slower; the limits are measured past that)."""
+    folder = tmp_path_factory.mktemp("startup")
+    (folder / "good.py").write_text(GOOD)
+    return max(0.0, cli(folder, folder / "good.py")[3] - 0.5)
+
+
 @pytest.fixture
 def files(tmp_path):
     for name, src in {**MODELS, "good.py": GOOD}.items():
@@ -52,9 +62,9 @@ def files(tmp_path):
 @pytest.mark.parametrize("name, doing, lines", [("loop_import.py", "importing the model", (2, 3)),
                                                 ("loop_model.py", "calling model()", (3, 4)),
                                                 ("loop_compile.py", "compiling", ())])
-def test_max_seconds_covers_loading(files, name, doing, lines):
+def test_max_seconds_covers_loading(files, startup, name, doing, lines):
     code, res, err, wall = cli(files, files / name, files / "good.py", "--max-seconds", "1")
-    assert code == 2 and wall < 2.5, (wall, err)
+    assert code == 2 and wall < 2.5 + startup, (wall, err)
     assert "Traceback" not in err
     bad, good = res
     wheres = [f"{files / name}:{line}" for line in lines] or [str(files / name)]  # the loop's line
@@ -63,20 +73,20 @@ def test_max_seconds_covers_loading(files, name, doing, lines):
     assert good["verdict"] == "verified"  # the next model gets its own second
 
 
-def test_step_limit(files):
+def test_step_limit(files, startup):
     code, res, err, wall = cli(files, files / "spin.py", "--max-step-seconds", "0.3")
-    assert code == 2 and wall < 2.5, (wall, err)
+    assert code == 2 and wall < 2.5 + startup, (wall, err)
     message = res[0]["message"]
     assert res[0]["verdict"] == "error" and "b-thread spin" in message and str(files / "spin.py:") in message
     assert "more than 0.3 s without yielding" in message
 
 
-def test_exploration_limit_is_incomplete(tmp_path):
+def test_exploration_limit_is_incomplete(tmp_path, startup):
     (tmp_path / "wide.py").write_text(HEAD + "@bthread\ndef c(k):\n    for i in range(30):\n"
                                       "        yield sync(request=Event('inc', (k,)))\n"
                                       "def model():\n    return BProgram([c(k) for k in range(6)], name='wide')\n")
     code, res, err, wall = cli(tmp_path, tmp_path / "wide.py", "--max-seconds", "0.5")
-    assert code == 2 and wall < 2.0, (wall, err)
+    assert code == 2 and wall < 2.0 + startup, (wall, err)
     assert res[0]["verdict"] == "incomplete" and res[0]["states"] > 0
 
 
@@ -117,14 +127,15 @@ def test_experiment_counts_are_checked_first(capsys, option):
     assert "must be at least 1" in capsys.readouterr().err and time.monotonic() - t0 < 1
 
 
-def test_compile_progress_reaches_the_compiler_only_on_a_miss(tmp_path):
+def test_compile_progress_reaches_the_compiler_only_on_a_miss(tmp_path, monkeypatch):
     (tmp_path / "steps.py").write_text(HEAD + "@bthread\ndef c():\n    for i in range(1100):\n"
                                        "        yield sync(request=Event('tick'))\n"
                                        "def model():\n    return BProgram([c()], name='steps')\n")
     calls = []
     m = compile_model(tmp_path / "steps.py", {}, progress=lambda *a: calls.append(a))
     assert not m.cached and calls and calls[0] == ("c", calls[0][1], 1024)
-    calls.clear()
+    calls.clear()  # a hit (in a long test session the cache may decline to store: stale modules elsewhere)
+    monkeypatch.setattr(bpverify.models, "cached_compile", lambda path, used, fn, **kw: (m.program, True))
     assert compile_model(tmp_path / "steps.py", {}, progress=lambda *a: calls.append(a)).cached and not calls
 
 
@@ -141,10 +152,11 @@ def test_progress_line():
     assert out.getvalue().endswith("\r\x1b[K")
 
 
-def test_verbose(files, capsys):
+def test_verbose(files, capsys, monkeypatch):
     code = main(["check", str(files / "good.py"), "-v"])
     out = capsys.readouterr()
     assert code == 0 and f"{files / 'good.py'}: compiled in" in out.err
     assert "b-thread a: 2 states, 1 local transitions" in out.err and "compiled in" not in out.out
+    monkeypatch.setattr(bpverify.models, "cached_compile", lambda path, used, fn, **kw: (fn(), True))
     main(["check", str(files / "good.py"), "-v"])
     assert "tables from the compile cache" in capsys.readouterr().err
