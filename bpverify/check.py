@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .compiler import CompileReport
-from .errors import BPError, KernelError
+from .errors import BPError, CompileTimeout, KernelError
 from .explorer import ENGINES, PROPERTIES, Exploration, Settings
 from .kernel import Kernel
 from .limits import TimeLimit, Watchdog, deadline_after
@@ -160,7 +160,6 @@ def _judge(expect: Any, verdict: str, kinds: set[str], options: CheckOptions) ->
 
 
 GRACE = 0.5  # seconds past --max-seconds before the watchdog stops an exploration that did not stop itself
-_EARLY = 0.2  # a watchdog may fire up to a timer tick before its deadline
 
 
 def _load(path: Path, params: dict, options: CheckOptions, deadline: float | None,
@@ -219,8 +218,7 @@ def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
                 return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0,
                                    None, _stopped(path, options, phase[-1], exc))
             except BPError as exc:
-                late = deadline is not None and time.monotonic() >= deadline - _EARLY and phase[-1] == "compiling"
-                message = _stopped(path, options, phase[-1]) if late else str(exc)
+                message = _stopped(path, options, phase[-1]) if isinstance(exc, CompileTimeout) else str(exc)
                 return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0,
                                    None, message)
             explore = options if deadline is None else replace(options, max_seconds=max(0.0, deadline -

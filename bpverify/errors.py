@@ -1,6 +1,6 @@
 """One error base class: every problem a user can fix is a `BPError` naming the file, b-thread or line."""
 
-__all__ = ["BPError", "ModelError", "CompileError", "KernelError", "InvalidArgument"]
+__all__ = ["BPError", "ModelError", "CompileError", "CompileTimeout", "KernelError", "InvalidArgument"]
 
 
 class BPError(Exception):
@@ -17,6 +17,10 @@ class ModelError(BPError, ValueError):
 
 class CompileError(BPError):
     """A b-thread cannot be compiled to an LTS (a refusal of DESIGN.md, a limit, an exception)."""
+
+
+class CompileTimeout(CompileError):
+    """The deadline passed while compiling (a limit met while compiling: verdict error, never verified)."""
 
 
 class KernelError(BPError):

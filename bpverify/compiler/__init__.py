@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 
 from ..bthreads import BProgram
-from ..errors import CompileError, InvalidArgument
+from ..errors import CompileError, CompileTimeout, InvalidArgument
 from ..events import Event
 from ..limits import STEP_SECONDS, TimeLimit, Watchdog
 from ..program import CompiledProgram
@@ -77,7 +77,7 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
         with Watchdog(deadline, step_seconds) as dog:
             comps, alphabet = _explore(program, max_bthread_states, r, dog, progress, report)
     except TimeLimit:
-        raise CompileError(f"program {program.name}: stopped at the time limit while compiling") from None
+        raise CompileTimeout(f"program {program.name}: stopped at the time limit while compiling") from None
     finally:
         if collecting:
             gc.enable()

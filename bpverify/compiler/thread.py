@@ -120,8 +120,8 @@ class ThreadCompiler:
         except Nondeterminism as exc:
             raise CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}) called {exc}, a source of "
                                "nondeterminism: a b-thread must be a function of its arguments and events") from None
-        except StepLimit:
-            raise CompileError(f"b-thread {self.spec.name} ({self._user_line_now(gen)}) ran for more than "
+        except StepLimit as exc:
+            raise CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}) ran for more than "
                                f"{dog.step_seconds:g} s without yielding {self._when(node, event)}") from None
         except (TimeLimit, CompileError):
             raise
@@ -154,9 +154,6 @@ class ThreadCompiler:
         """FILE:LINE of the innermost frame of the b-thread's own file that `exc` came through."""
         tb = [fs for fs in traceback.extract_tb(exc.__traceback__) if fs.filename == self.code.co_filename]
         return f"{self.code.co_filename}:{tb[-1].lineno if tb else self.code.co_firstlineno}"
-
-    def _user_line_now(self, gen: Any) -> str:
-        return f"{self.code.co_filename}:{gen.gi_frame.f_lineno if gen.gi_frame else self.code.co_firstlineno}"
 
     def _error(self, exc: BaseException, when: str) -> CompileError:
         return CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}) raised "
@@ -266,10 +263,13 @@ class ThreadCompiler:
             stack.extend(v for v in frames.slots(g)[2] if type(v) is types.GeneratorType)
             r.discard(g)
 
-    def _ancestor(self, k: int, up: int) -> int:
-        for _ in range(up):
+    def _path(self, k: int) -> list[int]:
+        """The nodes from the initial one down to k, along the prefixes that first reached them."""
+        out = []
+        while k >= 0:
+            out.append(k)
             k = self.nodes[k].parent
-        return k
+        return out[::-1]
 
     def _prefix(self, k: int | None) -> list[Event]:
         out = []
@@ -295,11 +295,11 @@ class ThreadCompiler:
             return gen
         self.replays += 1
         gen, out = self._start()
-        prefix = self._prefix(k)
-        for j, e in enumerate(prefix):
+        path = self._path(k)
+        for parent, child in zip(path, path[1:], strict=False):
             if out[0] != "sync":
                 raise self._nondeterministic(k, None)
-            out = self._run(gen, e, self._ancestor(k, len(prefix) - j))
+            out = self._run(gen, self.nodes[child].event, parent)
         if out[0] != "sync" or self._frame_key(gen) != self._node_frame_key(node):
             raise self._nondeterministic(k, None)
         return gen
