@@ -104,13 +104,14 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
     keys = Keys(constants.objects, immutables)
     guard = Guard()
     alphabet: set[Event] = set()
+    order: list[Event] = []
     members: dict = {}
     member_keys = Keys(constants.objects)  # an event set's key on its own: its own verdicts on immutability
     comps: list[ThreadCompiler] = []
     for spec in program.bthreads:
         copier = Copier(constants.objects, r, immutables) if r is not None else None
         comps.append(ThreadCompiler(spec, Shared(constants, keys, copier, guard, dog, limit, alphabet, members,
-                                                 member_keys, progress)))
+                                                 member_keys, progress, order)))
     while True:
         for k, c in enumerate(comps):
             try:
@@ -119,7 +120,8 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
                 if report is not None:
                     report.append(f"b-thread {c.spec.name}: replayed, not resumed: {why}")
                 c.finish()
-                shared = Shared(constants, keys, None, guard, dog, limit, alphabet, members, member_keys, progress)
+                shared = Shared(constants, keys, None, guard, dog, limit, alphabet, members, member_keys, progress,
+                                order)
                 comps[k] = c = ThreadCompiler(c.spec, shared)
                 moved = c.run() + 1
             if moved:
@@ -128,6 +130,7 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
         if not new:
             break
         alphabet |= new
+        order.extend(sorted(new, key=str))
         for c in comps:
             c.react_to(new)
     for c in comps:

@@ -51,9 +51,10 @@ class Shared:
     watchdog: Watchdog
     limit: int
     alphabet: set[Event] = field(default_factory=set)
-    members: dict[Any, dict[Event, bool]] = field(default_factory=dict)  # EventSet key -> event -> in it
+    members: dict[Any, list] = field(default_factory=dict)  # EventSet key -> [events of `order` seen, members]
     member_keys: Keys = field(default_factory=lambda: Keys({}))  # keys of event sets apart from any frame
     progress: Callable[[str, int, int], None] | None = None
+    order: list[Event] = field(default_factory=list)  # the alphabet in the order its events were found
     transitions: int = 0
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
 
@@ -217,8 +218,7 @@ class ThreadCompiler:
         if node.sync is not None:
             self.requested |= node.sync.request
             node.reacts |= node.sync.request
-            for e in sorted(node.sync.request):
-                self.pending.append((k, e))
+            self.pending.extend((k, e) for e in sorted(node.sync.request, key=str))
             self._follow(k, self.s.alphabet)
         return k
 
@@ -316,7 +316,7 @@ class ThreadCompiler:
     def _follow(self, k: int, events: set[Event]) -> None:
         """Queue the transitions of node k on the alphabet `events` it waits for."""
         n = self.nodes[k]
-        for e in sorted(self.members(n.sync.wait_for, events, "wait_for", k) - n.reacts):
+        for e in sorted(self.members(n.sync.wait_for, events, "wait_for", k) - n.reacts, key=str):
             n.reacts.add(e)
             self.pending.append((k, e))
 
@@ -326,31 +326,33 @@ class ThreadCompiler:
             if n.sync is not None:
                 self._follow(k, events)
 
-    def members(self, s: Any, events: set[Event] | list[Event], what: str, k: int) -> set[Event]:
-        """The events of `events` in `s` (a frozenset of Events, or an EventSet evaluated as at the yield)."""
+    def members(self, s: Any, events: set[Event], what: str, k: int) -> set[Event]:
+        """The events of `events` (alphabet events) in `s`: a frozenset of Events, or an EventSet evaluated as at
+        the yield. An EventSet's members are found once per value of the set (its key) and alphabet event."""
         if not isinstance(s, EventSet):
-            return s & events if isinstance(events, set) else s & set(events)
+            return s & events
         cache_key = self.s.member_keys.key((s,))
-        known = self.s.members.setdefault(cache_key, {})
-        out = set()
-        guard = self.s.guard
-        for e in events:
-            hit = known.get(e)
-            if hit is None:
-                guard.on()
-                try:
-                    hit = known[e] = e in s
-                except Nondeterminism as exc:
-                    raise CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}): the {what} EventSet "
-                                       f"{s.name} called {exc}, a source of nondeterminism") from None
-                except Exception as exc:  # noqa: BLE001
-                    raise CompileError(f"b-thread {self.spec.name} ({self.where}, {self.label(k)}): the {what} "
-                                       f"EventSet {s.name} raised {type(exc).__name__}: {exc} on event {e}") from None
-                finally:
-                    guard.off()
-            if hit:
-                out.add(e)
-        return out
+        entry = self.s.members.get(cache_key)
+        if entry is None:
+            entry = self.s.members[cache_key] = [0, set()]
+        order = self.s.order
+        if entry[0] < len(order):
+            guard = self.s.guard
+            guard.on()
+            try:
+                for e in order[entry[0]:]:
+                    if e in s:
+                        entry[1].add(e)
+            except Nondeterminism as exc:
+                raise CompileError(f"b-thread {self.spec.name} ({self._user_line(exc)}): the {what} EventSet "
+                                   f"{s.name} called {exc}, a source of nondeterminism") from None
+            except Exception as exc:  # noqa: BLE001
+                raise CompileError(f"b-thread {self.spec.name} ({self.where}, {self.label(k)}): the {what} "
+                                   f"EventSet {s.name} raised {type(exc).__name__}: {exc} on event {e}") from None
+            finally:
+                guard.off()
+            entry[0] = len(order)
+        return entry[1] if events is self.s.alphabet else entry[1] & events
 
     def run(self) -> int:
         """Follow every pending transition (each on two fresh generators); how many there were."""
