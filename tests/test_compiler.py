@@ -305,3 +305,30 @@ def test_a_change_of_shared_state_names_the_line_that_made_it():
         with pytest.raises(CompileError, match=rf"b-thread counting \(.*test_compiler.py:{line}\): global TALLY "
                                                r"\(read by _count\) changed"):
             compiled(counting(), resume=resume)
+
+
+def test_without_a_c_compiler_the_compiler_replays(monkeypatch, tmp_path):
+    """No compiler and no built extension: `load` gives None, the compiler replays, the tables are the same."""
+    from bpverify import native as build
+    from bpverify.compiler import native
+    from bpverify.lts_json import program_to_json
+
+    @bthread
+    def two_counters():
+        seen = {"a": 0}
+        for _ in range(3):
+            e = yield sync(request=[A, B])
+            seen[e.name.lower()] = seen.get(e.name.lower(), 0) + 1
+        assert seen.get("b", 0) < 3, "three Bs"
+
+    want = program_to_json(compiled(two_counters(), resume=True))
+    monkeypatch.setattr(build, "user_folders", lambda: [tmp_path])
+    monkeypatch.setattr(build.shutil, "which", lambda _name: None)
+    native.load.cache_clear()
+    try:
+        assert native.load() is None
+        with pytest.raises(CompileError, match="needs the _resume extension"):
+            compiled(two_counters(), resume=True)
+        assert program_to_json(compiled(two_counters())) == want
+    finally:
+        native.load.cache_clear()

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from programs import lts_docs, naive_explore, shuffled
 
+from bpverify import native
 from bpverify.explorer import ENGINES, Settings, StopReason, compiled, reference, vector, visited
 from bpverify.kernel import Kernel
 from bpverify.lts_json import program_from_json
@@ -294,8 +295,8 @@ def test_without_a_c_compiler_the_arrays_do_everything(monkeypatch, tmp_path):
     """No compiler and no built kernel: `load` gives None and the engine's results are unchanged."""
     program = program_from_json(philosophers_json(6))
     want = outcome(vector.explore(program, Settings()))
-    monkeypatch.setattr(compiled, "_cache_folders", lambda: [tmp_path])
-    monkeypatch.setattr(compiled.shutil, "which", lambda _name: None)
+    monkeypatch.setattr(native, "user_folders", lambda: [tmp_path])
+    monkeypatch.setattr(native.shutil, "which", lambda _name: None)
     compiled.load.cache_clear()
     try:
         assert compiled.load() is None
@@ -309,7 +310,7 @@ def test_the_kernel_builds_into_a_private_cache_only(monkeypatch, tmp_path):
     shared, own = tmp_path / "shared", tmp_path / "own"
     shared.mkdir(mode=0o777)
     shared.chmod(0o777)  # writable by others: never used
-    monkeypatch.setattr(compiled, "_cache_folders", lambda: [shared, own])
+    monkeypatch.setattr(native, "user_folders", lambda: [shared, own])
     compiled.load.cache_clear()
     try:
         assert compiled.load() is not None

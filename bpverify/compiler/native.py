@@ -14,16 +14,12 @@ import functools
 import hashlib
 import importlib.machinery
 import importlib.util
-import os
-import shutil
-import subprocess
 import sys
 import sysconfig
-import tempfile
 from pathlib import Path
 from types import ModuleType
 
-from ..explorer.compiled import _cache_folders, _private
+from ..native import built, compile_c
 
 __all__ = ["load", "SUPPORTED"]
 
@@ -34,40 +30,13 @@ SUPPORTED = sys.implementation.name == "cpython" and sys.version_info[:2] == (3,
 @functools.cache
 def load() -> ModuleType | None:
     """The `_resume` extension module, built on first use; None where it cannot be had."""
-    if not SUPPORTED or os.name != "posix":
+    if not SUPPORTED:
         return None
-    source = _SOURCE.read_bytes()
-    tag = hashlib.sha256(source + sys.version.encode() + sys.platform.encode()).hexdigest()[:16]
-    suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
-    for folder in _cache_folders():
-        path = folder / f"resume-{tag}{suffix}"
-        try:
-            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-            if not _private(folder):
-                continue
-            if not path.exists():
-                _build(path)
-            module = _import(path)
-        except (OSError, ImportError, subprocess.SubprocessError):
-            continue
-        return module if _self_test(module) else None
-    return None
-
-
-def _build(path: Path) -> None:
-    compiler = next((c for c in (os.environ.get("CC"), "cc", "gcc", "clang") if c and shutil.which(c)), None)
-    if compiler is None:
-        raise OSError("no C compiler")
+    tag = hashlib.sha256(_SOURCE.read_bytes() + sys.version.encode() + sys.platform.encode()).hexdigest()[:16]
     include = sysconfig.get_paths()["include"]
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
-    os.close(fd)
-    try:
-        subprocess.run([compiler, "-O2", "-shared", "-fPIC", f"-I{include}", "-o", tmp, str(_SOURCE)],
-                       check=True, capture_output=True, timeout=120)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+    module = built(f"resume-{tag}{suffix}", lambda path: compile_c(_SOURCE, path, [f"-I{include}"]), _import)
+    return module if module is not None and _self_test(module) else None
 
 
 def _import(path: Path) -> ModuleType:

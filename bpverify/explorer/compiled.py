@@ -17,18 +17,13 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
-import os
-import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..cache import private as _private
-from ..cache import user_folders as _cache_folders
+from ..native import built, compile_c
 
 if TYPE_CHECKING:
     from .vector import _Tables
@@ -64,48 +59,22 @@ class _Struct(ctypes.Structure):
 @functools.cache
 def load() -> ctypes.CDLL | None:
     """The compiled kernel, built on first use; None where no C compiler can build it."""
-    if os.name != "posix":
-        return None
-    source = _SOURCE.read_bytes()
-    tag = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:16]
-    for folder in _cache_folders():
-        path = folder / f"kernel-{tag}.so"
-        try:
-            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-            if not _private(folder):
-                continue
-            if not path.exists():
-                _build(path)
-            lib = ctypes.CDLL(str(path))
-        except (OSError, subprocess.SubprocessError):
-            continue
-        lib.bp_struct_size.restype = _I
-        if lib.bp_struct_size() != ctypes.sizeof(_Struct):
-            raise RuntimeError(f"{path}: its bp_search does not match compiled._Struct")
-        lib.bp_start.argtypes = [ctypes.POINTER(_Struct), _I]
-        lib.bp_levels.argtypes = [ctypes.POINTER(_Struct)] + [_I] * 7
-        lib.bp_expand.argtypes = [ctypes.POINTER(_Struct), _P] + [_I] * 4
-        for name in ("bp_free", "bp_drop_levels", "bp_drop_successors"):
-            getattr(lib, name).argtypes = [ctypes.POINTER(_Struct)]
-            getattr(lib, name).restype = None
-        return lib
-    return None
+    tag = hashlib.sha256(_SOURCE.read_bytes() + sys.platform.encode()).hexdigest()[:16]
+    return built(f"kernel-{tag}.so", lambda path: compile_c(_SOURCE, path, ["-std=gnu99"]), _open)
 
 
-def _build(path: Path) -> None:
-    """Compile kernel.c into `path` (atomically: builds may run side by side)."""
-    compiler = next((c for c in (os.environ.get("CC"), "cc", "gcc", "clang") if c and shutil.which(c)), None)
-    if compiler is None:
-        raise OSError("no C compiler")
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
-    os.close(fd)
-    try:
-        subprocess.run([compiler, "-O2", "-std=gnu99", "-shared", "-fPIC", "-o", tmp, str(_SOURCE)],
-                       check=True, capture_output=True, timeout=120)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def _open(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    lib.bp_struct_size.restype = _I
+    if lib.bp_struct_size() != ctypes.sizeof(_Struct):
+        raise RuntimeError(f"{path}: its bp_search does not match compiled._Struct")
+    lib.bp_start.argtypes = [ctypes.POINTER(_Struct), _I]
+    lib.bp_levels.argtypes = [ctypes.POINTER(_Struct)] + [_I] * 7
+    lib.bp_expand.argtypes = [ctypes.POINTER(_Struct), _P] + [_I] * 4
+    for name in ("bp_free", "bp_drop_levels", "bp_drop_successors"):
+        getattr(lib, name).argtypes = [ctypes.POINTER(_Struct)]
+        getattr(lib, name).restype = None
+    return lib
 
 
 class Search:
