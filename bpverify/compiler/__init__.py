@@ -29,7 +29,7 @@ from .constants import Constants, Guard
 from .frames import STACK_SUPPORTED
 from .keys import Copier, Immutables, Keys
 from .partition import refine, states
-from .thread import CannotResume, Shared, ThreadCompiler
+from .thread import Audit, CannotResume, Shared, ThreadCompiler
 
 __all__ = ["compile_program", "refine", "DEFAULT_MAX_BTHREAD_STATES", "CompileReport"]
 
@@ -100,6 +100,7 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
              report: CompileReport | None) -> tuple[list[ThreadCompiler], set[Event]]:
     """Every b-thread's local states over the alphabet's fixed point; those that cannot resume replay."""
     constants = Constants(program.bthreads)
+    audit = Audit(constants)
     immutables = Immutables(constants.objects)
     keys = Keys(constants.objects, immutables)
     guard = Guard()
@@ -110,22 +111,20 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
     comps: list[ThreadCompiler] = []
     for spec in program.bthreads:
         copier = Copier(constants.objects, r, immutables) if r is not None else None
-        comps.append(ThreadCompiler(spec, Shared(constants, keys, copier, guard, dog, limit, alphabet, members,
+        comps.append(ThreadCompiler(spec, Shared(audit, keys, copier, guard, dog, limit, alphabet, members,
                                                  member_keys, progress, order)))
     while True:
         for k, c in enumerate(comps):
             try:
-                moved = c.run()
+                c.run()
             except CannotResume as why:
                 if report is not None:
                     report.append(f"b-thread {c.spec.name}: replayed, not resumed: {why}")
                 c.finish()
-                shared = Shared(constants, keys, None, guard, dog, limit, alphabet, members, member_keys, progress,
+                shared = Shared(audit, keys, None, guard, dog, limit, alphabet, members, member_keys, progress,
                                 order)
                 comps[k] = c = ThreadCompiler(c.spec, shared)
-                moved = c.run() + 1
-            if moved:
-                c.check_constants()
+                c.run()
         new = set().union(*(c.requested for c in comps)) - alphabet
         if not new:
             break
@@ -133,6 +132,7 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
         order.extend(sorted(new, key=str))
         for c in comps:
             c.react_to(new)
+    audit.check()
     for c in comps:
         c.verify_pristine()
     return comps, alphabet

@@ -33,7 +33,7 @@ __all__ = ["ThreadCompiler", "Shared", "CannotResume"]
 
 
 class _Found(BaseException):
-    """The line that changed a watched value (`ThreadCompiler._locate`)."""
+    """The line that changed a watched value (`Audit._locate`)."""
 
 
 class CannotResume(Exception):
@@ -41,10 +41,72 @@ class CannotResume(Exception):
 
 
 @dataclass
+class Audit:
+    """The watch over shared state: transitions so far, and those since it was last seen unchanged."""
+
+    constants: Constants
+    transitions: int = 0
+    since: list = field(default_factory=list)  # (ThreadCompiler, node, event)
+
+    def step(self, c: ThreadCompiler, k: int, e: Event) -> None:
+        self.since.append((c, k, e))
+        self.transitions += 1
+        if self.transitions & (self.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
+            self.check()
+
+    def check(self) -> None:
+        """Refuse a change of what b-threads may only read, naming the b-thread and line that made it where it
+        can be found again: each transition since the last check runs once more, on a copy, line by line."""
+        hit = self.constants.changed()
+        if hit is None:
+            self.since.clear()
+            return
+        who, what = hit
+        found = self._locate()
+        if found is not None:
+            culprit, where = found
+        else:
+            culprit = " or ".join(sorted({c.spec.name for c, _, _ in self.since})) or "?"
+            files = " or ".join(sorted({c.code.co_filename for c, _, _ in self.since})) or "?"
+            lines = " or ".join(str(n) for n in sorted({c.nodes[k].design[0][1] for c, k, _ in self.since})) or "?"
+            where = f"{files}, in a step from the yield at line {lines}"
+        raise CompileError(f"b-thread {culprit} ({where}): {what} changed while compiling (read by b-thread {who}): "
+                           "globals, closure variables, defaults and arguments are shared by every instance and "
+                           "must stay constant; keep the b-thread's state in its local variables")
+
+    def _locate(self) -> tuple[str, str] | None:
+        """(b-thread, FILE:LINE) of the line that changes a watched value when a transition runs again."""
+        constants = self.constants
+        constants.rebase()
+        last: list[str] = []
+
+        def tracer(frame: Any, event: str, arg: Any) -> Any:
+            if event in ("line", "return"):
+                if last and constants.changed() is not None:
+                    raise _Found(last[-1])
+                last.append(f"{frame.f_code.co_filename}:{frame.f_lineno}")
+            return tracer
+
+        for c, k, e in self.since:
+            gen = c._generator_at(k)
+            sys.settrace(tracer)
+            try:
+                c._run(gen, e, k)
+            except _Found as where:
+                return c.spec.name, str(where)
+            except CompileError:
+                pass
+            finally:
+                sys.settrace(None)
+            last.clear()
+        return None
+
+
+@dataclass
 class Shared:
     """What the b-threads of one compilation share."""
 
-    constants: Constants
+    audit: Audit
     keys: Keys
     copier: Copier | None  # None: replay mode
     guard: Guard
@@ -55,7 +117,7 @@ class Shared:
     member_keys: Keys = field(default_factory=lambda: Keys({}))  # keys of event sets apart from any frame
     progress: Callable[[str, int, int], None] | None = None
     order: list[Event] = field(default_factory=list)  # the alphabet in the order its events were found
-    transitions: int = 0
+    transitions: int = 0  # this b-thread's
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
 
 
@@ -87,7 +149,6 @@ class ThreadCompiler:
         self.by_key: dict[Any, int] = {}
         self.pending: deque[tuple[int, Event]] = deque()
         self.requested: set[Event] = set()
-        self.since_check: list[tuple[int, Event]] = []  # transitions since shared state was last seen unchanged
         self.replays = 0
         first = [self._start() for _ in range(2)]
         self._same(first, None)
@@ -240,7 +301,7 @@ class ThreadCompiler:
                     except ValueError:
                         continue
                 try:
-                    local.append((name, freeze(v, self.s.constants.names)))
+                    local.append((name, freeze(v, self.s.audit.constants.names)))
                 except Unfreezable as u:
                     raise CompileError(
                         f"b-thread {self.spec.name} ({code.co_filename}:{line}): local variable {name!r} holds "
@@ -370,60 +431,15 @@ class ThreadCompiler:
             key = self._same(runs, k, e)
             self._discard(runs[1][0])
             node.edges[e] = self._add(runs[0], k, e, key)
-            self.since_check.append((k, e))
             s.transitions += 1
             done += 1
-            if s.transitions & (s.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
-                self.check_constants()
+            s.audit.step(self, k, e)
             if s.transitions & 1023 == 0:
                 gc.collect(1)  # the young generations only: the states kept so far are not traversed again
                 s.watchdog.check()
                 if s.progress is not None:
                     s.progress(self.spec.name, len(self.nodes), s.transitions)
         return done
-
-    def check_constants(self) -> None:
-        """Refuse a change of what b-threads may only read, naming the line that made it where it can be found
-        again: each transition since the last check is run once more, line by line on a tracer, on a copy."""
-        hit = self.s.constants.changed()
-        if hit is None:
-            self.since_check.clear()
-            return
-        who, what = hit
-        where = self._locate() or f"{self.where}, in a step from the yield at line {self._lines_since_check()}"
-        raise CompileError(f"b-thread {self.spec.name} ({where}): {what} changed while compiling (read by b-thread "
-                           f"{who}): globals, closure variables, defaults and arguments are shared by every "
-                           "instance and must stay constant; keep the b-thread's state in its local variables")
-
-    def _lines_since_check(self) -> str:
-        return " or ".join(str(n) for n in sorted({self.nodes[k].design[0][1] for k, _ in self.since_check})) or "?"
-
-    def _locate(self) -> str | None:
-        """FILE:LINE of the line that changes a watched value when a transition since the last check runs again."""
-        constants = self.s.constants
-        constants.rebase()
-        last: list[str] = []
-
-        def tracer(frame: Any, event: str, arg: Any) -> Any:
-            if event in ("line", "return"):
-                if last and constants.changed() is not None:
-                    raise _Found(last[-1])
-                last.append(f"{frame.f_code.co_filename}:{frame.f_lineno}")
-            return tracer
-
-        for k, e in self.since_check:
-            gen = self._generator_at(k)
-            sys.settrace(tracer)
-            try:
-                self._run(gen, e, k)
-            except _Found as found:
-                return str(found)
-            except CompileError:
-                pass
-            finally:
-                sys.settrace(None)
-            last.clear()
-        return None
 
     def verify_pristine(self) -> None:
         """Every pristine generator still has the state it was keyed by (nothing shared was changed)."""
