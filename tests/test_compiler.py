@@ -332,3 +332,35 @@ def test_without_a_c_compiler_the_compiler_replays(monkeypatch, tmp_path):
         assert program_to_json(compiled(two_counters())) == want
     finally:
         native.load.cache_clear()
+
+
+class _Tag:
+    """Hashable by value, yet a plain object a copy has to rebuild."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __eq__(self, other):
+        return isinstance(other, _Tag) and other.n == self.n
+
+    def __hash__(self):
+        return hash(self.n)
+
+
+def test_a_bthread_that_cannot_be_copied_exactly_is_replayed():
+    from bpverify.compiler import CompileReport
+    from bpverify.lts_json import program_to_json
+
+    @bthread
+    def tagged():
+        tags = frozenset({_Tag(1), _Tag(2)})  # a frozenset of objects with attributes: not copied, replayed
+        for k in range(3):
+            e = yield sync(request=[A, B])
+            tags = tags | {_Tag(10 + k)} if e == A else tags
+        assert len(tags) < 5, "three As"
+
+    report = CompileReport()
+    resumed = compiled(tagged(), report=report)
+    assert [line for line in report if "tagged: replayed, not resumed: a frozenset of mutable objects" in line]
+    assert program_to_json(resumed) == program_to_json(compiled(tagged(), resume=False))
+    assert summary(resumed)["kinds"] == ["assertion"]

@@ -109,32 +109,37 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
     members: dict = {}
     member_keys = Keys(constants.objects)  # an event set's key on its own: its own verdicts on immutability
     comps: list[ThreadCompiler] = []
-    for spec in program.bthreads:
-        copier = Copier(constants.objects, r, immutables) if r is not None else None
-        comps.append(ThreadCompiler(spec, Shared(audit, keys, copier, guard, dog, limit, alphabet, members,
-                                                 member_keys, progress, order)))
-    while True:
-        for k, c in enumerate(comps):
-            try:
-                c.run()
-            except CannotResume as why:
-                if report is not None:
-                    report.append(f"b-thread {c.spec.name}: replayed, not resumed: {why}")
-                c.finish()
-                shared = Shared(audit, keys, None, guard, dog, limit, alphabet, members, member_keys, progress,
-                                order)
-                comps[k] = c = ThreadCompiler(c.spec, shared)
-                c.run()
-        new = set().union(*(c.requested for c in comps)) - alphabet
-        if not new:
-            break
-        alphabet |= new
-        order.extend(sorted(new, key=str))
+    try:
+        for spec in program.bthreads:
+            copier = Copier(constants.objects, r, immutables) if r is not None else None
+            comps.append(ThreadCompiler(spec, Shared(audit, keys, copier, guard, dog, limit, alphabet, members,
+                                                     member_keys, progress, order)))
+        while True:
+            for k, c in enumerate(comps):
+                try:
+                    c.run()
+                except CannotResume as why:
+                    if report is not None:
+                        report.append(f"b-thread {c.spec.name}: replayed, not resumed: {why}")
+                    c.finish()
+                    audit.since = [step for step in audit.since if step[0] is not c]
+                    shared = Shared(audit, keys, None, guard, dog, limit, alphabet, members, member_keys, progress,
+                                    order)
+                    comps[k] = c = ThreadCompiler(c.spec, shared)
+                    c.run()
+            new = set().union(*(c.requested for c in comps)) - alphabet
+            if not new:
+                break
+            alphabet |= new
+            order.extend(sorted(new, key=str))
+            for c in comps:
+                c.react_to(new)
+        audit.check()
         for c in comps:
-            c.react_to(new)
-    audit.check()
-    for c in comps:
-        c.verify_pristine()
+            c.verify_pristine()
+    except BaseException:
+        _finish(comps)
+        raise
     return comps, alphabet
 
 
