@@ -148,9 +148,11 @@ def no_static_collision(plan: NavPlan):
 
 @bthread
 def geofence(plan: NavPlan):
-    """Never leave the geofence."""
-    yield sync(wait_for=EventSet(lambda e: e.name == "move" and not plan.in_fence(e.data[1]), "fence-exits"))
-    assert False, "the UAV left the geofence"
+    """Never leave the geofence, nor the route corridor (`NavOptions.corridor`)."""
+    yield sync(wait_for=EventSet(lambda e: e.name == "move" and not (plan.in_fence(e.data[1])
+                                                                     and plan.in_corridor(e.data[1])),
+                                 "fence-exits"))
+    assert False, "the UAV left the geofence or its corridor"
 
 
 @bthread

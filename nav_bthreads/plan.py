@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 from bpverify import Event, Memo, Sync, sync
+from bpverify.errors import InvalidArgument
 
 from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, seen
-from .planner import neighbors
+from .planner import astar, neighbors
 from .worlds import Grid, World
 
 __all__ = ["NavOptions", "NavPlan"]
@@ -50,6 +51,8 @@ class NavOptions:
     lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
     min_height: int = 1  # 3D worlds: lowest flight level outside take-off and landing
     fence: tuple[Cell, Cell] | None = None  # geofence: the lowest and highest corner of the allowed box
+    corridor: int | None = None  # fly only within this Chebyshev distance of the global A* route; None: anywhere
+    battery_slack: int | None = None  # rounds beyond the way to the goal and home; None: twice the way to the goal
     battery_bug: bool = False  # planted bug: the landing reserve rule off by one
 
 
@@ -68,6 +71,7 @@ class NavPlan:
             self.flight_start = self.world.start[:2] + (max(self.world.start[2], self.options.min_height),)
         else:
             self.flight_start = self.world.start
+        self.corridor  # noqa: B018 -- plan the global route now: the planner's grid cache fills before compiling
 
     # -- the map ------------------------------------------------------------------------------------
     @cached_property
@@ -75,9 +79,32 @@ class NavPlan:
         return frozenset(map(tuple, self.options.hidden))
 
     def flyable(self, c: Cell) -> bool:
-        """Inside the map and the geofence, and (3D) at or above the minimum flight height."""
+        """Inside the map, the geofence and the route corridor, and (3D) at or above the minimum flight height."""
         g = self.world.grid
-        return g.in_bounds(c) and self.in_fence(c) and (g.dims == 2 or c[2] >= self.options.min_height)
+        return (g.in_bounds(c) and self.in_fence(c) and self.in_corridor(c)
+                and (g.dims == 2 or c[2] >= self.options.min_height))
+
+    @cached_property
+    def route(self) -> tuple[Cell, ...]:
+        """The global A* route from the start to the goal over the whole map as known at take-off."""
+        path = astar(self._view(self.hidden), self.flight_start, self.flight_goal)
+        if path is None:
+            raise InvalidArgument(f"no route from {self.flight_start} to {self.flight_goal} in {self.world.grid.name}")
+        return path.cells
+
+    @cached_property
+    def corridor(self) -> frozenset[Cell] | None:
+        """The cells within Chebyshev distance `NavOptions.corridor` of `route` (None: no corridor)."""
+        w = self.options.corridor
+        if w is None:
+            return None
+        cells = frozenset(n for c in self.route for n in self._near(c, w) if self.world.grid.in_bounds(n))
+        if self.flight_home not in cells:
+            raise InvalidArgument(f"home {self.flight_home} lies outside the corridor of width {w}")
+        return cells
+
+    def in_corridor(self, c: Cell) -> bool:
+        return self.corridor is None or c in self.corridor
 
     def steps(self, c: Cell, known: frozenset[Cell], trap: frozenset[Cell]) -> list[tuple[Cell, float]]:
         """Legal moves from c on the known map: hidden obstacles not in `known` look free, `trap` blocked."""
@@ -152,8 +179,9 @@ class NavPlan:
     def battery(self) -> int:
         if self.options.battery is not None:
             return self.options.battery
-        d = self.distances(self.flight_goal, frozenset())
-        return 3 * (self._hops(d) + 1) + self.low_threshold
+        way = self._hops(self.distances(self.flight_goal, frozenset())) + 1
+        slack = 2 * way if self.options.battery_slack is None else self.options.battery_slack
+        return way + slack + self.low_threshold
 
     @cached_property
     def low_threshold(self) -> int:

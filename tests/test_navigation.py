@@ -102,3 +102,32 @@ def test_the_replanned_flight_lands_at_the_goal():
     assert freed.sent_to == "goal" and freed.replans == 1
     trapped = fly(load_mission(TRAP, {"replan": False}))
     assert (trapped.outcome, trapped.landed_at, trapped.sent_to) == ("landed", (1, 1), "home")
+
+
+def test_the_route_corridor_is_flown_and_proved():
+    """NavOptions.corridor: the navigator flies only cells near the global A* route (the abstraction of
+    models/large/nav_berlin_full.py); the geofence monitor proves it, and catches a navigator that strays."""
+    from dataclasses import replace
+
+    from bpverify import BProgram
+    from bpverify.check import check_program
+    from bpverify.compiler import compile_program
+    from nav_bthreads.bthreads import geofence
+    from nav_bthreads.plan import NavOptions, NavPlan
+    from nav_bthreads.program import navigation_program
+    from nav_bthreads.worlds import load_world
+
+    world = load_world(ROOT / "nav_bthreads" / "worlds" / "crossing.world")
+    plan = NavPlan(world, NavOptions(corridor=1))
+    assert plan.route[0] == world.start and plan.route[-1] == world.goal
+    assert all(n in plan.corridor for c in plan.corridor for n, _ in plan.steps(c, frozenset(), frozenset()))
+    assert NavPlan(world).corridor is None
+    program, violations = _crossing(corridor=1)
+    assert violations == []
+    free, _ = _crossing()
+    assert 0 < sum(e.startswith("move") for e in program.events) < sum(e.startswith("move") for e in free.events)
+    stray = navigation_program(world)  # flies anywhere, watched by the fence of a one-cell-wide corridor
+    fence = replace(geofence(NavPlan(world, NavOptions(corridor=0))), name="geofence")
+    stray = BProgram([fence if b.name == "geofence" else b for b in stray.bthreads], name="stray")
+    _, violations = check_program(compile_program(stray, strategy="priority"), CheckOptions())
+    assert ("assertion", "the UAV left the geofence or its corridor") in {(v["kind"], v["message"]) for v in violations}
