@@ -73,26 +73,25 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
     t0 = time.perf_counter()
     collecting = gc.isenabled()
     gc.disable()  # full collections would traverse every state kept so far: ThreadCompiler.run collects young ones
+    comps: list[ThreadCompiler] = []
     try:
         with Watchdog(deadline, step_seconds) as dog:
             comps, alphabet = _explore(program, max_bthread_states, r, dog, progress, report)
+        events = sorted(alphabet, key=str)
+        strings = [str(e) for e in events]
+        for a, b in zip(events, events[1:], strict=False):
+            if str(a) == str(b):
+                raise CompileError(f"program {program.name}: two different events {a!r} and {b!r} are both "
+                                   f"written {str(a)!r}; give them different names or data")
+        index = {e: i for i, e in enumerate(events)}
+        threads = [(spec.name, spec.env, *states(c, events, index)) for spec, c in zip(program.bthreads, comps,
+                                                                                        strict=True)]
     except TimeLimit:
         raise CompileTimeout(f"program {program.name}: stopped at the time limit while compiling") from None
     finally:
+        _finish(comps)
         if collecting:
             gc.enable()
-    events = sorted(alphabet, key=str)
-    strings = [str(e) for e in events]
-    for a, b in zip(events, events[1:], strict=False):
-        if str(a) == str(b):
-            raise CompileError(f"program {program.name}: two different events {a!r} and {b!r} are both "
-                               f"written {str(a)!r}; give them different names or data")
-    index = {e: i for i, e in enumerate(events)}
-    threads = []
-    for spec, c in zip(program.bthreads, comps, strict=True):
-        initial, specs = states(c, events, index)
-        threads.append((spec.name, spec.env, initial, specs))
-    _finish(comps)
     return CompiledProgram.build(program.name, strings, threads, events, strategy, time.perf_counter() - t0)
 
 
@@ -138,7 +137,7 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
         for c in comps:
             c.verify_pristine()
     except BaseException:
-        _finish(comps)
+        _finish(comps)  # compile_program's list is still empty
         raise
     return comps, alphabet
 
