@@ -214,7 +214,7 @@ class Constants:
 
     def _encode(self, read: Callable[[], Any]) -> tuple | str:
         try:
-            return self._keys.key([read()])
+            return self._keys.key((read(),))
         except (Unkeyable, RecursionError) as exc:
             return f"unwatchable: {exc}"
 

@@ -149,16 +149,18 @@ class Keys:
         self._refs = 0
         self._cells: set[int] = set()
         r = native.load()
-        if r is not None:  # the C fast path for common values; it hands the rest to _enc_slow
+        self._frame_cells = frame_cells
+        if r is not None:  # the C fast paths for common values; it hands the rest to _enc_slow
             _init_fast(r)
             self._enc = functools.partial(r.enc, self)
+            self._frame_cells = r.frame_cells
 
     def key(self, values: tuple) -> tuple:
         """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
         out: list = []
         memo: dict[int, int] = {}
         enc = self._enc
-        self._cells = frame_cells(values)
+        self._cells = self._frame_cells(values)
         for v in values:
             enc(v, out, memo)
         return tuple(out)
@@ -402,7 +404,8 @@ class Copier:
         self.generic = False
         memo = _Memo(self.ext)
         pending: list = []
-        self._new_cells(values, memo, pending)
+        if self.r.frame_cells(values):
+            self._new_cells(values, memo, pending)
         try:
             out = self.r.copy_fast(self, values, memo, self.imm.known, self.ext)
             for c, nc in pending:

@@ -57,13 +57,13 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
                 order[block_of[t]] = len(order)
                 rep.append(t)
                 queue.append(t)
-    shown = [_locals(c, k) for k in rep]
-    varying = _varying(shown, [c.nodes[k].sync is not None for k in rep])
+    frozen = [dict(c.nodes[k].design[0][3]) if c.nodes[k].sync is not None else {} for k in rep]
+    varying = _varying(frozen, [c.nodes[k].sync is not None for k in rep])
     specs = []
-    for k, loc in zip(rep, shown, strict=True):
+    for k, loc in zip(rep, frozen, strict=True):
         n, lab = c.nodes[k], labels[k]
         text = c.label(k)
-        detail = ", ".join(f"{v}={loc[v]}" for v in varying if v in loc)
+        detail = ", ".join(f"{v}={_short(loc[v])}" for v in varying if v in loc)
         text += f" ({detail})" if detail else ""
         if n.sync is None:
             specs.append(StateSpec(fail=n.fail, label=text))
@@ -74,17 +74,10 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
     return 0, specs
 
 
-def _locals(c: ThreadCompiler, k: int) -> dict[str, str]:
-    """The outermost frame's locals of a state, shortened, for its label."""
-    n = c.nodes[k]
-    if n.sync is None:
-        return {}
-    return {name: _short(v) for name, v in n.design[0][3]}
-
-
-def _varying(shown: list[dict[str, str]], live: list[bool]) -> list[str]:
-    """Locals whose value differs between states: the ones worth showing in a state's label."""
-    values: dict[str, set[str]] = {}
+def _varying(shown: list[dict[str, Any]], live: list[bool]) -> list[str]:
+    """Locals (of the outermost frame, frozen) whose value differs between states: the ones worth showing in
+    a state's label."""
+    values: dict[str, set[Any]] = {}
     for loc in shown:
         for name, v in loc.items():
             values.setdefault(name, set()).add(v)

@@ -6,6 +6,7 @@
  *   clone(gen, values)  a new suspended generator of the same code at the same instruction whose slots are
  *                       `values` (the Python side copies the mutable ones);
  *   discard(gen)        mark a generator finished without running its `finally` code;
+ *   frame_cells(values) the ids of the cells among a frame's slots and those of the generators on its stack;
  *   set_layout(s)       a set's or frozenset's hash table (mask, fill, finger, slot of each element in
  *                       iteration order, dummy slots): two sets with equal elements and equal layouts
  *                       behave alike under every later operation;
@@ -106,6 +107,47 @@ static PyObject *gen_clone(PyObject *self, PyObject *args) {
     }
     PyObject_GC_Track(gen);
     return (PyObject *)gen;
+}
+
+static int add_cells(PyObject *out, PyObject *const *slots, Py_ssize_t n, int depth) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = slots[i];
+        if (v == NULL)
+            continue;
+        if (PyCell_Check(v)) {
+            PyObject *id = PyLong_FromVoidPtr(v);
+            if (id == NULL || PySet_Add(out, id) < 0) {
+                Py_XDECREF(id);
+                return -1;
+            }
+            Py_DECREF(id);
+        } else if (PyGen_CheckExact(v) && depth < 100) {
+            PyGenObject *g = (PyGenObject *)v;
+            if (g->gi_frame_state < FRAME_EXECUTING) {
+                _PyInterpreterFrame *f = (_PyInterpreterFrame *)g->gi_iframe;
+                if (add_cells(out, f->localsplus, f->stacktop, depth + 1) < 0)
+                    return -1;
+            }
+        }
+    }
+    return 0;
+}
+
+/* frame_cells(values): the ids of the cells among a frame's slot values and those of the generators on its
+ * stack (keys.frame_cells). */
+static PyObject *frame_cells(PyObject *self, PyObject *arg) {
+    if (!PyTuple_Check(arg)) {
+        PyErr_SetString(PyExc_TypeError, "frame_cells() takes a tuple");
+        return NULL;
+    }
+    PyObject *out = PySet_New(NULL);
+    if (out == NULL)
+        return NULL;
+    if (add_cells(out, &PyTuple_GET_ITEM(arg, 0), PyTuple_GET_SIZE(arg), 0) < 0) {
+        Py_DECREF(out);
+        return NULL;
+    }
+    return out;
 }
 
 static PyObject *discard(PyObject *self, PyObject *arg) {
@@ -537,6 +579,7 @@ static PyMethodDef methods[] = {
     {"slots", slots, METH_O, "(frame state, last instruction, slots) of a generator"},
     {"clone", gen_clone, METH_VARARGS, "a copy of a suspended generator with the given slot values"},
     {"discard", discard, METH_O, "mark a generator finished without running its finally code"},
+    {"frame_cells", frame_cells, METH_O, "the ids of the cells in a frame's slots and its stack's generators"},
     {"set_layout", set_layout, METH_O, "(mask, fill, finger, element slots, dummy slots) of a set"},
     {"set_copy", set_copy, METH_VARARGS, "a set with the same table as the given one"},
     {"guard_install", guard_install, METH_VARARGS,
