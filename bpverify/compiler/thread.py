@@ -121,7 +121,7 @@ class Shared:
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
 
 
-@dataclass
+@dataclass(slots=True)
 class _Node:
     parent: int
     event: Event | None
@@ -130,7 +130,6 @@ class _Node:
     sync: Sync | None = None
     fail: str | None = None
     gen: Any = None  # the pristine generator
-    slots: tuple = ()
     frame_key: tuple | None = None
     edges: dict[Event, int] = field(default_factory=dict)
     reacts: set[Event] = field(default_factory=set)
@@ -268,7 +267,6 @@ class ThreadCompiler:
         k = len(self.nodes)
         if out[0] == "sync":
             node.sync, node.gen = out[1], gen
-            node.slots = frames.slots(gen)[2]
             node.design = self._design(gen)
         else:
             self._discard(gen)
@@ -348,7 +346,7 @@ class ThreadCompiler:
         copier = self.s.copier
         if copier is not None:
             try:
-                gen = copier.r.clone(node.gen, copier.copy_slots(node.slots))
+                gen = copier.r.clone(node.gen, copier.copy_slots(frames.slots(node.gen)[2]))
             except CannotCopy as exc:
                 raise CannotResume(str(exc)) from None
             if copier.generic and self._frame_key(gen) != self._node_frame_key(node):
