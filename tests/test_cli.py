@@ -23,14 +23,11 @@ def results(capsys, *argv):
     return code, json.loads(out)["results"]
 
 
-SLOW = {"nav_berlin.py"}  # minutes: checked by the README's main job, not by the test suite
-
-
 def test_models_directory_passes(capsys):
-    models = [m for m in find_models([str(MODELS)]) if m.name not in SLOW]
-    code, res = results(capsys, "check", *models)
-    assert code == 0 and all(r["expected"] for r in res)
-    assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5", "nav-crossing"}
+    code, res = results(capsys, "check", str(MODELS))
+    assert code == 0 and all(r["expected"] for r in res) and len(res) == 14
+    assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5", "nav-crossing",
+                                         "nav-berlin-32"}
 
 
 def test_json_fields(capsys):
