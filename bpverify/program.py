@@ -110,20 +110,16 @@ class CompiledProgram:
             wait = np.zeros((S, L), bool)
             blk = np.zeros((S, L), bool)
             nxt = np.full((S, L), -1, np.int32)
-            hot = np.zeros(S, bool)
+            hot = np.fromiter((st.hot for st in states), bool, S)
             cost = np.zeros((S, L), np.float64)
-            for s, st in enumerate(states):
-                for e in st.request:
-                    req[s, col[int(new[e])]] = True
-                for e in st.wait_for:
-                    wait[s, col[int(new[e])]] = True
-                for e in st.block:
-                    blk[s, col[int(new[e])]] = True
-                for e, t in st.next.items():
-                    nxt[s, col[int(new[e])]] = t
-                for e, c in st.cost.items():
-                    cost[s, col[int(new[e])]] = c
-                hot[s] = st.hot
+            for table, of in ((req, "request"), (wait, "wait_for"), (blk, "block")):
+                rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
+                cols = [col[int(new[e])] for st in states for e in getattr(st, of)]
+                table[rows, cols] = True
+            for table, of in ((nxt, "next"), (cost, "cost")):
+                rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
+                cols = [col[int(new[e])] for st in states for e in getattr(st, of)]
+                table[rows, cols] = [v for st in states for v in getattr(st, of).values()]
             tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
                                        tuple(st.fail for st in states), cost if cost.any() else None,
                                        tuple(st.label for st in states)))

@@ -5,7 +5,8 @@
  *                       value stack), NULL slots as the module's NULL marker;
  *   clone(gen, values)  a new suspended generator of the same code at the same instruction whose slots are
  *                       `values` (the Python side copies the mutable ones);
- *   discard(gen)        mark a generator finished without running its `finally` code;
+ *   discard(gen)        mark a generator, and those on its stack (`yield from`, a `for` over a generator),
+ *                       finished without running their `finally` code;
  *   frame_cells(values) the ids of the cells among a frame's slots and those of the generators on its stack;
  *   set_layout(s)       a set's or frozenset's hash table (mask, fill, finger, slot of each element in
  *                       iteration order, dummy slots): two sets with equal elements and equal layouts
@@ -150,14 +151,22 @@ static PyObject *frame_cells(PyObject *self, PyObject *arg) {
     return out;
 }
 
+static void discard_gen(PyGenObject *gen, int depth) {
+    if (gen->gi_frame_state != FRAME_SUSPENDED && gen->gi_frame_state != FRAME_CREATED)
+        return;
+    _PyInterpreterFrame *f = (_PyInterpreterFrame *)gen->gi_iframe;
+    for (int i = 0; i < f->stacktop && depth < 100; i++)
+        if (f->localsplus[i] != NULL && PyGen_CheckExact(f->localsplus[i]))
+            discard_gen((PyGenObject *)f->localsplus[i], depth + 1);
+    gen->gi_frame_state = FRAME_COMPLETED;  /* its frame is cleared when it is freed; no close() */
+}
+
 static PyObject *discard(PyObject *self, PyObject *arg) {
     if (!is_generator(arg)) {
         PyErr_SetString(PyExc_TypeError, "discard() takes a generator");
         return NULL;
     }
-    PyGenObject *gen = (PyGenObject *)arg;
-    if (gen->gi_frame_state == FRAME_SUSPENDED || gen->gi_frame_state == FRAME_CREATED)
-        gen->gi_frame_state = FRAME_COMPLETED;  /* its frame is cleared when it is freed; no close() */
+    discard_gen((PyGenObject *)arg, 0);
     Py_RETURN_NONE;
 }
 
@@ -578,7 +587,7 @@ static PyObject *enc_init(PyObject *self, PyObject *args) {
 static PyMethodDef methods[] = {
     {"slots", slots, METH_O, "(frame state, last instruction, slots) of a generator"},
     {"clone", gen_clone, METH_VARARGS, "a copy of a suspended generator with the given slot values"},
-    {"discard", discard, METH_O, "mark a generator finished without running its finally code"},
+    {"discard", discard, METH_O, "mark a generator and those on its stack finished, running no finally code"},
     {"frame_cells", frame_cells, METH_O, "the ids of the cells in a frame's slots and its stack's generators"},
     {"set_layout", set_layout, METH_O, "(mask, fill, finger, element slots, dummy slots) of a set"},
     {"set_copy", set_copy, METH_VARARGS, "a set with the same table as the given one"},

@@ -314,13 +314,8 @@ class ThreadCompiler:
         holds on its stack (`yield from`, a `for` loop over a generator). Replaying, they wait till the end."""
         if self.s.copier is None:
             self.s.graveyard.append(gen)
-            return
-        r = self.s.copier.r
-        stack = [gen]
-        while stack:
-            g = stack.pop()
-            stack.extend(v for v in frames.slots(g)[2] if type(v) is types.GeneratorType)
-            r.discard(g)
+        else:
+            self.s.copier.r.discard(gen)
 
     def _path(self, k: int) -> list[int]:
         """The nodes from the initial one down to k, along the prefixes that first reached them."""
