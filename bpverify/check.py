@@ -195,7 +195,18 @@ def _stopped(path: Path, options: CheckOptions, phase: str, exc: BaseException |
 
 
 def check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
-    """Check one model file; every problem becomes a result with a message, never an exception.
+    """Check one model file; every problem becomes a result with a message, never an exception: an
+    unexpected exception inside bpverify is an error result that says so (exit code 2, no traceback)."""
+    t0 = time.perf_counter()
+    try:
+        return _check_model(path, params, options)
+    except Exception as exc:  # noqa: BLE001 - a bug of ours must not pass for a verdict, nor end the run
+        return CheckResult(str(path), None, params, "error", False, None, None, time.perf_counter() - t0, None,
+                           f"internal error: {type(exc).__name__}: {exc} (a bug in bpverify: please report it)")
+
+
+def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult:
+    """`check_model` without its net for bpverify's own bugs.
 
     `options.max_seconds` covers importing, ``model()``, compiling and exploring: a limit met before the
     exploration gives verdict error, one met while exploring incomplete. A signal timer (bpverify.limits)

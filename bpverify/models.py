@@ -103,7 +103,7 @@ def _import(path: Path):
     except SyntaxError as exc:
         del sys.modules[name]
         raise ModelError(f"{path}:{exc.lineno}: syntax error: {exc.msg}") from None
-    except Exception as exc:  # noqa: BLE001 - the user's module failed to import
+    except (Exception, SystemExit) as exc:  # the user's module failed to import, or asked to end the process
         del sys.modules[name]
         line = _user_line(exc, path)
         raise ModelError(f"{path}:{line}: importing the model raised {type(exc).__name__}: {exc}") from None
@@ -237,7 +237,7 @@ def load_bprogram(path: Path, params: dict[str, Any],
         bprogram = fn(**used)
     except BPError as exc:
         raise ModelError(f"{path}: model() failed: {exc}") from None
-    except Exception as exc:  # noqa: BLE001
+    except (Exception, SystemExit) as exc:
         raise ModelError(f"{path}:{_user_line(exc, path)}: model() raised {type(exc).__name__}: {exc}") from None
     if not isinstance(bprogram, BProgram):
         raise ModelError(f"{path}: model() must return a BProgram, got {type(bprogram).__name__}")

@@ -1,6 +1,7 @@
 """`bpverify check` and `export`: output formats, EXPECT, exit codes, parameters, errors as results."""
 
 import json
+import textwrap
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -173,3 +174,37 @@ def test_promela_export_has_one_step_per_requested_event(tmp_path, capsys):
         subprocess.run(["gcc", "-O2", "-DSAFETY", "-DNOREDUCE", "-o", "pan", "pan.c"], cwd=tmp_path, check=True)
         res = subprocess.run(["./pan", "-E", "-A"], cwd=tmp_path, capture_output=True, text=True).stdout
         assert " 26 states, stored" in res
+
+
+@pytest.mark.parametrize("where", ["import", "model", "bthread"])
+def test_sys_exit_in_a_model_is_an_error_not_an_exit(tmp_path, capsys, where):
+    """`sys.exit(0)` at import, in model() or in a b-thread: exit 2 with the file and line, and the other
+    models of the run are still checked."""
+    bad = tmp_path / "quits.py"
+    body = {"import": "sys.exit(0)\n", "model": "", "bthread": ""}[where]
+    bad.write_text("import sys\nfrom bpverify import BProgram, Event, bthread, sync\n" + body + textwrap.dedent(f'''
+        @bthread
+        def quitter():
+            yield sync(request=Event("A"))
+            {"sys.exit(0)" if where == "bthread" else "pass"}
+
+        def model():
+            {"sys.exit(0)" if where == "model" else "pass"}
+            return BProgram([quitter()])
+        '''))
+    good = MODELS / "hot_cold.py"
+    code, res = results(capsys, "check", str(bad), str(good))
+    assert code == 2 and [r["verdict"] for r in res] == ["error", "verified"]
+    assert "SystemExit" in res[0]["message"] and "quits.py:" in res[0]["message"]
+
+
+def test_an_internal_error_is_a_result_not_a_traceback(monkeypatch, capsys):
+    import bpverify.check as check
+
+    def broken(*args, **kwargs):
+        raise AttributeError("a bug")
+
+    monkeypatch.setattr(check, "_check_model", broken)
+    code, res = results(capsys, "check", str(MODELS / "hot_cold.py"))
+    assert code == 2 and res[0]["verdict"] == "error"
+    assert res[0]["message"].startswith("internal error: AttributeError: a bug")

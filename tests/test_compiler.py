@@ -364,3 +364,19 @@ def test_a_bthread_that_cannot_be_copied_exactly_is_replayed():
     assert [line for line in report if "tagged: replayed, not resumed: a frozenset of mutable objects" in line]
     assert program_to_json(resumed) == program_to_json(compiled(tagged(), resume=False))
     assert summary(resumed)["kinds"] == ["assertion"]
+
+
+def test_a_value_that_cannot_be_keyed_is_refused_naming_the_variable():
+    import numpy as np
+
+    @bthread
+    def viewer():
+        grid = np.zeros(4)
+        window = grid[1:3]  # a view: writing through it changes grid, which a key by value would miss
+        yield sync(request=A)
+        window[0] = 1.0
+
+    for resume in (True, False):
+        with pytest.raises(CompileError, match=r"b-thread viewer \(.*test_compiler.py:\d+\): local variable "
+                                               r"'window' holds a numpy array that is a view of another"):
+            compiled(viewer(), resume=resume)

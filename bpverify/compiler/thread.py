@@ -159,7 +159,7 @@ class ThreadCompiler:
         """A fresh generator, started: (generator, outcome)."""
         try:
             gen = self.spec.instantiate()
-        except Exception as exc:  # noqa: BLE001 - the user's code failed
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - the user's code failed
             raise self._error(exc, "while starting") from None
         return gen, self._run(gen, None)
 
@@ -186,7 +186,7 @@ class ThreadCompiler:
                                f"{dog.step_seconds:g} s without yielding {self._when(node, event)}") from None
         except (TimeLimit, CompileError):
             raise
-        except Exception as exc:  # noqa: BLE001
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - any error of user code, sys.exit() included
             raise self._error(exc, self._when(node, event)) from None
         finally:
             guard.off()
@@ -234,14 +234,23 @@ class ThreadCompiler:
         try:
             return (lasti,) + self.s.keys.key(values + (outcome[1],))
         except Unkeyable as u:
-            raise self._refusal(gen, u.what) from None
+            raise self._refusal(gen, values, outcome[1], u.what) from None
         except RecursionError:
-            raise self._refusal(gen, "a value nested too deeply") from None
+            raise self._refusal(gen, values, outcome[1], "a value nested too deeply") from None
 
-    def _refusal(self, gen: Any, what: str) -> CompileError:
+    def _refusal(self, gen: Any, values: tuple, y: Sync, what: str) -> CompileError:
+        """A state that cannot be keyed, naming the variable (or the sync, or the hidden stack) that holds it."""
         line = gen.gi_frame.f_lineno if gen.gi_frame else self.code.co_firstlineno
-        return CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}): its state at this yield "
-                            f"holds {what}, which cannot be written faithfully as a state")
+        names, _, n = frames.slot_names(gen.gi_code)
+        holder = "the value suspended on its stack (a loop or expression)"
+        for name, v in [*zip(names, values[:n], strict=True), ("the sync it yields", y)]:
+            try:
+                self.s.keys.key((v,))
+            except (Unkeyable, RecursionError):
+                holder = name if name.startswith("the ") else f"local variable {name!r}"
+                break
+        return CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}): {holder} holds {what}, "
+                            "which cannot be written faithfully as a state")
 
     def _same(self, runs: list[tuple], k: int | None, event: Event | None = None) -> Any:
         """The true key the two runs of one step agree on."""
