@@ -1,4 +1,4 @@
-"""The Python compiler: state identity, the alphabet fixed point, and every refusal of DESIGN.md.
+"""The Python compiler: state identity, the alphabet fixed point, and every refusal of docs/COMPILER.md.
 
 PYTEST_DONT_REWRITE: the b-threads below use plain `assert`, whose messages must stay as written.
 """
@@ -380,3 +380,37 @@ def test_a_value_that_cannot_be_keyed_is_refused_naming_the_variable():
         with pytest.raises(CompileError, match=r"b-thread viewer \(.*test_compiler.py:\d+\): local variable "
                                                r"'window' holds a numpy array that is a view of another"):
             compiled(viewer(), resume=resume)
+
+
+def _outside(e):
+    return e == A
+
+
+def test_functions_and_iterators_made_inside_are_refused_as_locals():
+    @bthread
+    def closure_local():
+        n = 0
+
+        def bump():
+            nonlocal n
+            n += 1
+            return n
+
+        while bump() < 3:
+            yield sync(request=A)
+
+    @bthread
+    def iterator_local():
+        it = iter([A, B])
+        yield sync(request=next(it))
+        yield sync(request=next(it))
+
+    @bthread
+    def function_from_outside():
+        test = _outside  # a module-level function: a constant, not state
+        e = yield sync(request=[A, B])
+        assert test(e) or e == B
+
+    _refusal(r"closure_local .*local variable 'bump' holds a function created inside the b-thread", closure_local())
+    _refusal(r"iterator_local .*local variable 'it' holds a list_iterator created inside", iterator_local())
+    assert compiled(function_from_outside()).bthreads[0].n_states == 3

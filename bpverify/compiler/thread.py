@@ -32,6 +32,16 @@ from .keys import CannotCopy, Copier, Keys, Unkeyable
 __all__ = ["ThreadCompiler", "Shared", "CannotResume"]
 
 
+_ITERATOR_TYPES = tuple({type(iter(x)) for x in ([], (), range(1), "", {}, set(), b"")}
+                        | {type(x) for x in ({}.keys().__iter__(), {}.values().__iter__(), {}.items().__iter__(),
+                                             enumerate(()), zip(), reversed([]), map(abs, ()), filter(None, ()))})
+
+
+def _identity_only(v: Any) -> bool:
+    """A function, method or iterator: DESIGN.md refuses one created inside a b-thread as a local."""
+    return isinstance(v, (types.FunctionType, types.MethodType, types.GeneratorType) + _ITERATOR_TYPES)
+
+
 class _Found(BaseException):
     """The line that changed a watched value (`Audit._locate`)."""
 
@@ -307,6 +317,12 @@ class ThreadCompiler:
                         v = v.cell_contents
                     except ValueError:
                         continue
+                if _identity_only(v) and id(v) not in self.s.audit.constants.names:
+                    raise CompileError(
+                        f"b-thread {self.spec.name} ({code.co_filename}:{line}): local variable {name!r} holds "
+                        f"a {type(v).__name__} created inside the b-thread, which can only be compared by "
+                        "identity; keep plain values in locals (numbers, strings, tuples, Events, frozen "
+                        "dataclasses), or define functions outside the b-thread")
                 try:
                     local.append((name, freeze(v, self.s.audit.constants.names)))
                 except Unfreezable as u:
