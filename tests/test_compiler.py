@@ -413,4 +413,4 @@ def test_functions_and_iterators_made_inside_are_refused_as_locals():
 
     _refusal(r"closure_local .*local variable 'bump' holds a function created inside the b-thread", closure_local())
     _refusal(r"iterator_local .*local variable 'it' holds a list_iterator created inside", iterator_local())
-    assert compiled(function_from_outside()).bthreads[0].n_states == 3
+    assert compiled(function_from_outside()).bthreads[0].n_states == 2  # the yield, and done
