@@ -67,6 +67,7 @@ class NavPlan:
         self._dist = Memo()  # memo tables of pure functions: the compiler does not watch them (bpverify.Memo)
         self._syncs = Memo()
         self._views = Memo()
+        self._steps = Memo()
         if self.world.grid.dims == 3:
             self.flight_start = self.world.start[:2] + (max(self.world.start[2], self.options.min_height),)
         else:
@@ -106,9 +107,18 @@ class NavPlan:
     def in_corridor(self, c: Cell) -> bool:
         return self.corridor is None or c in self.corridor
 
-    def steps(self, c: Cell, known: frozenset[Cell], trap: frozenset[Cell]) -> list[tuple[Cell, float]]:
+    def steps(self, c: Cell, known: frozenset[Cell], trap: frozenset[Cell]) -> tuple[tuple[Cell, float], ...]:
         """Legal moves from c on the known map: hidden obstacles not in `known` look free, `trap` blocked."""
-        return [(n, cost) for n, cost in neighbors(self._view(self.hidden - known), c, trap) if self.flyable(n)]
+        key = (c, known, trap & self._trap_reach(c))  # only trap cells next to c change c's moves
+        hit = self._steps.get(key)
+        if hit is None:
+            hit = self._steps[key] = tuple((n, cost) for n, cost in neighbors(self._view(self.hidden - known), c, trap)
+                                           if self.flyable(n))
+        return hit
+
+    def _trap_reach(self, c: Cell) -> frozenset[Cell]:
+        """The cells whose blocking can change the moves from c: c and its neighbours."""
+        return self.around(c)
 
     def _view(self, unknown: frozenset[Cell]) -> Grid:
         """The grid as the UAV knows it: the `unknown` occupied cells look free."""
