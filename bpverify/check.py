@@ -43,7 +43,7 @@ class CheckOptions:
 
 @dataclass(frozen=True)
 class CheckResult:
-    """The frozen result of checking one model (the JSON result object of DESIGN.md, plus details)."""
+    """The frozen result of checking one model (the JSON result object of docs/SEMANTICS.md, plus details)."""
 
     model: str
     name: str | None

@@ -10,6 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from . import __version__
 from .check import CheckOptions, CheckResult, check_model
 from .errors import BPError
 from .explorer import ENGINES, PROPERTIES
@@ -214,6 +215,7 @@ def _cmd_plan(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bpverify", description="Model checker and runtime for behavioral "
                                 "programming (b-threads), built for UAV navigation.")
+    p.add_argument("--version", action="version", version=f"bpverify {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("check", help="verify models: deadlock, safety (assertions), liveness (hot cycles)")

@@ -16,7 +16,7 @@ class ModelError(BPError, ValueError):
 
 
 class CompileError(BPError):
-    """A b-thread cannot be compiled to an LTS (a refusal of DESIGN.md, a limit, an exception)."""
+    """A b-thread cannot be compiled to an LTS (a refusal of docs/COMPILER.md, a limit, an exception)."""
 
 
 class CompileTimeout(CompileError):

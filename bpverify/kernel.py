@@ -1,4 +1,5 @@
-"""The trusted kernel: DESIGN.md's semantics, written to be read, and a re-check of every piece of evidence.
+"""The trusted kernel: the semantics of docs/SEMANTICS.md, written to be read, and a re-check of every
+piece of evidence.
 
 Nothing here is fast or clever. Engines produce counterexamples; `Kernel.recheck` replays each one against
 the rules below and raises `KernelError` if it does not reach the violation it claims.

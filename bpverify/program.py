@@ -1,7 +1,7 @@
 """`CompiledProgram`: the one structure that every engine, the kernel and the runtime read.
 
 Events are indexed in the order of their strings, so comparing event indices compares event strings
-(the order of DESIGN.md's lexicographically least traces). Each b-thread is a table over the events it
+(the order of the lexicographically least traces, docs/SEMANTICS.md). Each b-thread is a table over the events it
 *touches* (its local alphabet, the dependency matrix of LTSmin): for its states, which of those events it
 requests, waits for and blocks, where each requested or waited-for event leads, its costs, and per state
 whether it is hot and, for fail states, the failure message.

@@ -9,8 +9,9 @@ from bpverify.explorer import PROPERTIES
 from bpverify.lts_json import program_from_json
 
 ROOT = Path(__file__).resolve().parent.parent
-# ../shared is the authority; tests/data holds byte-identical copies (test_shared_copies) for checkouts
-# that have no ../shared beside them.
+# The conformance programs and the Moving AI data live in tests/data. Developers may also have ../shared beside
+# the checkout, the folder these were copied from: when it is there it is used (it is the authority, and
+# test_shared_copies checks the copies are byte-identical); a plain clone uses tests/data.
 SHARED = ROOT.parent / "shared"
 DATA = Path(__file__).resolve().parent / "data"
 CONFORMANCE = SHARED / "conformance" if (SHARED / "conformance").is_dir() else DATA / "conformance"

@@ -1,6 +1,7 @@
 """`bpverify check` and `export`: output formats, EXPECT, exit codes, parameters, errors as results."""
 
 import json
+import re
 import textwrap
 import xml.etree.ElementTree as ET
 
@@ -26,9 +27,9 @@ def results(capsys, *argv):
 
 def test_models_directory_passes(capsys):
     code, res = results(capsys, "check", str(MODELS))
-    assert code == 0 and all(r["expected"] for r in res) and len(res) == 14
+    assert code == 0 and all(r["expected"] for r in res) and len(res) == 15
     assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5", "nav-crossing",
-                                         "nav-berlin-32"}
+                                         "nav-berlin-32", "two-taps"}
 
 
 def test_json_fields(capsys):
@@ -208,3 +209,25 @@ def test_an_internal_error_is_a_result_not_a_traceback(monkeypatch, capsys):
     code, res = results(capsys, "check", str(MODELS / "hot_cold.py"))
     assert code == 2 and res[0]["verdict"] == "error"
     assert res[0]["message"].startswith("internal error: AttributeError: a bug")
+
+
+def test_version(capsys):
+    import bpverify
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out == f"bpverify {bpverify.__version__}\n"
+
+
+def _fenced(text: str, lang: str) -> list[str]:
+    """The bodies of the ```lang blocks of a Markdown text."""
+    return re.findall(rf"^```{lang}\n(.*?)^```", text, re.S | re.M)
+
+
+def test_readme_example_is_the_shipped_model():
+    """README's first example is models/two_taps.py, verbatim; docs/SEMANTICS.md's JSON example is
+    docs/examples/taps.json, verbatim (both are checked by the commands the docs show)."""
+    readme = (ROOT / "README.md").read_text()
+    assert (MODELS / "two_taps.py").read_text() in _fenced(readme, "python")
+    semantics = (ROOT / "docs" / "SEMANTICS.md").read_text()
+    assert (ROOT / "docs" / "examples" / "taps.json").read_text() in _fenced(semantics, "json")

@@ -1,5 +1,5 @@
 """The compiler, in both modes, against the independent oracle of unfold.py on generated b-programs; and the
-oracle itself against the pinned results of ../shared/conformance."""
+oracle itself against the pinned results of the conformance programs (helpers.CONFORMANCE)."""
 
 import functools
 import importlib.util

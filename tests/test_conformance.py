@@ -1,4 +1,5 @@
-"""../shared/conformance: every engine reproduces the pinned results exactly."""
+"""The conformance programs (tests/data/conformance, or ../shared/conformance when present; see
+helpers.py): every engine reproduces the pinned results exactly."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""`bpverify experiment`: both arms fly the same seeds; DESIGN.md's JSON; rows streamed; errors exit 2."""
+"""`bpverify experiment`: both arms fly the same seeds; the JSON of docs/SEMANTICS.md; rows streamed; errors exit 2."""
 
 import json
 

@@ -1,4 +1,6 @@
-"""tests/data holds copies of ../shared (conformance programs, Moving AI data): they must stay identical."""
+"""tests/data holds copies of the conformance programs and Moving AI data that the project's developers keep
+in ../shared beside their checkout: where that folder exists, the copies must stay identical to it (elsewhere
+the test is skipped and the copies are what the tests use)."""
 
 import filecmp
 

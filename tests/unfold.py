@@ -1,12 +1,13 @@
-"""An independent oracle: DESIGN.md's semantics applied to the unfolded execution tree of a b-program.
+"""An independent oracle: the semantics of docs/SEMANTICS.md applied to the unfolded execution tree of a b-program.
 
 Written apart from bpverify's compiler and freeze code. Every node of a b-thread's tree is an event prefix,
 and its outcome is found by driving a brand-new generator along the prefix (no generator is ever resumed
 past the node it was made for, and none is closed while the oracle runs, so no `finally` runs early). A node
 is suspended at a `Sync`, done, or failed. EventSets are evaluated on the alphabet right at the yield. The
 alphabet is the least fixed point (unfold with the events known so far, add what is requested, repeat). The
-reported states are the classes of the coarsest partition of the tree that refines the DESIGN label and is
-consistent with the future (Moore refinement), numbered breadth-first with events in string order.
+reported states are the classes of the coarsest partition of the tree that refines the by-value label (yield
+positions and frozen locals, docs/SEMANTICS.md) and is consistent with the future (Moore refinement),
+numbered breadth-first with events in string order.
 
 `unfold_program(program)` needs a finite program (`OracleError` beyond a node budget). With `depth=D` the
 trees are cut at depth D and each b-thread is assumed to have at most D // 2 states (exact for small cyclic
@@ -79,8 +80,9 @@ def _order(x: Any) -> tuple:
 
 
 def freeze(v: Any) -> Any:
-    """DESIGN's value of `v`: list → tuple, dict → sorted items, set → frozenset, events by string, floats by
-    value with a NaN equal to a NaN of the same bits, objects by their class's `__eq__` or else by identity."""
+    """The by-value form of `v` (state identity): list → tuple, dict → sorted items, set → frozenset, events
+    by string, floats by value with a NaN equal to a NaN of the same bits, objects by their class's `__eq__`
+    or else by identity."""
     if isinstance(v, float) and math.isnan(v):
         return _Tagged("nan", struct.pack("<d", v))
     if v is None or isinstance(v, (bool, int, float, complex, str, bytes, range)):

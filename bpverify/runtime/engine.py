@@ -8,7 +8,7 @@ state requests or waits for, and its non-zero costs; per event, the b-threads th
 b-threads that give it a cost (once per program, shared by its engines). One select-and-step then costs
 a few microseconds.
 
-Strategies: ``"priority"`` is exactly the explorer's rule (DESIGN.md): the system event taken is the
+Strategies: ``"priority"`` is exactly the explorer's rule (docs/SEMANTICS.md): the system event taken is the
 enabled event no environment b-thread requests whose total cost (``math.fsum`` over the b-threads) is
 least, ties to the smallest event string; ``"random"`` takes a uniformly random enabled system event
 from a seeded generator. Environment events are not chosen by the engine at run time: they come from the

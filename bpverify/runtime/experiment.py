@@ -46,8 +46,8 @@ class Arm:
 
 @dataclass(frozen=True)
 class ArmSummary:
-    """DESIGN.md's per-arm figures. Navigation time and odometry are means over the landed runs (None if
-    none landed); simulated time and CPU share are means over all runs."""
+    """The per-arm figures of `bpverify experiment` (docs/SEMANTICS.md). Navigation time and odometry are
+    means over the landed runs (None if none landed); simulated time and CPU share are means over all runs."""
 
     name: str
     runs: int
