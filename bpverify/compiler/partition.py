@@ -35,16 +35,20 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
     """(initial, states) of b-thread `c`'s coarsest consistent partition, numbered breadth-first."""
     labels = []
     known = set(alphabet)
+    evaluated: dict[int, tuple] = {}  # id of a sync statement -> its evaluation (states share interned syncs)
     for k, n in enumerate(c.nodes):
         if n.sync is None:
             labels.append((n.design,))
             continue
         s = n.sync
-        req = frozenset(index[e] for e in s.request)
-        wait = frozenset(index[e] for e in n.reacts) - req
-        block = frozenset(index[e] for e in c.members(s.block, known, "block", k))
-        cost = frozenset((index[e], v) for e, v in s.cost.items() if e in index and v != 0.0)
-        labels.append((n.design, req, wait, block, s.hot, cost))
+        sync = evaluated.get(id(s))
+        if sync is None:  # what it requests, waits for (its reactions, less its requests), blocks; hot; costs
+            req = frozenset(index[e] for e in s.request)
+            sync = evaluated[id(s)] = (
+                req, frozenset(index[e] for e in n.reacts) - req,
+                frozenset(index[e] for e in c.members(s.block, known, "block", k)), s.hot,
+                frozenset((index[e], v) for e, v in s.cost.items() if e in index and v != 0.0))
+        labels.append((n.design, *sync))
     edges = [sorted((index[e], t) for e, t in n.edges.items()) for n in c.nodes]
     block_of = refine(labels, edges)
     order = {block_of[0]: 0}
