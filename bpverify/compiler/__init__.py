@@ -1,10 +1,10 @@
-"""Compile Python b-threads to explicit LTSs (`CompiledProgram`), exactly as DESIGN.md's state identity says.
+"""Compile Python b-threads to explicit LTSs (`CompiledProgram`), exactly as the state identity of docs/SEMANTICS.md says.
 
 Each b-thread is explored on its own, breadth-first, one local transition at a time (thread.py): a state
 keeps its suspended generator, and each outgoing event runs on a copy of it (`_resume.clone`, native.py),
 so a transition costs O(1) generator steps; where the copy cannot be made exactly the b-thread is replayed
 from its start instead (O(depth) per transition), as it is everywhere without the C extension. Underneath,
-states are identified by *true keys* (keys.py) that determine the future; the states reported are DESIGN's
+states are identified by *true keys* (keys.py) that determine the future; the states reported are the
 coarsest partition consistent with the future (partition.py). What b-threads may only read is watched
 (constants.py): a change is refused, and so are calls of random, clocks and the like.
 

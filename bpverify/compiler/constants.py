@@ -126,7 +126,7 @@ class Constants:
                         watched.add(name)
                         self._watch((id(module.__dict__), name), owner, f"global {name} of module {module.__name__}",
                                     functools.partial(getattr, module, name))
-        self.names = {i: f"constant {k}" for k, i in enumerate(self.objects)}  # for DESIGN.md's keys
+        self.names = {i: f"constant {k}" for k, i in enumerate(self.objects)}  # for the reported keys (freeze.py)
         self._keys = _SnapshotKeys({})
         self.baseline = [self._encode(read) for _, _, read in self.watch]
 

@@ -1,6 +1,6 @@
-"""Freezing b-thread locals into hashable values: the *reported* state identity of DESIGN.md.
+"""Freezing b-thread locals into hashable values: the *reported* state identity (docs/SEMANTICS.md).
 
-DESIGN.md's state identity compares locals *by value* after freezing (list → tuple, dict → sorted items,
+The reported state identity compares locals *by value* after freezing (list → tuple, dict → sorted items,
 set → frozenset, events by value). A value that can only be compared by identity cannot be frozen:
 `Unfreezable` says which, and the compiler turns that into a refusal naming the variable.
 """

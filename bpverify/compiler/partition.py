@@ -1,6 +1,6 @@
-"""From explored local states to DESIGN.md's states: the coarsest partition consistent with the future.
+"""From explored local states to the reported states (docs/SEMANTICS.md): the coarsest partition consistent with the future.
 
-The classes start from "same DESIGN key (yield positions and locals by value) and same evaluated sync
+The classes start from "same reported key (yield positions and locals by value) and same evaluated sync
 statement" and are refined (Moore) until states of one class move to one class on every event; hidden
 state thus splits states only where it changes the future. Classes are numbered breadth-first from the
 initial state, events in string order.

@@ -38,7 +38,7 @@ _ITERATOR_TYPES = tuple({type(iter(x)) for x in ([], (), range(1), "", {}, set()
 
 
 def _identity_only(v: Any) -> bool:
-    """A function, method or iterator: DESIGN.md refuses one created inside a b-thread as a local."""
+    """A function, method or iterator: the semantics refuse one created inside a b-thread as a local."""
     return isinstance(v, (types.FunctionType, types.MethodType, types.GeneratorType) + _ITERATOR_TYPES)
 
 
@@ -136,7 +136,7 @@ class _Node:
     parent: int
     event: Event | None
     key: Any
-    design: Any = None  # DESIGN.md's key: yield positions and locals by value; ("done",) / ("fail", line, msg)
+    design: Any = None  # the reported key: yield positions and locals by value; ("done",) / ("fail", line, msg)
     sync: Sync | None = None
     fail: str | None = None
     gen: Any = None  # the pristine generator
@@ -301,7 +301,7 @@ class ThreadCompiler:
         return k
 
     def _design(self, gen: Any) -> tuple:
-        """DESIGN.md's key: for each frame down the ``yield from`` chain, the yield's position and locals."""
+        """The reported key (docs/SEMANTICS.md): for each frame down the ``yield from`` chain, the yield's position and locals."""
         parts = []
         while gen is not None and type(gen).__name__ == "generator" and gen.gi_frame is not None:
             code = gen.gi_code
