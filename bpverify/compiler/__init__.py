@@ -1,4 +1,4 @@
-"""Compile Python b-threads to explicit LTSs (`CompiledProgram`), exactly as the state identity of docs/SEMANTICS.md says.
+"""Compile Python b-threads to explicit LTSs (`CompiledProgram`), with docs/SEMANTICS.md's state identity.
 
 Each b-thread is explored on its own, breadth-first, one local transition at a time (thread.py): a state
 keeps its suspended generator, and each outgoing event runs on a copy of it (`_resume.clone`, native.py),

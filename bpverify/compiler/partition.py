@@ -1,4 +1,4 @@
-"""From explored local states to the reported states (docs/SEMANTICS.md): the coarsest partition consistent with the future.
+"""From explored local states to the reported states: the coarsest partition consistent with the future.
 
 The classes start from "same reported key (yield positions and locals by value) and same evaluated sync
 statement" and are refined (Moore) until states of one class move to one class on every event; hidden

@@ -301,7 +301,8 @@ class ThreadCompiler:
         return k
 
     def _design(self, gen: Any) -> tuple:
-        """The reported key (docs/SEMANTICS.md): for each frame down the ``yield from`` chain, the yield's position and locals."""
+        """The reported key (docs/SEMANTICS.md): for each frame down the ``yield from`` chain, the yield's
+        position and locals."""
         parts = []
         while gen is not None and type(gen).__name__ == "generator" and gen.gi_frame is not None:
             code = gen.gi_code
