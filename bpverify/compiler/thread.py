@@ -12,6 +12,7 @@ with are marked finished without running their `finally` code.
 from __future__ import annotations
 
 import gc
+import itertools
 import sys
 import traceback
 import types
@@ -34,7 +35,8 @@ __all__ = ["ThreadCompiler", "Shared", "CannotResume"]
 
 _ITERATOR_TYPES = tuple({type(iter(x)) for x in ([], (), range(1), "", {}, set(), b"")}
                         | {type(x) for x in ({}.keys().__iter__(), {}.values().__iter__(), {}.items().__iter__(),
-                                             enumerate(()), zip(), reversed([]), map(abs, ()), filter(None, ()))})
+                                             enumerate(()), zip(), reversed([]), map(abs, ()), filter(None, ()))}
+                        | {itertools.count, itertools.cycle, itertools.repeat, itertools.chain, itertools.islice})
 
 
 def _identity_only(v: Any) -> bool:
@@ -114,7 +116,7 @@ class Audit:
 
 @dataclass
 class Shared:
-    """What the b-threads of one compilation share."""
+    """What a b-thread's compiler shares with the others of its compilation (its graveyard is its own)."""
 
     audit: Audit
     keys: Keys
@@ -127,7 +129,6 @@ class Shared:
     member_keys: Keys = field(default_factory=lambda: Keys({}))  # keys of event sets apart from any frame
     progress: Callable[[str, int, int], None] | None = None
     order: list[Event] = field(default_factory=list)  # the alphabet in the order its events were found
-    transitions: int = 0  # this b-thread's
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
 
 
@@ -158,7 +159,7 @@ class ThreadCompiler:
         self.by_key: dict[Any, int] = {}
         self.pending: deque[tuple[int, Event]] = deque()
         self.requested: set[Event] = set()
-        self.replays = 0
+        self.transitions = 0
         first = [self._start() for _ in range(2)]
         self._same(first, None)
         self._discard(first[1][0])
@@ -373,7 +374,6 @@ class ThreadCompiler:
             if copier.generic and self._frame_key(gen) != self._node_frame_key(node):
                 raise CannotResume("a value whose copy differs from the original")
             return gen
-        self.replays += 1
         gen, out = self._start()
         path = self._path(k)
         for parent, child in zip(path, path[1:], strict=False):
@@ -450,14 +450,14 @@ class ThreadCompiler:
             key = self._same(runs, k, e)
             self._discard(runs[1][0])
             node.edges[e] = self._add(runs[0], k, e, key)
-            s.transitions += 1
+            self.transitions += 1
             done += 1
             s.audit.step(self, k, e)
-            if s.transitions & 1023 == 0:
+            if self.transitions & 1023 == 0:
                 gc.collect(1)  # the young generations only: the states kept so far are not traversed again
                 s.watchdog.check()
                 if s.progress is not None:
-                    s.progress(self.spec.name, len(self.nodes), s.transitions)
+                    s.progress(self.spec.name, len(self.nodes), self.transitions)
         return done
 
     def verify_pristine(self) -> None:
