@@ -414,3 +414,27 @@ def test_functions_and_iterators_made_inside_are_refused_as_locals():
     _refusal(r"closure_local .*local variable 'bump' holds a function created inside the b-thread", closure_local())
     _refusal(r"iterator_local .*local variable 'it' holds a list_iterator created inside", iterator_local())
     assert compiled(function_from_outside()).bthreads[0].n_states == 2  # the yield, and done
+
+
+def test_the_ctypes_frame_and_set_readers_agree_with_the_extension():
+    """Without the C extension the compiler reads frames and set tables through ctypes: the same values."""
+    from bpverify.compiler import frames, native
+
+    r = native.load()
+    if r is None:
+        pytest.skip("the _resume extension cannot be built here")
+
+    def gen(xs):
+        total = 0
+        for x in xs:
+            total += yield x
+        return total
+
+    g = gen([1, 2, 3])
+    next(g)
+    g.send(5)
+    state, lasti, values = r.slots(g)
+    assert state == -1 and frames._slots_ctypes(g) == (state, lasti, values)
+    assert values[:3] == ([1, 2, 3], 5, 2) and type(values[3]).__name__ == "list_iterator"  # locals, the loop
+    for s in ({1, 2, 3}, set(range(50)) - set(range(0, 50, 3)), frozenset("abc"), set()):
+        assert frames._set_layout_ctypes(s) == r.set_layout(s)
