@@ -84,7 +84,8 @@ class Audit:
             where = f"{files}, in a step from the yield at line {lines}"
         raise CompileError(f"b-thread {culprit} ({where}): {what} changed while compiling (read by b-thread {who}): "
                            "globals, closure variables, defaults and arguments are shared by every instance and "
-                           "must stay constant; keep the b-thread's state in its local variables")
+                           "must stay constant; keep the b-thread's state in its local variables (a memo table of "
+                           "a pure function may be a bpverify.Memo)")
 
     def _locate(self) -> tuple[str, str] | None:
         """(b-thread, FILE:LINE) of the line that changes a watched value when a transition runs again."""
