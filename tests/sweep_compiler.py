@@ -15,10 +15,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import test_compiler_oracle  # noqa: E402
 from bthread_gen import programs  # noqa: E402 - after the path of the tests' helpers
 from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
-
-import test_compiler_oracle  # noqa: E402
 
 
 def main() -> int:
