@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from bpverify.check import CheckOptions, check_program
+from bpverify.compiler import native
 from bpverify.explorer import PROPERTIES
 from bpverify.lts_json import program_from_json
 
@@ -61,3 +64,9 @@ def summary(program, engine: str = "reference", strategy: str | None = "all", **
 
 def from_doc(doc: dict):
     return program_from_json(doc)
+
+
+NEEDS_RESUME = pytest.mark.skipif(native.load() is None, reason="the _resume extension cannot be built here "
+                                  "(no C compiler, or not CPython 3.11): the compiler replays")
+# Both compile modes: resuming copies of suspended generators (where the extension can be had), and replaying.
+MODES = pytest.mark.parametrize("resume", [pytest.param(True, marks=NEEDS_RESUME), False], ids=["resume", "replay"])

@@ -7,7 +7,7 @@ import itertools
 import random
 
 import pytest
-from helpers import summary
+from helpers import NEEDS_RESUME, summary
 
 from bpverify import All, BProgram, CompileError, Event, EventSet, InvalidArgument, bthread, sync
 from bpverify.compiler import compile_program
@@ -269,6 +269,7 @@ def test_predicates_closing_over_locals_keep_their_state():
 CLOSED = []
 
 
+@NEEDS_RESUME
 def test_no_finally_runs_in_helpers_while_compiling():
     def forever():
         try:
@@ -293,6 +294,7 @@ def _count():
     TALLY["n"] += 1
 
 
+@NEEDS_RESUME
 def test_a_change_of_shared_state_names_the_line_that_made_it():
     @bthread
     def counting():
@@ -307,6 +309,7 @@ def test_a_change_of_shared_state_names_the_line_that_made_it():
             compiled(counting(), resume=resume)
 
 
+@NEEDS_RESUME
 def test_without_a_c_compiler_the_compiler_replays(monkeypatch, tmp_path):
     """No compiler and no built extension: `load` gives None, the compiler replays, the tables are the same."""
     from bpverify import native as build
@@ -347,6 +350,7 @@ class _Tag:
         return hash(self.n)
 
 
+@NEEDS_RESUME
 def test_a_bthread_that_cannot_be_copied_exactly_is_replayed():
     from bpverify.compiler import CompileReport
     from bpverify.lts_json import program_to_json
@@ -366,6 +370,7 @@ def test_a_bthread_that_cannot_be_copied_exactly_is_replayed():
     assert summary(resumed)["kinds"] == ["assertion"]
 
 
+@NEEDS_RESUME
 def test_a_value_that_cannot_be_keyed_is_refused_naming_the_variable():
     import numpy as np
 

@@ -8,7 +8,7 @@ import textwrap
 
 import pytest
 from bthread_gen import load_source
-from helpers import ROOT, summary
+from helpers import MODES, ROOT, summary
 from programs import naive_explore
 from unfold import unfold_program
 
@@ -28,7 +28,6 @@ from bpverify import BProgram, Event, EventSet, bthread, sync
 
 A, B, C, D = Event("A"), Event("B"), Event("C"), Event("D")
 '''
-MODES = pytest.mark.parametrize("resume", [True, False], ids=["resume", "replay"])
 
 
 def load(body: str, stem: str = "case"):

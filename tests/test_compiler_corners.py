@@ -8,7 +8,7 @@ PYTEST_DONT_REWRITE: the b-threads use plain `assert`, whose messages must stay 
 
 import numpy as np
 import pytest
-from helpers import summary
+from helpers import MODES, summary
 from unfold import unfold_program
 
 from bpverify import BProgram, Event, bthread, sync
@@ -150,7 +150,7 @@ def _tables(doc: dict) -> list:
     return [[{k: v for k, v in s.items() if k != "label"} for s in b["states"]] for b in doc["bthreads"]]
 
 
-@pytest.mark.parametrize("resume", [True, False], ids=["resume", "replay"])
+@MODES
 @pytest.mark.parametrize("name", sorted(PROGRAMS))
 def test_corner_matches_the_oracle(name, resume):
     make, message = PROGRAMS[name]

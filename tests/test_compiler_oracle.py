@@ -7,7 +7,7 @@ import json
 
 import pytest
 from bthread_gen import load_source, programs
-from helpers import CONFORMANCE, summary
+from helpers import CONFORMANCE, MODES, summary
 from hypothesis import HealthCheck, assume, given, settings
 from programs import naive_explore
 from unfold import TooBig, unfold_program
@@ -19,7 +19,6 @@ from bpverify.lts_json import program_to_json
 EXPECTED = json.loads((CONFORMANCE / "expected.json").read_text())
 CASES = [(name, exp) for name, e in EXPECTED.items() if name.endswith(".py")
          for exp in (e if isinstance(e, list) else [e])]
-MODES = pytest.mark.parametrize("resume", [True, False], ids=["resume", "replay"])
 
 
 def tables(doc: dict) -> dict:
