@@ -34,15 +34,15 @@ import numpy as np
 
 from .program import CompiledProgram
 
-__all__ = ["cached_compile", "compiled_folder", "private", "private_folder", "record_folder", "tracking",
-           "user_folders"]
+__all__ = ["cached_compile", "compiled_folder", "library_dirs", "private", "private_folder", "record_folder",
+           "tracking", "user_folders"]
 
 _FORMAT = 1
 _STARTED = time.time_ns()  # a module file changed after this may not be the code this process runs
 _ACTIVE: dict[int, set[str]] = {}  # the open tracking blocks' reads, by id
 _OPENED: dict[str, tuple[int, int] | None] = {}  # (mtime_ns, size) of each file at its last tracked open
 _IMPORT_READS: set[str] = set()  # files opened while a model module was being imported
-_hooked = False
+_IMPORTED: dict[str, str | None] = {}  # digest of each project source at its first read outside tracking
 
 
 def user_folders() -> list[Path]:
@@ -87,25 +87,29 @@ def record_folder() -> Path | None:
 
 # -- which files a compile read ------------------------------------------------------------------------------
 def _audit(event: str, args: tuple) -> None:
-    if not _ACTIVE or event != "open" or not isinstance(args[0], str | bytes):
+    if event != "open" or not isinstance(args[0], str | bytes):
         return
     flags = args[2] if len(args) > 2 and isinstance(args[2], int) else 0
     if flags & os.O_CREAT or flags & os.O_ACCMODE == os.O_WRONLY:
         return  # an output, not an input
     path = os.path.abspath(os.fsdecode(args[0]))
+    if not _ACTIVE:  # outside tracking blocks, a project source as first read (by the import): its module's code
+        if path.endswith(".py") and path not in _OPENED and not path.startswith(library_dirs()):
+            _OPENED[path] = _stat(path)  # first: the digest's own read comes back here and finds the path noted
+            _IMPORTED[path] = _digest(path)
+        return
     _OPENED[path] = _stat(path)
     for reads in tuple(_ACTIVE.values()):  # a copy: other threads may open or close blocks
         reads.add(path)
+
+
+sys.addaudithook(_audit)  # for good: it notes the sources imported from now on, and what tracking blocks read
 
 
 @contextmanager
 def tracking(*, imports: bool = False) -> Iterator[set[str]]:
     """The absolute paths of the files opened inside the block (filled in as they are opened). With
     `imports`, the block imports a model: what it reads counts for every later compile in this process."""
-    global _hooked
-    if not _hooked:
-        sys.addaudithook(_audit)  # audit hooks cannot be removed: this one idles outside tracking blocks
-        _hooked = True
     reads: set[str] = set()
     _ACTIVE[id(reads)] = reads
     try:
@@ -132,7 +136,7 @@ def _digest(path: str) -> str | None:
 
 
 @functools.cache
-def _library_dirs() -> tuple[str, ...]:
+def library_dirs() -> tuple[str, ...]:
     """Folders whose files are not the project's: the standard library, site-packages, pseudo-filesystems."""
     paths = sysconfig.get_paths()
     dirs = {paths[k] for k in ("stdlib", "platstdlib", "purelib", "platlib")}
@@ -155,7 +159,7 @@ def _dependencies(reads: Iterable[str]) -> list[tuple[str, str | None]] | None:
     this process used it (the tables may be of the old contents)."""
     modules = {m.__file__ for m in list(sys.modules.values()) if isinstance(getattr(m, "__file__", None), str)}
     own = os.path.join(str(Path(__file__).resolve().parent), "")
-    skip = _library_dirs()
+    skip = library_dirs()
     deps = {}
     for path in {*reads, *_IMPORT_READS, *modules}:
         real = os.path.realpath(path)
@@ -166,7 +170,7 @@ def _dependencies(reads: Iterable[str]) -> list[tuple[str, str | None]] | None:
         deps[real] = _digest(real)
         now = _stat(real)  # after hashing: a change since the file was opened shows here
         changed = _OPENED[path] != now if path in _OPENED else now is not None and now[0] >= _STARTED
-        if changed:
+        if changed and (path not in _IMPORTED or _IMPORTED[path] != deps[real]):  # not rewritten as it was
             return None
     return sorted(deps.items())
 

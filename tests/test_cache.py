@@ -162,3 +162,23 @@ def test_checks_recorded_side_by_side_are_all_kept(tmp_path, monkeypatch):
     for t in threads:
         t.join()
     assert len(json.loads(verified_path().read_text())) == 40
+
+
+def test_a_module_rewritten_alike_after_its_import_still_lets_the_tables_be_stored(taps, tmp_path_factory):
+    """A project module written and imported while the process runs (as generated test programs are) is the
+    code of its file; rewritten with the same bytes it still is. Edited since its import it is not: nothing
+    is stored then, since the tables could be of the old code."""
+    elsewhere = tmp_path_factory.mktemp("elsewhere")  # not below the model's folder: `fresh` keeps it imported
+    helper = elsewhere / "unrelated_helper.py"
+    helper.write_text("Y = 1\n")
+    sys.path.insert(0, str(elsewhere))
+    try:
+        __import__("unrelated_helper")
+        assert not fresh(taps).cached and fresh(taps).cached  # stored, then found
+        helper.write_text("Y = 1\n")
+        assert fresh(taps, {"times": 3}).cached is False and fresh(taps, {"times": 3}).cached
+        helper.write_text("Y = 2\n")  # the module in this process is no longer its file
+        assert fresh(taps, {"times": 4}).cached is False and fresh(taps, {"times": 4}).cached is False
+    finally:
+        sys.path.remove(str(elsewhere))
+        sys.modules.pop("unrelated_helper", None)

@@ -22,7 +22,6 @@ import functools
 import os
 import random
 import sys
-import sysconfig
 import threading
 import time
 import types
@@ -31,13 +30,13 @@ from pathlib import Path
 from typing import Any
 
 from ..bthreads import BThreadSpec, Memo
+from ..cache import library_dirs
 from . import native
 from .keys import T_CONST, Keys, Unkeyable
 
 __all__ = ["Constants", "Guard", "Nondeterminism"]
 
-_LIBRARY = tuple({str(Path(p).resolve()) for k in ("stdlib", "platstdlib", "purelib", "platlib")
-                  if (p := sysconfig.get_paths().get(k))} | {str(Path(__file__).resolve().parents[1])})
+_LIBRARY = (*library_dirs(), os.path.join(str(Path(__file__).resolve().parents[1]), ""))  # bpverify's own too
 
 
 @functools.cache
@@ -45,7 +44,7 @@ def _user_file(filename: str | None) -> bool:
     if not filename:
         return False
     try:
-        path = str(Path(filename).resolve())
+        path = os.path.realpath(filename)
     except OSError:
         return False
     return not path.startswith(_LIBRARY) and not filename.startswith("<")
