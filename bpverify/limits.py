@@ -83,10 +83,6 @@ class Watchdog:
             self.step_started = None
             raise StepLimit()
 
-    def remaining(self) -> float | None:
-        """Seconds left before the deadline (None: no deadline)."""
-        return None if self.deadline is None else max(0.0, self.deadline - time.monotonic())
-
 
 def _on_alarm(signum: int, frame: object) -> None:
     dog = Watchdog._active
