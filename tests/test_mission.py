@@ -92,7 +92,7 @@ def test_the_log_is_flushed_line_by_line(small, tmp_path):
     text = log.read_text()
     assert text.endswith("\n")
     lines = [json.loads(line) for line in text.splitlines()]
-    assert lines[0]["type"] == "start" and all(x["type"] == "step" for x in lines[1:]) and len(lines) > 10
+    assert lines[0]["type"] == "start" and all(x["type"] in ("step", "sample") for x in lines[1:]) and len(lines) > 10
 
 
 def test_operator_commands(small):
@@ -128,7 +128,7 @@ def test_unsafe_parameters_are_refused_with_a_counterexample(crossing):
     assert "NOT PROVED" in text and "[FAIL] move-feasible" in text and "counterexample (move-feasible" in text
     check = mission_module.preflight(crossing.plan, short)
     assert not check.ok and check.counterexample["fact"].startswith("move-feasible")
-    big = mission_module.preflight(crossing.plan, MissionConfig(obstacle_radius=0.6))
+    big = mission_module.preflight(crossing.plan, MissionConfig(obstacle_radius=0.55))
     assert [name for name, ok, _ in big.facts if not ok] == ["obstacle-in-swept-cells"]
     noisy = mission_module.preflight(crossing.plan, MissionConfig(position_noise=0.5))
     assert [name for name, ok, _ in noisy.facts if not ok][:1] == ["uav-in-swept-cells axis"]

@@ -12,10 +12,11 @@ period, from cell centre to cell centre, as the environment b-threads say: a pat
 route, a roamer along a seeded random walk in its region (staying allowed). At the end of a period the
 cell each one is in becomes ``obstacle(k, cell)``.
 
-The vehicle (`SimVehicle`) is `Vehicle` driven by the autopilot's *estimate* of its position: GPS and
-barometer fixes (`PoseEstimator`) are blended into the estimate at `gps_rate`, and the vehicle tracks
-its reference in that estimate, so the true position is the simulated one less the estimation error.
-Lidar scans matched against the static map (`ScanMatcher`) check the estimate. A GPS whose fixes are
+The vehicle (`SimVehicle`) is `Vehicle`, whose state is the truth, flown on the autopilot's *estimate* of
+its position: GPS and barometer fixes (`PoseEstimator`) taken at the true position are blended into the
+estimate at `gps_rate`, and the vehicle tracks its reference in that estimate. The estimator's corrections
+move the estimate only, eased in at the vehicle's ``estimate_slew``; the truth follows through the
+dynamics. Lidar scans matched against the static map (`ScanMatcher`) check the estimate. A GPS whose fixes are
 implausible, or disagree with the map beyond the estimation allowance (a GPS jump), is ignored from then
 on; the lidar's fixes stand in for it while they are precise enough, else the flight must fail safe.
 """
@@ -37,7 +38,7 @@ from bpverify.errors import InvalidArgument
 from ..events import Event
 from .obstacles import MovingObstacle
 from .sensors import GPS, Barometer, Lidar, WindGusts
-from .vehicle import Phase, Vehicle, VehicleParams, tracking_error_bound
+from .vehicle import Phase, Vehicle, VehicleParams, error_loop, tracking_error_bound
 
 __all__ = ["UAV_ACTIONS", "MapFix", "NavWorld", "ObstacleTrack", "PoseEstimator", "Samples", "ScanMatcher",
            "SimVehicle", "VehiclePort", "describe_event", "estimation_allowance", "fmt_cell"]
@@ -541,6 +542,8 @@ class Samples:
     truth: np.ndarray  # (n, 3) true position, m
     estimate: np.ndarray  # (n, 3) the autopilot's estimate, m
     airborne: np.ndarray  # (n,) bool
+    velocity: np.ndarray  # (n, 3) true velocity, m/s
+    acceleration: np.ndarray  # (n, 3) true acceleration over the step, m/s²
     alarms: list[tuple[float, str, str]]  # (time, kind, message) of broken assumptions
     notices: list[tuple[float, str, str]] = field(default_factory=list)  # (time, kind, message) of faults handled
 
@@ -569,7 +572,13 @@ class VehiclePort(Protocol):
 
 
 class SimVehicle:
-    """The simulated vehicle port: `Vehicle` in gusts, flown on its `PoseEstimator`'s estimate.
+    """The simulated vehicle port: `Vehicle` (the truth) in gusts, flown on its `PoseEstimator`'s estimate.
+
+    The estimator's error reaches the autopilot eased in at ``params.estimate_slew``: a correction moves the
+    estimate at most that fast, never the vehicle. The tracking monitor watches what an autopilot can see:
+    the estimate's offset from the reference, less the loop's known response to the estimate's own
+    corrections (`error_loop`), must stay within `tracking_error_bound` — what is left is the wind's and the
+    sampling's part, the one the bound covers.
 
     Parameters
     ----------
@@ -588,6 +597,9 @@ class SimVehicle:
         self.wind = wind
         self.bound = _bound(params)
         self._pending: np.ndarray | None = None
+        self._offset = estimator.error.copy()  # the estimation error the autopilot flies on
+        self._loop = error_loop(params.bandwidth, params.sim_dt)
+        self._response = np.zeros((2, 3))  # the loop's response to the estimation error, per axis
         self._next_fix = 0.0
         self._tracking_alarm = False
 
@@ -608,16 +620,16 @@ class SimVehicle:
         return self.vehicle.odometry
 
     def truth(self) -> np.ndarray:
-        return self.vehicle.position - self.estimator.error
+        return self.vehicle.position
 
     def estimate(self) -> np.ndarray:
-        return self.vehicle.position
+        return self.vehicle.position + self._offset
 
     def takeoff(self) -> None:
         self.vehicle.takeoff()
 
     def land(self) -> None:
-        self.vehicle.land()
+        self.vehicle.land(margin=self.estimator.allowance)
 
     def goto(self, reference: np.ndarray) -> None:
         """Track `reference` (m) from the next step on."""
@@ -626,36 +638,49 @@ class SimVehicle:
     def advance(self, n: int) -> Samples:
         """Integrate `n` steps of ``sim_dt``."""
         v, est, dt = self.vehicle, self.estimator, self.params.sim_dt
+        slew = self.params.estimate_slew * dt
         ts = np.empty(n)
         truth = np.empty((n, 3))
         estimate = np.empty((n, 3))
+        velocity = np.empty((n, 3))
+        acceleration = np.empty((n, 3))
         airborne = np.empty(n, dtype=bool)
         alarms: list[tuple[float, str, str]] = []
         notices: list[tuple[float, str, str]] = []
+        offset, response = self._offset, self._response
+        step, b = self._loop
         for j in range(n):
+            gap = est.error - offset
+            norm = math.sqrt(float(gap @ gap))
+            if norm > 0:
+                offset = offset + (gap if norm <= slew else gap * (slew / norm))
             wind = None if self.wind is None else self.wind.step(dt)
             flying = v.phase == Phase.FLYING
-            x = v.step(dt, self._pending, wind)
+            integrated = v.phase in AIRBORNE
+            x = v.step(dt, self._pending, wind, offset)
+            response = step @ response + np.outer(b, offset) if integrated else np.zeros((2, 3))
             if flying:  # the vehicle takes references only while flying: keep one sent during the climb
                 self._pending = None
             t = v.time
             phase = v.phase
+            seen = x + offset
             if phase in (Phase.TAKING_OFF, Phase.FLYING):
-                err = float(np.linalg.norm(x - v.reference))
+                err = float(np.linalg.norm(seen - v.reference - response[0] - offset))
                 if err > self.bound + 1e-9 and not self._tracking_alarm:
                     self._tracking_alarm = True
-                    alarms.append((t, "tracking", f"tracking error {err:.4f} m exceeds the proved bound "
-                                                  f"{self.bound:.4f} m (wind beyond the vehicle's max_gust "
-                                                  f"{self.params.max_gust:g} m/s?)"))
-            real = x - est.error
+                    alarms.append((t, "tracking", f"tracking error {err:.4f} m (the estimate's offset from the "
+                                                  f"reference less the response to its corrections) exceeds the "
+                                                  f"proved bound {self.bound:.4f} m (wind beyond the vehicle's "
+                                                  f"max_gust {self.params.max_gust:g} m/s?)"))
             if t >= self._next_fix - 1e-9:
                 self._next_fix += est.interval
-                report = est.update(t, real, phase in AIRBORNE)
+                report = est.update(t, x, phase in AIRBORNE)
                 if report is not None:
                     (alarms if report[1] else notices).append((t, "gps", report[0]))
-                real = x - est.error
-            ts[j], truth[j], estimate[j], airborne[j] = t, real, x, phase in AIRBORNE
-        return Samples(ts, truth, estimate, airborne, alarms, notices)
+            ts[j], truth[j], estimate[j], airborne[j] = t, x, seen, phase in AIRBORNE
+            velocity[j], acceleration[j] = v.velocity, v.acceleration
+        self._offset, self._response = offset, response
+        return Samples(ts, truth, estimate, airborne, velocity, acceleration, alarms, notices)
 
 
 def describe_event(event: Event | str, allowed: list) -> str:

@@ -225,10 +225,10 @@ class MavlinkVehicle:
             self._odometry += float(np.linalg.norm(p - self._position))
             self._position, self._speed = p, math.sqrt(msg.vx ** 2 + msg.vy ** 2 + msg.vz ** 2)
             self._vehicle_time = t - self._t0
-            return self._vehicle_time, p
+            return self._vehicle_time, p, ned_to_world((msg.vx, msg.vy, msg.vz), np.zeros(3))
         return None
 
-    def _poll_until(self, done, what: str) -> list[tuple[float, np.ndarray]]:
+    def _poll_until(self, done, what: str) -> list[tuple[float, np.ndarray, np.ndarray]]:
         out = []
         deadline = time.monotonic() + self.timeout
         while not done():
@@ -311,11 +311,14 @@ class MavlinkVehicle:
         end = self._clock
         samples = self._poll_until(lambda: self._vehicle_time >= end - 1e-9, "telemetry (LOCAL_POSITION_NED)")
         if not samples:
-            samples = [(self._vehicle_time, self._position.copy())]
+            samples = [(self._vehicle_time, self._position.copy(), np.zeros(3))]
         ts = np.array([s[0] for s in samples])
         pos = np.array([s[1] for s in samples])
+        vel = np.array([s[2] for s in samples])
+        acc = np.gradient(vel, ts, axis=0) if len(ts) > 1 and np.all(np.diff(ts) > 0) else np.zeros_like(vel)
         airborne = np.full(len(ts), self.phase in (Phase.TAKING_OFF, Phase.FLYING, Phase.LANDING))
-        return Samples(ts, pos, pos.copy(), airborne, [])
+        # a real vehicle reports its own estimate: it stands for the truth too
+        return Samples(ts, pos, pos.copy(), airborne, vel, acc, [])
 
     def close(self) -> None:
         self.conn.close()

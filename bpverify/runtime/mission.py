@@ -378,6 +378,8 @@ class MissionResult:
     landing_site: str | None = None
     sent_to: str = "goal"
     collision: dict | None = None
+    top_speed: float = 0.0
+    top_accel: float = 0.0
     seed: int = 0
     model: str = ""
     notices: list[tuple[float, str, str]] = field(default_factory=list)
@@ -400,6 +402,7 @@ class MissionResult:
                 "replans": self.replans, "bp_steps": self.bp_steps, "monitor_alarms": self.monitor_alarms,
                 "reason": self.reason, "landed_at": None if self.landed_at is None else list(self.landed_at),
                 "landing_site": self.landing_site, "sent_to": self.sent_to, "collision": self.collision,
+                "top_speed": r(self.top_speed), "top_accel": r(self.top_accel),
                 "alarms": [a.to_json() for a in self.alarms],
                 "notices": [{"time": round(t, 6), "kind": k, "message": m} for t, k, m in self.notices],
                 "seed": self.seed, "model": self.model}
@@ -482,6 +485,7 @@ class _Flight:
         self.notices: list[tuple[float, str, str]] = []
         self.collision: dict | None = None
         self.min_clearance = math.inf
+        self.top_speed = self.top_accel = 0.0  # the true vehicle's, over every sample
         self.log: FlightLog | None = None
         self.times: list[float] = []
         self.trajectory: list[np.ndarray] = []
@@ -500,7 +504,9 @@ class _Flight:
                             "fingerprint": self.mission.program.fingerprint(), "params": self.mission.params,
                             "seed": self.config.seed, "strategy": self.config.strategy,
                             "bthreads": [b.name for b in self.mission.program.bthreads],
-                            "cell_size": self.world.cell_size, "period": self.period})
+                            "cell_size": self.world.cell_size, "period": self.period,
+                            "max_speed": self.vp.max_speed, "max_accel": self.vp.max_accel, "radius": self.vp.radius,
+                            "sim_dt": self.vp.sim_dt})
         outcome, reason = self._fly()
         result = self._result(outcome, reason, time.perf_counter() - wall)
         if self.log:
@@ -634,6 +640,12 @@ class _Flight:
     def _physics(self, s: Samples, watch: bool) -> bool:
         """Record a stretch of flight, measure clearances, check the continuous assumptions; True on a collision."""
         obstacles = np.array([tr.positions(s.t) for tr in self.tracks]).reshape(len(self.tracks), len(s.t), 3)
+        self.top_speed = max(self.top_speed, float(np.sqrt((s.velocity ** 2).sum(axis=1)).max()))
+        self.top_accel = max(self.top_accel, float(np.sqrt((s.acceleration ** 2).sum(axis=1)).max()))
+        if self.log:
+            for j in range(len(s.t)):
+                self.log.write({"type": "sample", "t": round(float(s.t[j]), 6), "truth": _xyz(s.truth[j]),
+                                "velocity": _xyz(s.velocity[j]), "estimate": _xyz(s.estimate[j])})
         self.times.append(float(s.t[-1]))
         self.trajectory.append(s.truth[-1])
         self.obstacle_tracks.append(obstacles[:, -1] if len(self.tracks) else np.zeros((0, 3)))
@@ -809,5 +821,6 @@ class _Flight:
             outcome, reason, nav, self.port.time, wall, self.port.odometry,
             None if math.isinf(self.min_clearance) else self.min_clearance, self.replans, self.bp_steps,
             list(self.monitor.alarms), landed[0] if landed else None, landed[1] if landed else None, self.sent_to,
-            self.collision, self.config.seed, self.mission.path, list(self.notices), np.array(self.times),
-            np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references, self.world)
+            self.collision, self.top_speed, self.top_accel, self.config.seed, self.mission.path, list(self.notices),
+            np.array(self.times), np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references,
+            self.world)

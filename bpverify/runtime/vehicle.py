@@ -1,20 +1,26 @@
-"""A simulated multirotor: a 3D point mass that follows the cell centres the discrete model selects.
+"""A simulated multirotor: a 3D point mass, the *true* vehicle, flown on its autopilot's position estimate.
 
 Each new reference (a cell centre) starts a straight, rest-to-rest, time-optimal move of the *reference
 point* from the previous reference: a trapezoidal speed profile limited by `VehicleParams.plan_speed` and
 `VehicleParams.plan_accel`. References are followed in the order given; one that arrives while the
-reference point is still moving waits for that move to end (`Vehicle.busy`). The vehicle tracks the
-reference point with a PD law plus the profile's acceleration as feedforward, saturated at ``max_accel``:
+reference point is still moving waits for that move to end (`Vehicle.busy`). The vehicle's true state
+integrates its dynamics; the autopilot sees its position only through the estimate ``p + e`` (e the
+estimation error, given at each `Vehicle.step`) and its velocity through its inertial sensors. It tracks
+the reference point with a PD law plus the profile's acceleration as feedforward:
 
-    a = a_ref - w² (p - r) - 2 w (v - v_ref),    w = bandwidth,
+    a = a_ref - w² (p + e - r) - 2 w (v - v_ref) + d,    w = bandwidth,
 
-so the tracking error e = p - r obeys the critically damped e'' = -w² e - 2w e' + d, whatever the
-reference does, with d the wind disturbance ``drag * wind``. The guarantee (`tracking_error_bound`) is the
-L1 norm of that error system's impulse response, computed exactly for the discretised simulation, times
-the largest disturbance. Because r always lies on the segment between the previous and the current
-reference, the bound is also the largest distance of the vehicle from that segment. `plan_accel` and
-`plan_speed` keep back the reserve the feedback needs, so the saturation never acts and the analysis is
-exact as long as gusts stay below ``max_gust``.
+commanded within ``max_accel - drag * max_gust`` so that with the wind disturbance ``d = drag * wind`` the
+true acceleration stays within ``max_accel`` (and the speed governor keeps it within ``max_speed``). The
+true tracking error ε = p - r obeys ε'' = -w² ε - 2w ε' - w² e + d. Its guarantee
+(`tracking_error_bound`) is the L1 norm of that error system's impulse response to d, computed exactly for
+the discretised simulation, times the largest disturbance; the estimation error adds at most `estimate_gain`
+times its own bound (the filter w²/(s+w)² has a positive impulse response: the gain is 1 up to
+discretisation). Because r always lies on the segment between the previous and the current reference, the
+sum is also the largest distance of the vehicle from that segment. The estimate may move against the truth
+(an estimator's correction) at no more than ``estimate_slew``: `plan_accel` and `plan_speed` keep back the
+reserve the feedback needs for the wind, the sampling and such corrections, so the saturation never acts
+within the declared envelope and the analysis is exact as long as gusts stay below ``max_gust``.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from numpy.typing import ArrayLike
 
 from bpverify.errors import InvalidArgument
 
-__all__ = ["Phase", "Vehicle", "VehicleParams", "move_time", "tracking_error_bound"]
+__all__ = ["Phase", "Vehicle", "VehicleParams", "error_loop", "estimate_gain", "move_time", "tracking_error_bound"]
 
 _TOUCHDOWN_MARGIN = 0.02  # m the landing reference goes below the ground beyond the tracking bound
 _SAME_REFERENCE = 1e-9  # m: references closer than this are the same reference
@@ -54,6 +60,18 @@ def _vector(name: str, value: ArrayLike) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
+def error_loop(bandwidth: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The discrete tracking-error loop of `Vehicle.step` without saturation: ``x' = A x + b e`` for the true
+    error ``x = (p - r, v - v_ref)`` along one axis, e the estimation error held over the step (read-only)."""
+    w = bandwidth
+    step = np.array([[1 - (w * dt) ** 2 / 2, dt - w * dt**2], [-(w**2) * dt, 1 - 2 * w * dt]])
+    b = -(w**2) * np.array([dt**2 / 2, dt])
+    step.setflags(write=False)
+    b.setflags(write=False)
+    return step, b
+
+
+@lru_cache(maxsize=64)
 def _error_gains(bandwidth: float, dt: float) -> np.ndarray:
     """L1 norms of the discrete tracking-error impulse responses (memoised, read-only).
 
@@ -62,7 +80,7 @@ def _error_gains(bandwidth: float, dt: float) -> np.ndarray:
     2: feedback acceleration ``w² e + 2w e'``).
     """
     w = bandwidth
-    step = np.array([[1 - (w * dt) ** 2 / 2, dt - w * dt**2], [-(w**2) * dt, 1 - 2 * w * dt]])
+    step, _ = error_loop(bandwidth, dt)
     if max(abs(np.linalg.eigvals(step))) >= 1:
         raise InvalidArgument(f"bandwidth * sim_dt = {w * dt:.3g} makes the discrete controller unstable: "
                               f"use a smaller sim_dt or bandwidth (bandwidth * sim_dt <= 0.5)")
@@ -75,6 +93,31 @@ def _error_gains(bandwidth: float, dt: float) -> np.ndarray:
     gains *= 1 + 1e-9
     gains.setflags(write=False)
     return gains
+
+
+@lru_cache(maxsize=64)
+def _estimate_gains(bandwidth: float, dt: float) -> tuple[float, float, float]:
+    """How the estimation error e reaches the vehicle: the L1 norm of the impulse response from e to the true
+    position error, and the L1 norms of the step responses from e to the velocity error and to the feedback
+    acceleration (they bound the effect of e's increments, at most ``estimate_slew * dt`` a step)."""
+    w = bandwidth
+    step, b = error_loop(bandwidth, dt)
+
+    def response(held: bool) -> np.ndarray:
+        x, total = np.zeros(2), np.zeros(3)
+        for k in range(100_000):
+            e = 1.0 if held or k == 0 else 0.0
+            x = step @ x + b * e
+            e = 1.0 if held else 0.0
+            out = np.array([x[0], x[1], -(w**2) * (x[0] + e) - 2 * w * x[1]])
+            total += np.abs(out - (-e, 0.0, 0.0))  # held: the position settles at -e, the rest at 0
+            if k > 10 and np.abs(out - (-e, 0.0, 0.0)).max() < 1e-15:
+                break
+        return total * (1 + 1e-9)
+
+    pos = float(response(held=False)[0])
+    _, vel, acc = (float(g) for g in response(held=True))
+    return pos, vel, acc
 
 
 @dataclass(frozen=True)
@@ -100,6 +143,9 @@ class VehicleParams:
         (the autopilot compensates the drag of still air).
     max_gust : float
         The largest wind speed (m/s) the vehicle is declared to tolerate: the guarantees hold up to it.
+    estimate_slew : float
+        The fastest (m/s) the position estimate may move against the truth: estimator corrections reach the
+        controller at no more than this speed (`SimVehicle` eases them in).
 
     The defaults move one 1 m cell per 2 s period in every one of the 26 directions (the longest, a
     sqrt(3) m diagonal, takes `move_time` 1.52 s) with a tracking error below 5 cm in 2 m/s gusts.
@@ -116,12 +162,13 @@ class VehicleParams:
     bandwidth: float = 4.0
     drag: float = 0.3
     max_gust: float = 2.0
+    estimate_slew: float = 0.2
 
     def __post_init__(self):
         for name in ("max_speed", "max_accel", "radius", "control_period", "sim_dt", "takeoff_height",
                      "climb_rate", "land_rate", "bandwidth"):
             object.__setattr__(self, name, _positive(name, getattr(self, name), "give it in SI units"))
-        for name in ("drag", "max_gust"):
+        for name in ("drag", "max_gust", "estimate_slew"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise InvalidArgument(f"{name} must be a finite number >= 0, got {name}={value!r}")
@@ -147,6 +194,16 @@ class VehicleParams:
         return self.drag * self.max_gust
 
     @property
+    def command_limit(self) -> float:
+        """The largest commanded acceleration (m/s²): ``max_accel`` less the largest disturbance, so that the
+        true acceleration stays within ``max_accel`` in gusts up to ``max_gust``."""
+        return self.max_accel - self.max_disturbance
+
+    @property
+    def _slew_step(self) -> float:
+        return self.estimate_slew * self.sim_dt
+
+    @property
     def _mismatch(self) -> float:
         # the position a step of constant acceleration misses of a reference whose acceleration
         # (norm <= max_accel) changes within the step: |∫ (dt/2 - s) a(s) ds| <= max_accel dt² / 4
@@ -154,20 +211,23 @@ class VehicleParams:
 
     @cached_property
     def plan_accel(self) -> float:
-        """Acceleration the reference profile may use (m/s²): ``max_accel`` less the feedback's reserve.
+        """Acceleration the reference profile may use (m/s²): `command_limit` less the feedback's reserve.
 
         The reserve is the larger of the discrete bound at ``sim_dt`` and the continuous-time one,
-        ``(1 + 2 e⁻²) drag max_gust``.
+        ``(1 + 2 e⁻²) drag max_gust``, plus what estimate corrections at ``estimate_slew`` can demand.
         """
         d, (g_d, g_m) = self.max_disturbance, self._gains
         reserve = max(d * g_d[2] + self._mismatch * g_m[2], d * (1 + 2 * math.exp(-2)))
-        return float(self.max_accel - reserve)
+        reserve += _estimate_gains(self.bandwidth, self.sim_dt)[2] * self._slew_step
+        return float(self.command_limit - reserve)
 
     @cached_property
     def plan_speed(self) -> float:
-        """Speed the reference profile may use (m/s): ``max_speed`` less the velocity error's bound."""
+        """Speed the reference profile may use (m/s): ``max_speed`` less the velocity error's bound (wind,
+        sampling and estimate corrections)."""
         d, (g_d, g_m) = self.max_disturbance, self._gains
         reserve = max(d * g_d[1] + self._mismatch * g_m[1], 2 * d / (math.e * self.bandwidth))
+        reserve += _estimate_gains(self.bandwidth, self.sim_dt)[1] * self._slew_step
         return float(self.max_speed - reserve - d * self.sim_dt)
 
 
@@ -202,6 +262,17 @@ def tracking_error_bound(params: VehicleParams, dt: float | None = None) -> floa
                               f"sim_dt, use dt <= sim_dt")
     g_d, g_m = _error_gains(params.bandwidth, step)
     return float(params.max_disturbance * g_d[0] + params.max_accel * step**2 / 4 * g_m[0])
+
+
+def estimate_gain(params: VehicleParams) -> float:
+    """How much of the estimation error reaches the true position error: the vehicle is within
+    ``tracking_error_bound + estimate_gain * E`` of its reference when the estimate errs by at most E
+    (1 up to the discretisation: the error filter's impulse response is positive).
+
+    >>> round(estimate_gain(VehicleParams()), 6)
+    1.0
+    """
+    return _estimate_gains(params.bandwidth, params.sim_dt)[0]
 
 
 def move_time(params: VehicleParams, distance: float, speed_limit: float | None = None) -> float:
@@ -276,7 +347,7 @@ class Phase(StrEnum):
 
 
 class Vehicle:
-    """The simulated vehicle on its own clock; the ground is the plane z = 0.
+    """The simulated vehicle on its own clock; the ground is the plane z = 0. Its state is the truth.
 
     Parameters
     ----------
@@ -311,6 +382,7 @@ class Vehicle:
                                   f"position={position!r}: set z to 0 or pass airborne=True")
         self._v = np.zeros(3)
         self._a = np.zeros(3)
+        self._offset = np.zeros(3)  # the estimation error the autopilot flies on
         self._t = 0.0
         self._odometry = 0.0
         self._phase = Phase.FLYING if airborne else Phase.GROUNDED
@@ -324,13 +396,18 @@ class Vehicle:
         return self._p.copy()
 
     @property
+    def estimate(self) -> np.ndarray:
+        """The position the autopilot believes (m): the truth plus the last step's estimation error."""
+        return self._p + self._offset
+
+    @property
     def velocity(self) -> np.ndarray:
         """Velocity (m/s), a copy."""
         return self._v.copy()
 
     @property
     def acceleration(self) -> np.ndarray:
-        """Acceleration during the last step, commanded plus disturbance (m/s²), a copy."""
+        """True acceleration during the last step, commanded plus disturbance (m/s²), a copy."""
         return self._a.copy()
 
     @property
@@ -340,7 +417,7 @@ class Vehicle:
 
     @property
     def odometry(self) -> float:
-        """Path length flown so far (m)."""
+        """True path length flown so far (m)."""
         return self._odometry
 
     @property
@@ -350,7 +427,8 @@ class Vehicle:
 
     @property
     def reference(self) -> np.ndarray:
-        """Where the reference point is now (the vehicle is within `tracking_error_bound` of it)."""
+        """Where the reference point is now (the vehicle is within `tracking_error_bound` of it, plus the
+        estimation error: `estimate_gain`)."""
         return self._reference(self._t)[0].copy()
 
     @property
@@ -371,18 +449,19 @@ class Vehicle:
         self._plan(top, self.params.climb_rate)
         self._phase = Phase.TAKING_OFF
 
-    def land(self) -> None:
-        """After the queued moves, descend vertically at ``land_rate``; ``landed`` on touching the ground."""
+    def land(self, margin: float = 0.0) -> None:
+        """After the queued moves, descend vertically at ``land_rate``; ``landed`` on touching the ground.
+        `margin` (m) is how far the height estimate may err: the descent aims that much further down."""
         if self._phase != Phase.FLYING:
             raise InvalidArgument(f"land() needs the vehicle flying, it is {self._phase}")
         below = self.target
-        below[2] = -(self._bound + _TOUCHDOWN_MARGIN)  # aim below the ground so that touch-down is certain
+        below[2] = -(self._bound + margin + _TOUCHDOWN_MARGIN)  # aim below the ground: touch-down is certain
         self._plan(below, self.params.land_rate)
         self._phase = Phase.LANDING
 
     def step(self, dt: float, reference: ArrayLike | None = None,
-             wind: ArrayLike | None = None) -> np.ndarray:
-        """Advance the clock by `dt` and return the new position.
+             wind: ArrayLike | None = None, offset: ArrayLike | None = None) -> np.ndarray:
+        """Advance the clock by `dt` and return the new (true) position.
 
         Parameters
         ----------
@@ -393,11 +472,16 @@ class Vehicle:
             `target` starts a move there (after the queued ones). None keeps the current one.
         wind : array_like of 3 floats, optional
             Wind velocity (m/s); it pushes the vehicle with ``drag * wind`` while airborne.
+        offset : array_like of 3 floats, optional
+            The estimation error (estimate minus truth, m) the autopilot flies on during this step; it should
+            change by at most ``estimate_slew * dt`` a step for the guarantees to hold. None keeps the last.
         """
         dt = _positive("dt", dt, "give the step in seconds")
         if dt > self.params.sim_dt:
             raise InvalidArgument(f"dt={dt} is longer than sim_dt={self.params.sim_dt}: take smaller steps")
         gust = np.zeros(3) if wind is None else _vector("wind", wind)
+        if offset is not None:
+            self._offset = _vector("offset", offset)
         if reference is not None:
             ref = _vector("reference", reference)
             if self._phase == Phase.FLYING and np.linalg.norm(ref - self.target) > _SAME_REFERENCE:
@@ -426,11 +510,13 @@ class Vehicle:
         r, v_r = self._reference(self._t)
         _, v_r_next = self._reference(self._t + dt)
         w = par.bandwidth
-        cmd = (v_r_next - v_r) / dt - w * w * (p - r) - 2 * w * (v - v_r)
-        cmd = _limit(cmd, par.max_accel)
+        limit = par.command_limit
+        cmd = (v_r_next - v_r) / dt - w * w * (p + self._offset - r) - 2 * w * (v - v_r)
+        cmd = _limit(cmd, limit)
         v_cmd = v + cmd * dt
-        if np.linalg.norm(v_cmd) > par.max_speed:  # speed governor: inactive within the declared envelope
-            cmd = _limit((_limit(v_cmd, par.max_speed) - v) / dt, par.max_accel)
+        top = par.max_speed - par.max_disturbance * dt  # the gust may add this much in a step
+        if np.linalg.norm(v_cmd) > top:  # speed governor: inactive within the declared envelope
+            cmd = _limit((_limit(v_cmd, top) - v) / dt, limit)
         acc = cmd + par.drag * gust
         p_new = p + v * dt + acc * (dt * dt / 2)
         v_new = v + acc * dt
