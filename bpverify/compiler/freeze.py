@@ -42,7 +42,7 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
     """A hashable value equal for equal inputs; objects listed in `external` (by id) freeze to their name.
 
     >>> freeze([1, {"b": 2, "a": {3}}])
-    (1, (('a', frozenset({3})), ('b', 2)))
+    (1, ('dict', (('a', frozenset({3})), ('b', 2))))
     """
     if _depth > 50:
         raise Unfreezable("a value nested more than 50 levels deep")

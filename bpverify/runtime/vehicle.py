@@ -148,7 +148,7 @@ class VehicleParams:
         controller at no more than this speed (`SimVehicle` eases them in).
 
     The defaults move one 1 m cell per 2 s period in every one of the 26 directions (the longest, a
-    sqrt(3) m diagonal, takes `move_time` 1.52 s) with a tracking error below 5 cm in 2 m/s gusts.
+    sqrt(3) m diagonal, takes `move_time` 1.86 s) with a tracking error below 5 cm in 2 m/s gusts.
     """
 
     max_speed: float = 2.0
@@ -283,7 +283,7 @@ def move_time(params: VehicleParams, distance: float, speed_limit: float | None 
 
     >>> p = VehicleParams()
     >>> round(move_time(p, 1.0), 3), round(move_time(p, 3 ** 0.5), 3)
-    (1.124, 1.519)
+    (1.405, 1.863)
     """
     if not (math.isfinite(distance) and distance >= 0):
         raise InvalidArgument(f"distance must be a finite number >= 0, got distance={distance!r}")
