@@ -139,7 +139,8 @@ class BProgram:
     def __init__(self, bthreads: Iterable[BThreadSpec], name: str = "bprogram", meta: dict | None = None):
         self.bthreads = list(bthreads)
         self.name = name
-        self.meta = dict(meta or {})  # what the runtime needs beyond the tables (e.g. the world)
+        self.meta = dict(meta or {})  # what the runtime needs beyond the tables (e.g. the world); "notes":
+        # sentences a check report shows with the verdict (what the model assumes or accepts)
         seen: set[str] = set()
         for b in self.bthreads:
             if not isinstance(b, BThreadSpec):

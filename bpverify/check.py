@@ -74,7 +74,8 @@ class CheckResult:
                 "complete": self.complete, "states": self.states, "transitions": self.transitions,
                 "seconds": round(self.seconds, 6), "expected": self.expected, "message": self.message,
                 "violations": list(self.violations), "compile_seconds": round(self.compile_seconds, 6),
-                "passes": list(self.passes), "warnings": list(self.warnings)}
+                "passes": list(self.passes), "warnings": list(self.warnings),
+                "notes": [] if self.program is None else list(self.program.notes)}
 
 
 def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[str, frozenset[str]]]:

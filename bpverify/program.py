@@ -79,6 +79,7 @@ class CompiledProgram:
     event_objects: tuple[Event, ...] | None = None
     strategy: str | None = None
     compile_seconds: float = 0.0
+    notes: tuple[str, ...] = ()  # what the model declares of itself that a report shows (BProgram.meta["notes"])
 
     @property
     def n_events(self) -> int:
@@ -90,7 +91,7 @@ class CompiledProgram:
     @classmethod
     def build(cls, name: str, events: Sequence[str], bthreads: Sequence[tuple[str, bool, int, Sequence[StateSpec]]],
               event_objects: Sequence[Event] | None = None, strategy: str | None = None,
-              compile_seconds: float = 0.0) -> CompiledProgram:
+              compile_seconds: float = 0.0, notes: Sequence[str] = ()) -> CompiledProgram:
         """Build from per-state specs whose event indices point into `events` (any order, no duplicates).
 
         The events are re-indexed in string order; b-threads are given as (name, env, initial, states).
@@ -124,7 +125,8 @@ class CompiledProgram:
                                        tuple(st.fail for st in states), cost if cost.any() else None,
                                        tuple(st.label for st in states)))
         objs = None if event_objects is None else tuple(event_objects[i] for i in order)
-        return cls(name, tuple(events[i] for i in order), tuple(tables), objs, strategy, compile_seconds)
+        return cls(name, tuple(events[i] for i in order), tuple(tables), objs, strategy, compile_seconds,
+                   tuple(notes))
 
     def fingerprint(self) -> str:
         """A digest of the tables (names, events, transitions, labels that matter): identifies model contents."""

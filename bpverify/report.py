@@ -70,6 +70,7 @@ def format_text(results: list[CheckResult]) -> str:
         if not r.complete:
             out.append(f"    {r.message}")
         out.extend(f"  warning: {w}" for w in r.warnings)
+        out.extend(f"  note: {n}" for n in (r.program.notes if r.program is not None else ()))
         for v in r.violations:
             who = f" by {v['bthread']}" if v["bthread"] else ""
             out.append(f"  {v['kind']}{who}: {v['message']} ({len(v['trace'])} events, "

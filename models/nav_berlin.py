@@ -2,7 +2,8 @@
 the UAV crosses the city while two drones patrol the streets it must cross.
 
 Proved for every strategy: no collision, geofence, battery; for the runtime's priority strategy: the UAV
-lands at the goal."""
+lands at the goal, the only ending accepted. (With ``-p replan=true`` the navigator, compiled in isolation
+over every move it may request, keeps its least cost-to-go per cell and exceeds 200,000 local states.)"""
 
 from pathlib import Path
 
@@ -23,6 +24,7 @@ def berlin_world(size: int = 32) -> World:
     return World.from_grid(grid, (2, 2), (size - 3, size - 3), patrols=[street, avenue])
 
 
-def model(size: int = 32, obstacles: bool = True, safety: bool = True, avoidance: bool = True) -> BProgram:
-    options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance)
+def model(size: int = 32, obstacles: bool = True, safety: bool = True, avoidance: bool = True,
+          replan: bool = False) -> BProgram:
+    options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance, replan=replan)
     return navigation_program(berlin_world(size), options, name=f"nav-berlin-{size}")

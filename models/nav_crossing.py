@@ -2,7 +2,8 @@
 
 Proved for every strategy (deadlock, safety): no collision with a static or dynamic obstacle, the geofence
 holds, the battery never runs out in flight. Proved for the runtime's priority strategy (liveness): the UAV
-lands at the goal. Parameters switch the seed's Table 1 ablations and the operator link."""
+lands at the goal (with the operator link, also at home or anywhere when the operator orders it: the
+check's notes name those endings). Parameters switch the seed's Table 1 ablations and the operator link."""
 
 from pathlib import Path
 
@@ -18,6 +19,7 @@ WORLD = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds" / "cr
 
 def model(obstacles: bool = True, safety: bool = True, avoidance: bool = True, operator: bool = False,
           battery_bug: bool = False) -> BProgram:
+    accept = ("home-on-operator", "anywhere-on-operator") if operator else ()  # the operator's orders stand
     options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance, operator=operator,
-                         battery_bug=battery_bug)
+                         battery_bug=battery_bug, accept=accept)
     return navigation_program(load_world(WORLD), options, name="nav-crossing")

@@ -2,7 +2,7 @@
 patrols level 1 and a bird roams a box on level 2 (nav_bthreads/worlds/tower.world).
 
 Proved for every strategy: no collision, geofence, minimum flight height outside take-off and landing,
-battery; for the runtime's priority strategy: the UAV lands at the goal."""
+battery; for the runtime's priority strategy: the UAV lands at the goal, the only ending accepted."""
 
 from pathlib import Path
 

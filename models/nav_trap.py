@@ -4,7 +4,7 @@ never blocked). The navigator detects the lack of progress, requests ``replan(c)
 trapping cells blocked, through the far gap.
 
 Proved for every strategy: no collision, geofence, battery. Proved for the runtime's priority strategy:
-the UAV lands at the goal, and before the battery would send it home (``goal_required``). With
+the UAV lands at the goal, and before the battery would send it home (no other ending is accepted). With
 ``-p replan=false`` the same check fails: the UAV oscillates in front of the gap until the battery sends
 it home (a hot-terminal counterexample)."""
 
@@ -21,5 +21,5 @@ WORLD = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds" / "tr
 
 
 def model(replan: bool = True, repulsion: float = 10.0) -> BProgram:
-    options = NavOptions(replan=replan, repulsion=repulsion, goal_required=True)
+    options = NavOptions(replan=replan, repulsion=repulsion)
     return navigation_program(load_world(WORLD), options, name="nav-trap")

@@ -86,12 +86,15 @@ def navigator(plan: NavPlan):
 
 @bthread
 def mission(plan: NavPlan):
-    """The liveness goal: hot from take-off until the UAV lands where it should — at the goal, at home once
-    the operator or (unless `goal_required`) the battery sent it home, anywhere after "land now"."""
+    """The liveness goal: hot from take-off until the UAV lands at the goal — or where an ending the model
+    declares (`NavOptions.accept`) allows: at home once the battery or the operator sent it home, anywhere
+    once the operator ordered "land now"."""
     yield sync(wait_for=TAKEOFF)
+    accept = plan.options.accept
     allowed = plan.flight_goal
-    waits = ([] if plan.options.goal_required else [BATTERY_LOW]) + (
-        [operator(c) for c in COMMANDS] if plan.options.operator else [])
+    orders = {BATTERY_LOW: "home-on-battery", operator("home"): "home-on-operator",
+              operator("land"): "anywhere-on-operator"}
+    waits = [e for e, ending in orders.items() if ending in accept]
     while True:
         e = yield sync(wait_for=EventSet(lambda ev: ev.name == "land" or ev in waits, "landing-or-orders"),
                        hot=True)
@@ -99,7 +102,7 @@ def mission(plan: NavPlan):
             break
         if e == operator("land"):
             allowed = None
-        elif allowed is not None and e != operator("hold"):
+        elif allowed is not None:
             allowed = plan.flight_home
         del e
     if allowed is not None and e.data[0] != allowed:

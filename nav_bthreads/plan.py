@@ -20,13 +20,20 @@ from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, ho
 from .planner import astar, neighbors
 from .worlds import Grid, World
 
-__all__ = ["NavOptions", "NavPlan"]
+__all__ = ["ENDINGS", "NavOptions", "NavPlan"]
 
 Cell = tuple[int, ...]
 
 HOVER_COST = 1.5  # hovering costs more than a straight move: waiting is a last resort
 DETOUR_LAND_COST = 1000.0  # landing away from the target: only when nothing else is enabled
 HOLD_MOVE_COST = 100.0  # moving while holding: only when hovering is blocked
+
+
+ENDINGS = {  # the endings a mission may accept besides landing at the goal (`NavOptions.accept`)
+    "home-on-battery": "landing at home once the battery sent the UAV home",
+    "home-on-operator": "landing at home once the operator ordered it home",
+    "anywhere-on-operator": "landing anywhere once the operator ordered \"land now\"",
+}
 
 
 @dataclass(frozen=True)
@@ -43,7 +50,7 @@ class NavOptions:
     battery_margin: int = 6  # rounds kept, beyond the longest way home, when the return starts
     replan: bool = False  # detect local minima of the field and replan around them (one replan)
     stall_rounds: int = 3  # rounds without progress that count as a local minimum
-    goal_required: bool = False  # a return home on a low battery fails the mission: reach the goal in budget
+    accept: tuple[str, ...] = ()  # endings besides landing at the goal the mission accepts (`ENDINGS`)
     hold_rounds: int = 2  # rounds a "hold" command hovers
     influence: float = 2.5  # potential field: radius of influence rho, in cells
     obstacle_radius: float = 1.0  # r in the critical angle sin(xi) = r / D
@@ -54,6 +61,12 @@ class NavOptions:
     corridor: int | None = None  # fly only within this Chebyshev distance of the global A* route; None: anywhere
     battery_slack: int | None = None  # rounds beyond the way to the goal and home; None: twice the way to the goal
     battery_bug: bool = False  # planted bug: the landing reserve rule off by one
+
+    def __post_init__(self):
+        unknown = sorted(set(self.accept) - set(ENDINGS))
+        if unknown:
+            raise ValueError(f"NavOptions.accept: unknown ending(s) {', '.join(unknown)}; the endings are "
+                             f"{', '.join(ENDINGS)}")
 
 
 @dataclass(eq=False)

@@ -22,7 +22,7 @@ from .bthreads import (
     roamer,
     rounds,
 )
-from .plan import NavOptions, NavPlan
+from .plan import ENDINGS, NavOptions, NavPlan
 from .worlds import World
 
 __all__ = ["navigation_program"]
@@ -54,4 +54,6 @@ def navigation_program(world: World, options: NavOptions | None = None, name: st
         bts.append(_named(operator_link(plan), "operator"))
     if plan.hidden:
         bts.append(_named(lidar(plan), "lidar"))
-    return BProgram(bts, name=name or f"nav-{world.grid.name}", meta={"plan": plan})
+    notes = ["liveness: the UAV lands at the goal" + (
+        "; also accepted: " + "; ".join(ENDINGS[a] for a in opts.accept) if opts.accept else " (no other ending)")]
+    return BProgram(bts, name=name or f"nav-{world.grid.name}", meta={"plan": plan, "notes": notes})

@@ -45,7 +45,8 @@ patrol 1,2 6,2
 
 def model(operator: bool = False, hidden: bool = False):
     text = WORLD if hidden else WORLD.replace("#S.#...#", "#S.....#")
-    options = NavOptions(operator=operator, hidden=((3, 1),) if hidden else ())
+    accept = ("home-on-operator", "anywhere-on-operator") if operator else ()
+    options = NavOptions(operator=operator, hidden=((3, 1),) if hidden else (), accept=accept)
     return navigation_program(parse_world(text, "small"), options, name="nav-small")
 '''
 

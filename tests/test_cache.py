@@ -139,7 +139,7 @@ def test_run_finds_the_check_from_another_directory_and_does_not_compile(tmp_pat
     args = parser.parse_args(["run", "../small_nav.py", "--format", "json"])
     capsys.readouterr()
     assert args.func(args) == 0
-    assert json.loads(capsys.readouterr().out)["outcome"] == "landed"
+    assert json.loads(capsys.readouterr().out)["outcome"] == "reached_goal"
 
 
 class Contents:

@@ -10,8 +10,8 @@ from bpverify.runtime.experiment import Arm, run_experiment, summarise
 from bpverify.runtime.mission import MissionConfig
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
-ARM_KEYS = {"name", "runs", "landed", "collisions", "failsafe", "timeouts", "mean_navigation_time", "mean_odometry",
-            "mean_sim_time", "mean_cpu_percent"}
+ARM_KEYS = {"name", "runs", "reached_goal", "landed", "collisions", "failsafe", "timeouts", "mean_navigation_time",
+            "mean_odometry", "mean_sim_time", "mean_cpu_percent"}
 
 
 def test_the_verified_arm_lands_and_the_baseline_collides(tmp_path, capsys, monkeypatch):
@@ -22,9 +22,9 @@ def test_the_verified_arm_lands_and_the_baseline_collides(tmp_path, capsys, monk
     assert code == 0
     bp, baseline = report["arms"]
     assert {bp["name"], baseline["name"]} == {"bp", "baseline"} and set(bp) == ARM_KEYS
-    assert (bp["runs"], bp["landed"], bp["collisions"]) == (3, 3, 0)
+    assert (bp["runs"], bp["reached_goal"], bp["collisions"]) == (3, 3, 0)
     assert bp["mean_navigation_time"] > 20 and bp["mean_odometry"] > 10 and 0 < bp["mean_cpu_percent"] <= 100.5
-    assert baseline["landed"] == 0 and baseline["collisions"] + baseline["failsafe"] == 3
+    assert baseline["reached_goal"] == 0 and baseline["collisions"] + baseline["failsafe"] == 3
     assert baseline["mean_navigation_time"] is None
     rows = [json.loads(line) for line in (tmp_path / "out" / "runs.jsonl").read_text().splitlines()]
     assert sorted((r["arm"], r["seed"]) for r in rows) == sorted((a, s) for a in ("bp", "baseline") for s in (5, 6, 7))
@@ -39,10 +39,11 @@ def test_one_process_and_two_agree():
 
 
 def test_summary_means_landed_runs_only():
-    rows = [{"outcome": "landed", "navigation_time": 10.0, "odometry": 5.0, "sim_time": 10.0, "cpu_percent": 50.0},
+    rows = [{"outcome": "reached_goal", "navigation_time": 10.0, "odometry": 5.0, "sim_time": 10.0,
+             "cpu_percent": 50.0},
             {"outcome": "collision", "navigation_time": None, "odometry": 1.0, "sim_time": 2.0, "cpu_percent": 70.0}]
     s = summarise("bp", rows)
-    assert (s.landed, s.collisions, s.mean_navigation_time, s.mean_odometry, s.mean_sim_time,
+    assert (s.reached_goal, s.collisions, s.mean_navigation_time, s.mean_odometry, s.mean_sim_time,
             s.mean_cpu_percent) == (1, 1, 10.0, 5.0, 6.0, 60.0)
 
 

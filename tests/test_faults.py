@@ -12,7 +12,8 @@ from bpverify.runtime.mission import MissionConfig, fly, load_mission
 from bpverify.runtime.sensors import Lidar
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
-HIDDEN_WORLD = '''"""A patrol, a roaming bird and a wall the map does not show."""
+HIDDEN_WORLD = '''"""A patrol, a roaming bird and a wall the map does not show. The bird may sit on the goal for as
+long as it likes, so the model accepts a return home on a low battery."""
 from nav_bthreads.plan import NavOptions
 from nav_bthreads.program import navigation_program
 from nav_bthreads.worlds import parse_world
@@ -34,7 +35,8 @@ roam 4,3..5,4
 
 
 def model():
-    return navigation_program(parse_world(WORLD, "hidden"), NavOptions(hidden=((3, 1),)), name="nav-hidden")
+    options = NavOptions(hidden=((3, 1),), accept=("home-on-battery",))
+    return navigation_program(parse_world(WORLD, "hidden"), options, name="nav-hidden")
 '''
 MODERATE = dict(lidar_dropout=0.1, position_noise=0.1, gust=2.0)
 
@@ -58,11 +60,11 @@ def log_of(path) -> list[dict]:
 def test_moderate_faults_still_land_at_the_goal(crossing, hidden):
     """10 % lidar dropout, 0.1 m position noise, 2 m/s gusts: at least 95 % of 40 missions land at the goal."""
     results = [fly(crossing, MissionConfig(seed=seed, **MODERATE)) for seed in range(40)]
-    assert sum(r.outcome == "landed" and r.landing_site == "goal" for r in results) >= 0.95 * len(results)
+    assert sum(r.outcome == "reached_goal" for r in results) >= 0.95 * len(results)
     # with a hidden wall and a roaming bird by the goal: where the mission logic sent it (home once the battery
     # ran low waiting for the bird)
     results += [fly(hidden, MissionConfig(seed=seed, lidar_noise=0.05, **MODERATE)) for seed in range(6)]
-    assert sum(r.outcome == "landed" and r.landing_site == r.sent_to for r in results) >= 0.95 * len(results)
+    assert sum(r.outcome == "reached_goal" or r.accepted for r in results) >= 0.95 * len(results)
     assert min(r.min_clearance for r in results) > 0 and not [r for r in results if r.collision]
 
 
@@ -72,7 +74,7 @@ def test_lidar_dropout_and_noise(hidden, dropout, tmp_path):
     results = [fly(hidden, MissionConfig(seed=seed, lidar_dropout=dropout, lidar_noise=0.1), record=log)
                for seed in range(4)]
     for r in results:
-        assert r.outcome in ("landed", "failsafe") and r.collision is None
+        assert (r.outcome == "reached_goal" or r.accepted or r.outcome == "failsafe") and r.collision is None
         if r.outcome == "failsafe":  # the lidar never saw the wall the model says it sees
             assert r.alarms[0].kind == "waiting" and "seen((3,1))" in r.reason
 
@@ -105,7 +107,7 @@ def test_gusts_beyond_the_declared_envelope_are_caught_not_collided(crossing):
 
 def test_gusts_within_the_envelope_never_raise_the_tracking_alarm(crossing):
     results = [fly(crossing, MissionConfig(seed=seed, gust=2.0)) for seed in range(8)]
-    assert all(r.outcome == "landed" and not r.alarms for r in results)
+    assert all(r.outcome == "reached_goal" and not r.alarms for r in results)
 
 
 JUMPS = [(10.0, (1.5, 0.0)), (6.0, (0.0, -0.4)), (14.0, (3.0, 3.0, 0.5))]
@@ -117,7 +119,7 @@ def test_gps_jumps_are_detected_and_the_lidar_stands_in(crossing, jump, tmp_path
     estimate within the allowance, and the mission goes on to the goal; the log says why."""
     log = tmp_path / "gps.jsonl"
     result = fly(crossing, MissionConfig(seed=2, position_noise=0.05, gps_jump=jump), record=log)
-    assert result.outcome == "landed" and result.landing_site == "goal" and result.collision is None
+    assert result.outcome == "reached_goal" and result.collision is None
     assert result.alarms == [] and len(result.notices) == 1
     t, kind, message = result.notices[0]
     assert kind == "gps" and "GPS jump" in message and "the estimate follows the lidar's fixes" in message
@@ -150,7 +152,7 @@ def test_small_gps_jumps_are_caught_by_the_lidar_before_they_matter(crossing, si
         log = tmp_path / f"jump{seed}.jsonl"
         jump = (4.0 + 3 * seed, (size * dx, size * dy))
         result = fly(crossing, MissionConfig(seed=seed, position_noise=0.1, gps_jump=jump), record=log)
-        assert result.outcome in ("landed", "failsafe") and result.collision is None and result.min_clearance > 0
+        assert result.outcome in ("reached_goal", "failsafe") and result.collision is None and result.min_clearance > 0
         records = [(t, m) for t, k, m in result.notices if k == "gps"] + \
             [(a.time, a.message) for a in result.alarms if a.kind == "gps"]
         assert records and "lidar" in records[0][1] and records[0][0] >= jump[0]
@@ -162,7 +164,7 @@ def test_small_gps_jumps_are_caught_by_the_lidar_before_they_matter(crossing, si
 def test_no_false_alarm_from_the_lidar_under_moderate_faults(crossing):
     """10 % dropout, 0.1 m range noise, 0.1 m position noise, 2 m/s gusts: the lidar never doubts the GPS."""
     results = [fly(crossing, MissionConfig(seed=seed, lidar_noise=0.1, **MODERATE)) for seed in range(20)]
-    assert all(r.outcome == "landed" and r.landing_site == "goal" for r in results)
+    assert all(r.outcome == "reached_goal" for r in results)
     assert not [r for r in results if r.alarms or r.notices]
 
 
@@ -210,4 +212,4 @@ def test_any_strategy_is_safe(crossing, hidden):
     for mission in (crossing, hidden):
         for seed in range(6):
             result = fly(mission, MissionConfig(seed=seed, strategy="random", **MODERATE))
-            assert result.collision is None and result.outcome in ("landed", "failsafe", "timeout")
+            assert result.collision is None and result.outcome in ("reached_goal", "landed", "failsafe", "timeout")

@@ -69,7 +69,7 @@ def test_a_mission_over_mavlink_lands_at_the_goal(mission, tmp_path):
         assert server.vehicle.phase == Phase.LANDED and not server.armed
         goal = NavWorld(mission.plan, params.takeoff_height).centre(mission.plan.flight_goal)
         assert np.linalg.norm(server.vehicle.position[:2] - goal[:2]) < 0.1
-    assert result.outcome == "landed" and result.landing_site == "goal", result.reason
+    assert result.outcome == "reached_goal", result.reason
     assert result.collision is None and result.alarms == [] and result.min_clearance > 0.1
     assert result.odometry > 5 and len(result.trajectory) > 100
 

@@ -42,12 +42,12 @@ def events_of(log_path) -> list[dict]:
 
 def test_the_crossing_lands_at_its_goal(crossing, tmp_path):
     result = fly(crossing, MissionConfig(seed=0), record=tmp_path / "flight.jsonl")
-    assert result.outcome == "landed" and result.landing_site == "goal" and result.sent_to == "goal"
+    assert result.outcome == "reached_goal" and result.sent_to == "goal"
     assert result.landed_at == crossing.plan.flight_goal and result.alarms == [] and result.collision is None
     assert 0 < result.min_clearance < 1 and result.odometry > 9 and result.bp_steps > 20
     assert 0 < result.navigation_time <= result.sim_time and result.wall_time < 10
     doc = result.to_json()
-    assert FIELDS <= set(doc) and doc["outcome"] == "landed" and doc["monitor_alarms"] == 0
+    assert FIELDS <= set(doc) and doc["outcome"] == "reached_goal" and doc["monitor_alarms"] == 0
     assert all(isinstance(doc[k], int | float) for k in FIELDS - {"outcome"})
     assert json.loads(json.dumps(doc)) == doc
 
@@ -58,7 +58,7 @@ def test_the_flight_follows_a_verified_path(crossing, tmp_path):
     fly(crossing, MissionConfig(seed=3, gust=1.0, position_noise=0.05), record=log)
     lines = events_of(log)
     assert lines[0]["type"] == "start" and lines[0]["fingerprint"] == crossing.program.fingerprint()
-    assert lines[-1]["type"] == "end" and lines[-1]["outcome"] == "landed"
+    assert lines[-1]["type"] == "end" and lines[-1]["outcome"] == "reached_goal"
     steps = [x for x in lines if x["type"] == "step"]
     index = crossing.program.event_index()
     states = Kernel(crossing.program).replay(tuple(index[s["event"]] for s in steps), "priority")
@@ -98,7 +98,7 @@ def test_the_log_is_flushed_line_by_line(small, tmp_path):
 def test_operator_commands(small):
     mission = load_mission(small, {"operator": True})
     hold = fly(mission, MissionConfig(operator=(("hold", 6.0),)))
-    assert hold.outcome == "landed" and hold.landing_site == "goal"
+    assert hold.outcome == "reached_goal"
     home = fly(mission, MissionConfig(operator=(("home", 6.0),)))
     assert (home.outcome, home.landing_site, home.sent_to) == ("landed", "home", "home") and home.replans == 1
     now = fly(mission, MissionConfig(operator=(("land", 6.0),)))
@@ -115,7 +115,7 @@ def test_operator_commands(small):
 def test_a_hidden_obstacle_is_seen_and_flown_around(small, tmp_path):
     log = tmp_path / "hidden.jsonl"
     result = fly(load_mission(small, {"hidden": True}), MissionConfig(seed=1), record=log)
-    assert result.outcome == "landed" and result.landing_site == "goal" and result.replans >= 1
+    assert result.outcome == "reached_goal" and result.replans >= 1
     seen = [x for x in events_of(log) if x["type"] == "step" and x["event"].startswith("seen")]
     assert [x["event"] for x in seen] == ["seen((3,1))"] and seen[0]["source"] == "world"
 
@@ -169,7 +169,7 @@ def test_run_refuses_an_unchecked_model_and_flies_a_verified_one(small, tmp_path
     record_verified(load_mission(small, {}).program, result.to_json())  # what `bpverify check` does
     assert run(str(small), "--format", "json", "--seed", "4") == 0
     doc = json.loads(capsys.readouterr().out)
-    assert FIELDS <= set(doc) and doc["outcome"] == "landed"
+    assert FIELDS <= set(doc) and doc["outcome"] == "reached_goal"
     assert run(str(small), "-p", "hidden=true") == 2  # other parameters: other contents, not checked
     assert "never checked" in capsys.readouterr().err
     assert run(str(small), "-p", "hidden=true", "--unverified") == 0

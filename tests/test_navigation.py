@@ -98,7 +98,7 @@ def test_the_replanned_flight_lands_at_the_goal():
     from bpverify.runtime.mission import fly, load_mission
 
     freed = fly(load_mission(TRAP, {}))
-    assert (freed.outcome, freed.landed_at) == ("landed", (2, 6))
+    assert (freed.outcome, freed.landed_at) == ("reached_goal", (2, 6))
     assert freed.sent_to == "goal" and freed.replans == 1
     trapped = fly(load_mission(TRAP, {"replan": False}))
     assert (trapped.outcome, trapped.landed_at, trapped.sent_to) == ("landed", (1, 1), "home")

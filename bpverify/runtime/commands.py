@@ -105,12 +105,13 @@ def _operator(text: str) -> tuple[str, float]:
 def add_commands(subparsers) -> None:
     """Register ``run`` on the `subparsers` of ``bpverify``'s argument parser."""
     r = subparsers.add_parser(
-        "run", help="fly a verified navigation model in the simulator (exit 0 landed, 1 otherwise, 2 error)",
+        "run", help="fly a verified navigation model in the simulator (exit 0 at the goal, 1 otherwise, 2 error)",
         description="Fly MODEL's compiled tables in the kinematic UAV simulation, every event from the world checked "
                     "by the conformance monitor. Refuses a model without a passing `bpverify check` of these "
                     "contents (recorded in verified.json in $BPVERIFY_CACHE, else ~/.cache/bpverify) unless "
                     "--unverified, and parameters for which the refinement to the flight is not proved. Exit code: "
-                    "0 landed, 1 failsafe, collision or timeout, 2 an error.")
+                    "0 landed at the goal (or at an ending the model accepts), 1 landed elsewhere, failsafe, "
+                    "collision or timeout, 2 an error.")
     r.add_argument("model", help="a navigation model file (.py)")
     r.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter, as a JSON literal (repeatable)")
@@ -217,7 +218,8 @@ def _error(command: str, exc: BPError | OSError) -> int:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """``bpverify run``: 0 landed, 1 failsafe, collision or timeout, 2 an error (one message, no traceback)."""
+    """``bpverify run``: 0 landed at the goal (or at an ending the model accepts), 1 anywhere else, a fail-safe,
+    a collision or a timeout, 2 an error (one message, no traceback)."""
     from ..cli import Progress
     from .mission import fly, load_mission  # the simulator loads only when a mission flies
 
@@ -250,7 +252,7 @@ def run_command(args: argparse.Namespace) -> int:
         print(json.dumps(result.to_json(), indent=1))
     else:
         print(format_run_text(result, mission.program.name))
-    return 0 if result.outcome == "landed" else 1
+    return 0 if result.outcome == "reached_goal" or result.accepted else 1
 
 
 def experiment_command(args: argparse.Namespace) -> int:
@@ -286,10 +288,11 @@ def format_experiment_text(report: dict) -> str:
         return "—" if x is None else f"{x:.2f}{unit}"
 
     lines = [f"{report['model']}: seeds {report['seeds'][0]}..{report['seeds'][1]}, {report['faults']} faults",
-             f"{'arm':<10}{'runs':>6}{'landed':>8}{'collisions':>11}{'failsafe':>9}{'timeouts':>9}"
+             f"{'arm':<10}{'runs':>6}{'goal':>6}{'landed':>8}{'collisions':>11}{'failsafe':>9}{'timeouts':>9}"
              f"{'nav time':>10}{'odometry':>10}{'sim time':>10}{'cpu':>7}"]
     for a in report["arms"]:
-        lines.append(f"{a['name']:<10}{a['runs']:>6}{a['landed']:>8}{a['collisions']:>11}{a['failsafe']:>9}"
-                     f"{a['timeouts']:>9}{f(a['mean_navigation_time'], ' s'):>10}{f(a['mean_odometry'], ' m'):>10}"
+        lines.append(f"{a['name']:<10}{a['runs']:>6}{a['reached_goal']:>6}{a['landed']:>8}{a['collisions']:>11}"
+                     f"{a['failsafe']:>9}{a['timeouts']:>9}{f(a['mean_navigation_time'], ' s'):>10}"
+                     f"{f(a['mean_odometry'], ' m'):>10}"
                      f"{f(a['mean_sim_time'], ' s'):>10}{f(a['mean_cpu_percent'], '%'):>7}")
     return "\n".join(lines)

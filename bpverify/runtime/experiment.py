@@ -47,10 +47,12 @@ class Arm:
 @dataclass(frozen=True)
 class ArmSummary:
     """The per-arm figures of `bpverify experiment` (docs/SEMANTICS.md). Navigation time and odometry are
-    means over the landed runs (None if none landed); simulated time and CPU share are means over all runs."""
+    means over the runs that reached the goal (None if none did); ``landed`` counts landings elsewhere;
+    simulated time and CPU share are means over all runs."""
 
     name: str
     runs: int
+    reached_goal: int
     landed: int
     collisions: int
     failsafe: int
@@ -64,7 +66,8 @@ class ArmSummary:
         def r(x):
             return None if x is None else round(x, 4)
 
-        return {"name": self.name, "runs": self.runs, "landed": self.landed, "collisions": self.collisions,
+        return {"name": self.name, "runs": self.runs, "reached_goal": self.reached_goal, "landed": self.landed,
+                "collisions": self.collisions,
                 "failsafe": self.failsafe, "timeouts": self.timeouts,
                 "mean_navigation_time": r(self.mean_navigation_time), "mean_odometry": r(self.mean_odometry),
                 "mean_sim_time": r(self.mean_sim_time), "mean_cpu_percent": r(self.mean_cpu_percent)}
@@ -77,11 +80,12 @@ def _mean(xs: list[float]) -> float | None:
 def summarise(name: str, rows: list[dict]) -> ArmSummary:
     """The summary of one arm's run rows (``{"outcome", "navigation_time", "odometry", "sim_time",
     "cpu_percent", ...}``)."""
-    landed = [r for r in rows if r["outcome"] == "landed"]
-    count = {o: sum(r["outcome"] == o for r in rows) for o in ("landed", "collision", "failsafe", "timeout")}
-    return ArmSummary(name, len(rows), count["landed"], count["collision"], count["failsafe"], count["timeout"],
-                      _mean([r["navigation_time"] for r in landed if r["navigation_time"] is not None]),
-                      _mean([r["odometry"] for r in landed]), _mean([r["sim_time"] for r in rows]),
+    goal = [r for r in rows if r["outcome"] == "reached_goal"]
+    count = {o: sum(r["outcome"] == o for r in rows)
+             for o in ("reached_goal", "landed", "collision", "failsafe", "timeout")}
+    return ArmSummary(name, len(rows), count["reached_goal"], count["landed"], count["collision"], count["failsafe"],
+                      count["timeout"], _mean([r["navigation_time"] for r in goal if r["navigation_time"] is not None]),
+                      _mean([r["odometry"] for r in goal]), _mean([r["sim_time"] for r in rows]),
                       _mean([r["cpu_percent"] for r in rows]))
 
 

@@ -69,7 +69,7 @@ from .vehicle import Phase, VehicleParams, move_time, tracking_error_bound
 __all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "UnsafeParameters",
            "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
 
-OUTCOMES = ("landed", "failsafe", "collision", "timeout")
+OUTCOMES = ("reached_goal", "landed", "failsafe", "collision", "timeout")
 _TICK = 0.1  # s between the checks of the continuous assumptions
 _REPLANS = frozenset({"replan", "seen", "battery_low", "operator('home')", "operator('land')"})
 _LIVELOCK = 10_000  # system events without a UAV action before the flight counts as stuck
@@ -358,7 +358,10 @@ class MissionResult:
     any obstacle's (static cells included) while airborne; ``replans`` counts the events after which the
     planner's costs change (``replan``, ``seen``, ``battery_low``, operator ``home`` and ``land``);
     ``landing_site`` is ``goal``, ``home`` or ``elsewhere`` and ``sent_to`` where the mission logic wanted
-    it (``goal``, ``home``, or ``anywhere`` after "land now"). ``notices`` are the faults handled without
+    it (``goal``, ``home``, or ``anywhere`` after "land now"). ``outcome`` is ``reached_goal`` for a landing at
+    the goal and ``landed`` for one elsewhere, ``accepted`` when the model declares that ending acceptable
+    (`nav_bthreads.plan.NavOptions.accept`). ``top_speed`` and ``top_accel`` are the true vehicle's largest, over
+    every integration step. ``notices`` are the faults handled without
     failing safe (time, kind, message): a GPS jump the lidar stands in for. The trace: ``times`` (N,),
     ``trajectory`` (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
     ``references`` (time, event, reference point) per UAV action.
@@ -377,6 +380,7 @@ class MissionResult:
     landed_at: tuple[int, ...] | None = None
     landing_site: str | None = None
     sent_to: str = "goal"
+    accepted: bool = False
     collision: dict | None = None
     top_speed: float = 0.0
     top_accel: float = 0.0
@@ -401,7 +405,8 @@ class MissionResult:
                 "wall_time": r(self.wall_time), "odometry": r(self.odometry), "min_clearance": r(self.min_clearance),
                 "replans": self.replans, "bp_steps": self.bp_steps, "monitor_alarms": self.monitor_alarms,
                 "reason": self.reason, "landed_at": None if self.landed_at is None else list(self.landed_at),
-                "landing_site": self.landing_site, "sent_to": self.sent_to, "collision": self.collision,
+                "landing_site": self.landing_site, "sent_to": self.sent_to,
+                "accepted": self.accepted, "collision": self.collision,
                 "top_speed": r(self.top_speed), "top_accel": r(self.top_accel),
                 "alarms": [a.to_json() for a in self.alarms],
                 "notices": [{"time": round(t, 6), "kind": k, "message": m} for t, k, m in self.notices],
@@ -480,6 +485,7 @@ class _Flight:
         self.detected: set = set()
         self.reported: frozenset = frozenset()
         self.sent_to = "goal"
+        self.ending: str | None = None  # the NavOptions.accept ending the mission logic was sent to
         self.bp_steps = self.replans = 0
         self.alarm: Alarm | None = None
         self.notices: list[tuple[float, str, str]] = []
@@ -494,6 +500,7 @@ class _Flight:
         self.takeoff_time: float | None = None
         self.touchdown: float | None = None
         self.landed: tuple[tuple[int, ...], str] | None = None
+        self.accepted = False  # landed elsewhere than the goal, at an ending the model accepts
         self.idle = 0  # system events since the last UAV action
 
     # -- the loop -------------------------------------------------------------------------------------------
@@ -563,10 +570,13 @@ class _Flight:
         text = str(ev)
         if ev.name in _REPLANS or text in _REPLANS:
             self.replans += 1
+        if self.sent_to == "anywhere":
+            return
         if ev.name == "battery_low" or text == "operator('home')":
-            self.sent_to = "home" if self.sent_to != "anywhere" else self.sent_to
+            self.sent_to = "home"
+            self.ending = "home-on-battery" if ev.name == "battery_low" else "home-on-operator"
         elif text == "operator('land')":
-            self.sent_to = "anywhere"
+            self.sent_to, self.ending = "anywhere", "anywhere-on-operator"
 
     def _step(self, e: int, ev: Event, source: str) -> None:
         """Step the engine on `ev` and log it; a failed b-thread (possible only in unverified models) is an alarm."""
@@ -808,19 +818,27 @@ class _Flight:
         cell = tuple(ev.data[0])
         site = "goal" if cell == self.plan.flight_goal else "home" if cell == self.plan.flight_home else "elsewhere"
         self.landed = (cell, site)
+        if site == "goal":
+            return "reached_goal", f"landed at the goal {fmt_cell(cell)}"
         where = f"the {site} {fmt_cell(cell)}" if site != "elsewhere" else f"{fmt_cell(cell)}, neither goal nor home"
-        return "landed", f"landed at {where}" + (" as the operator ordered" if self.sent_to == "anywhere" else "")
+        ordered = self.ending is not None and (self.ending == "anywhere-on-operator" or site == self.sent_to)
+        self.accepted = ordered and self.ending in self.plan.options.accept
+        why = {"home-on-battery": "the battery sent it home", "home-on-operator": "the operator sent it home",
+               "anywhere-on-operator": "the operator ordered it to land"}.get(self.ending or "", "")
+        return "landed", (f"landed at {where}" + (f" ({why})" if ordered else "") +
+                          ("; the model accepts this ending" if self.accepted else ", not the goal"))
 
     def _result(self, outcome: str, reason: str, wall: float) -> MissionResult:
         landed = self.landed
         nav = None
-        if outcome == "landed" and self.takeoff_time is not None and self.touchdown is not None:
+        if outcome in ("reached_goal", "landed") and self.takeoff_time is not None and self.touchdown is not None:
             nav = self.touchdown - self.takeoff_time
         tracks = np.array(self.obstacle_tracks).reshape(len(self.times), len(self.tracks), 3).transpose(1, 0, 2)
         return MissionResult(
             outcome, reason, nav, self.port.time, wall, self.port.odometry,
             None if math.isinf(self.min_clearance) else self.min_clearance, self.replans, self.bp_steps,
             list(self.monitor.alarms), landed[0] if landed else None, landed[1] if landed else None, self.sent_to,
+            self.accepted,
             self.collision, self.top_speed, self.top_accel, self.config.seed, self.mission.path, list(self.notices),
             np.array(self.times), np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references,
             self.world)

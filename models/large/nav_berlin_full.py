@@ -8,7 +8,7 @@ only cells within Chebyshev distance `corridor` of the global A* route over the 
 sized for the route: the way to the goal, `slack` rounds for waiting and detours, and the longest way home.
 
 Proved for every strategy: no collision with buildings or drones, no deadlock, corridor, battery; for the
-runtime's priority strategy: the UAV lands at the goal within the battery budget (`goal_required`)."""
+runtime's priority strategy: the UAV lands at the goal within the battery budget (the only ending accepted)."""
 
 from pathlib import Path
 
@@ -37,5 +37,5 @@ def model(corridor: int = 2, slack: int = 40, street: tuple[int, int] = (56, 60)
           crossing: tuple[int, int] = (223, 227), obstacles: bool = True, safety: bool = True,
           avoidance: bool = True) -> BProgram:
     options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance, corridor=corridor,
-                         battery_slack=slack, goal_required=True)
+                         battery_slack=slack)
     return navigation_program(berlin_world(street, crossing), options, name=f"nav-berlin-full-w{corridor}")
