@@ -87,13 +87,18 @@ _MAX_SYNCS = 100_000
 
 @dataclass(frozen=True)
 class BThreadSpec:
-    """A b-thread to instantiate: its generator function, arguments, name and environment flag."""
+    """A b-thread to instantiate: its generator function, arguments, name and environment flag.
+
+    `adapter`, for b-threads written for another library (bpverify.from_bppy), translates what the
+    generator yields into a `Sync` (``adapter.to_sync(y)``) and each selected event into what it is sent
+    (``adapter.to_user(event)``); the state is still the generator's own."""
 
     func: Callable[..., Any]
     args: tuple
     kwargs: tuple[tuple[str, Any], ...]
     name: str
     env: bool = False
+    adapter: Any = field(default=None, compare=False)
 
     def instantiate(self):
         """A fresh generator of this b-thread."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from . import from_bppy
 from .bthreads import BProgram
 from .cache import cached_compile, tracking
 from .compiler import DEFAULT_MAX_BTHREAD_STATES, compile_program
@@ -75,11 +76,14 @@ def _is_lts(path: Path) -> bool:
 
 
 def _defines_model(path: Path) -> bool:
+    """A module defining ``model``, or a BPpy program (it imports bppy and builds a ``BProgram``)."""
     try:
         tree = ast.parse(path.read_text(), str(path))
     except (SyntaxError, OSError, UnicodeDecodeError):
         return True  # let loading report the error
-    return any(isinstance(n, ast.FunctionDef) and n.name == "model" for n in tree.body)
+    if any(isinstance(n, ast.FunctionDef) and n.name == "model" for n in tree.body):
+        return True
+    return from_bppy.is_bppy_source(tree)
 
 
 def _import(path: Path):
@@ -105,6 +109,8 @@ def _import(path: Path):
         raise ModelError(f"{path}:{exc.lineno}: syntax error: {exc.msg}") from None
     except (Exception, SystemExit) as exc:  # the user's module failed to import, or asked to end the process
         del sys.modules[name]
+        if isinstance(exc, ModuleNotFoundError) and (exc.name or "").split(".")[0] == "bppy":
+            raise ModelError(f"{path}: {from_bppy.INSTALL}") from None
         line = _user_line(exc, path)
         raise ModelError(f"{path}:{line}: importing the model raised {type(exc).__name__}: {exc}") from None
     except BaseException:  # a time limit (bpverify.limits) or an interrupt: no half-imported module stays
@@ -214,6 +220,9 @@ def load_bprogram(path: Path, params: dict[str, Any],
         phase("importing")
     module = _import(path)
     fn = getattr(module, "model", None)
+    title = path.stem  # a BPpy program's name
+    if not callable(fn) and "bppy" in sys.modules:
+        fn, title = from_bppy.entry(module, path) or (None, title)
     if not callable(fn):
         raise ModelError(f"{path}: a model module defines model(**params) -> BProgram")
     sig = inspect.signature(fn)
@@ -239,6 +248,11 @@ def load_bprogram(path: Path, params: dict[str, Any],
         raise ModelError(f"{path}: model() failed: {exc}") from None
     except (Exception, SystemExit) as exc:
         raise ModelError(f"{path}:{_user_line(exc, path)}: model() raised {type(exc).__name__}: {exc}") from None
+    if from_bppy.is_bppy_program(bprogram):
+        try:
+            bprogram = from_bppy.from_bprogram(bprogram, title)
+        except BPError as exc:
+            raise ModelError(f"{path}: {exc}") from None
     if not isinstance(bprogram, BProgram):
         raise ModelError(f"{path}: model() must return a BProgram, got {type(bprogram).__name__}")
     return bprogram, ModelFile(path, expect, strategy, _symmetry(module, used, path)), used

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..bthreads import BThreadSpec, Sync
-from ..errors import CompileError
+from ..errors import BPError, CompileError
 from ..events import Event, EventSet
 from ..limits import StepLimit, TimeLimit, Watchdog
 from . import frames
@@ -182,6 +182,9 @@ class ThreadCompiler:
         while type(inner) is types.GeneratorType:
             inner = inner.gi_yieldfrom
         sent = event if inner is None or hasattr(inner, "send") else None  # `yield from [syncs]`: its next()
+        adapter = self.spec.adapter
+        if adapter is not None and sent is not None:
+            sent = adapter.to_user(sent)
         dog.step_started = dog.ticks
         guard.on()
         try:
@@ -203,6 +206,12 @@ class ThreadCompiler:
         finally:
             guard.off()
             dog.step_started = None
+        if adapter is not None:
+            try:
+                y = adapter.to_sync(y)
+            except BPError as exc:
+                line = gen.gi_frame.f_lineno if gen.gi_frame else "?"
+                raise CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}): {exc}") from None
         if not isinstance(y, Sync):
             line = gen.gi_frame.f_lineno if gen.gi_frame else "?"
             raise CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}) yielded {y!r}; "
