@@ -2,6 +2,8 @@
 
 import json
 import re
+import shutil
+import subprocess
 import textwrap
 import xml.etree.ElementTree as ET
 
@@ -163,18 +165,20 @@ def test_reduce_flag_names_the_reduction(capsys):
 
 
 def test_promela_export_has_one_step_per_requested_event(tmp_path, capsys):
-    import shutil
-    import subprocess
-
     out = tmp_path / "p.pml"
     assert main(["export", str(MODELS / "philosophers.py"), "-p", "n=3", "--to", "promela", "-o", str(out)]) == 0
     text = out.read_text()
     assert text.count(":: d_step") == 12 and "active proctype product()" in text  # 6 takes, 6 puts
-    if shutil.which("spin") and shutil.which("gcc"):  # SPIN stores exactly the product's states
-        subprocess.run(["spin", "-a", "p.pml"], cwd=tmp_path, check=True, capture_output=True)
-        subprocess.run(["gcc", "-O2", "-DSAFETY", "-DNOREDUCE", "-o", "pan", "pan.c"], cwd=tmp_path, check=True)
-        res = subprocess.run(["./pan", "-E", "-A"], cwd=tmp_path, capture_output=True, text=True).stdout
-        assert " 26 states, stored" in res
+
+
+@pytest.mark.skipif(not (shutil.which("spin") and shutil.which("gcc")), reason="needs SPIN's spin and gcc on PATH")
+def test_spin_stores_the_products_states(tmp_path):
+    assert main(["export", str(MODELS / "philosophers.py"), "-p", "n=3", "--to", "promela",
+                 "-o", str(tmp_path / "p.pml")]) == 0
+    subprocess.run(["spin", "-a", "p.pml"], cwd=tmp_path, check=True, capture_output=True)
+    subprocess.run(["gcc", "-O2", "-DSAFETY", "-DNOREDUCE", "-o", "pan", "pan.c"], cwd=tmp_path, check=True)
+    res = subprocess.run(["./pan", "-E", "-A"], cwd=tmp_path, capture_output=True, text=True).stdout
+    assert " 26 states, stored" in res
 
 
 @pytest.mark.parametrize("where", ["import", "model", "bthread"])
