@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import contextlib
 import hashlib
 import importlib.util
 import inspect
@@ -198,17 +199,20 @@ def compile_model(path: Path, params: dict[str, Any], *, phase: Callable[[str], 
     """Import a Python model, call ``model(**params)`` and compile it, or take its tables from the compile
     cache when they are there for exactly these inputs. `options` go to `compile_program` (its `progress`
     callback is called only on a miss); `phase` is told "importing", "model()" and "compiling" as each
-    begins (what a time limit interrupted)."""
-    with tracking() as reads:
-        bprogram, decl, used = load_bprogram(path, params, phase)
-    if phase is not None:
-        phase("compiling")
-    settings = {"max_bthread_states": DEFAULT_MAX_BTHREAD_STATES, "strategy": decl.strategy,
-                **{k: v for k, v in options.items() if k not in _RUN_ONLY}}
-    if settings.get("step_seconds") == STEP_SECONDS:  # the default: the same entry as without the option
-        del settings["step_seconds"]
-    program, hit = cached_compile(path, used, lambda: compile_program(bprogram, strategy=decl.strategy, **options),
-                                  settings=settings, reads=reads)
+    begins (what a time limit interrupted). What the model's code prints goes to stderr, so that stdout
+    keeps only bpverify's output (``--format json``)."""
+    with contextlib.redirect_stdout(sys.stderr):
+        with tracking() as reads:
+            bprogram, decl, used = load_bprogram(path, params, phase)
+        if phase is not None:
+            phase("compiling")
+        settings = {"max_bthread_states": DEFAULT_MAX_BTHREAD_STATES, "strategy": decl.strategy,
+                    **{k: v for k, v in options.items() if k not in _RUN_ONLY}}
+        if settings.get("step_seconds") == STEP_SECONDS:  # the default: the same entry as without the option
+            del settings["step_seconds"]
+        program, hit = cached_compile(path, used, lambda: compile_program(bprogram, strategy=decl.strategy,
+                                                                          **options),
+                                      settings=settings, reads=reads)
     return CompiledModel(program, bprogram, decl, used, hit)
 
 
