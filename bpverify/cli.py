@@ -182,10 +182,12 @@ def _cmd_export(args) -> int:
                 progress.done()
         if args.to == "json":
             text = json.dumps(program_to_json(program, decl.expect), indent=1)
-        else:
+        elif args.to == "promela":
             from .promela import program_to_promela
 
             text = program_to_promela(program)
+        else:
+            text = _graph_text(args, program)
     except BPError as exc:
         print(f"bpverify export: {exc}", file=sys.stderr)
         return 2
@@ -194,6 +196,21 @@ def _cmd_export(args) -> int:
     else:
         print(text)
     return 0
+
+
+def _graph_text(args, program) -> str:
+    """``export --to dot|graphml``: the b-threads' LTSs or (``--product``) the product, a trace highlighted."""
+    from .graphs import bthread_graph, product_graph, read_trace, to_dot, to_graphml
+
+    trace = read_trace(Path(args.trace), Path(args.model), args.violation) if args.trace else ()
+    if args.product:
+        g = product_graph(program, args.max_states or PRODUCT_STATES, trace)
+    else:
+        g = bthread_graph(program, trace)
+    return to_dot(g) if args.to == "dot" else to_graphml(g)
+
+
+PRODUCT_STATES = 10_000  # export --product's default --max-states
 
 
 def _cmd_plan(args) -> int:
@@ -256,10 +273,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vector: the numpy engine (default); reference: the readable breadth-first search")
     c.set_defaults(func=_cmd_check)
 
-    e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file, or as Promela for SPIN")
-    e.add_argument("model")
-    e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE")
-    e.add_argument("--to", choices=["json", "promela"], default="json")
+    e = sub.add_parser("export", help="write a model as bpverify-lts/1 JSON, Promela for SPIN, or a graph (dot, "
+                       "GraphML) of its b-threads or product")
+    e.add_argument("model", help="a model file (.py defining model(), .json)")
+    e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a model() parameter, as a JSON literal (repeatable)")
+    e.add_argument("--to", choices=["json", "promela", "dot", "graphml"], default="json",
+                   help="json: the bpverify-lts/1 tables (default); promela: for SPIN; dot, graphml: graphs, one "
+                        "cluster (dot) or component (graphml) per b-thread")
+    e.add_argument("--product", action="store_true",
+                   help="dot, graphml: the reachable product (every enabled event) instead of the b-threads")
+    e.add_argument("--max-states", type=_positive(int), default=None, metavar="N",
+                   help=f"--product: refuse a product of more than N states (default {PRODUCT_STATES:,})")
+    e.add_argument("--trace", metavar="REPORT.json", default=None,
+                   help="dot, graphml: highlight a counterexample of this `check --format json` report")
+    e.add_argument("--violation", default="0", metavar="N|KIND",
+                   help="which of the report's violations: its index from 0 (default 0) or the first of a kind")
     e.add_argument("-o", "--output", default=None, help="file to write (default: standard output)")
     e.add_argument("--max-seconds", type=_positive(float), default=None, metavar="S",
                    help="seconds for importing, model() and compiling")
@@ -292,6 +321,13 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # the reader went away (e.g. `| head`): not an error of ours
         sys.stderr.close()
         return 0
+    except OSError as exc:  # a file that cannot be read or written (-o in a missing folder, ...)
+        print(f"bpverify {args.command}: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - one line and exit 2, never a traceback
+        print(f"bpverify {args.command}: internal error: {type(exc).__name__}: {exc} (a bug in bpverify: please "
+              "report it)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
