@@ -154,7 +154,8 @@ def _cmd_check(args) -> int:
             record_verified(results[-1].program, results[-1].to_json())
         if args.verbose:
             _verbose(results[-1])
-    text = {"text": format_text, "json": format_json, "junit": format_junit}[args.format](results)
+    text = format_text(results, args.verbose) if args.format == "text" else \
+        {"json": format_json, "junit": format_junit}[args.format](results)
     print(text)
     if any(r.verdict in ("error", "incomplete") for r in results):
         return 2
@@ -235,11 +236,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"bpverify {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    c = sub.add_parser("check", help="verify models: deadlock, safety (assertions), liveness (hot cycles)")
-    c.add_argument("paths", nargs="+", help="model files (.py defining model(), .json) or directories")
+    c = sub.add_parser("check", help="verify models: deadlock, safety (assertions), liveness (hot cycles)",
+                       epilog=CHECK_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("paths", nargs="+", help="model files (.py defining model() or a BPpy program, .json) or "
+                                            "directories")
     c.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter, as a JSON literal (repeatable)")
-    c.add_argument("--format", choices=["text", "json", "junit"], default="text")
+    c.add_argument("--format", choices=["text", "json", "junit"], default="text",
+                   help="text for people (default), json for programs (docs/SEMANTICS.md), junit for CI")
     c.add_argument("--strategy", choices=["all", "priority"], default=None,
                    help="explore every enabled event (all) or the runtime's choice (priority); "
                         "default: the model's STRATEGY for liveness, all for deadlock and safety")
@@ -259,8 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"how long one b-thread step may run without yielding while compiling (default "
                         f"{STEP_SECONDS:g}): longer is an error naming the b-thread and line")
     c.add_argument("-v", "--verbose", action="store_true",
-                   help="also print, on stderr, how each model was compiled: seconds, local transitions per "
-                        "b-thread, b-threads replayed rather than resumed and why")
+                   help="also print the counterexamples of models that failed as expected, and, on stderr, "
+                        "how each model was compiled: seconds, local transitions per b-thread, b-threads replayed "
+                        "rather than resumed and why")
     c.add_argument("--fail-fast", action="store_true", help="stop at the first violation")
     c.add_argument("--reduce", action="store_true",
                    help="minimise each b-thread (bisimulation) before the product: same verdicts and traces, "
@@ -297,12 +302,53 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_export)
 
     pl = sub.add_parser("plan", help="run the A* planner on a Moving AI map's scenarios")
-    pl.add_argument("map")
-    pl.add_argument("--scen", default=None)
-    pl.add_argument("--format", choices=["text", "json"], default="text")
+    pl.add_argument("map", help="a Moving AI map (.map for 2D, .3dmap for 3D)")
+    pl.add_argument("--scen", default=None, help="its scenario file (default: the .scen beside the map)")
+    pl.add_argument("--format", choices=["text", "json"], default="text", help=FORMAT_HELP)
     pl.set_defaults(func=_cmd_plan)
     add_commands(sub)
+    _one_spelling(sub.choices)
     return p
+
+
+FORMAT_HELP = "text for people (default), json for programs"
+CHECK_EPILOG = """exit codes:
+  0  every model got what it declares (EXPECT; without EXPECT: verified)
+  1  some model did not (a violation, or verified where violations were expected)
+  2  an error, or an incomplete check (a limit such as --max-states or --max-seconds was reached)"""
+
+
+def _one_spelling(commands: dict[str, argparse.ArgumentParser]) -> None:
+    """`run` and `experiment` (bpverify.runtime.commands) spelled as the other commands: the model is the
+    first argument (``experiment --model`` stays as a deprecated spelling), files written with
+    ``-o/--output`` (``experiment --out`` likewise), and help for every option."""
+    x = commands["experiment"]
+    for action in x._actions:  # the old spellings still work, unlisted
+        if action.dest in ("model", "out"):
+            if action.dest == "model":
+                default = action.default
+            action.dest, action.default, action.help = f"{action.dest}_option", None, argparse.SUPPRESS
+    x.add_argument("model_arg", nargs="?", default=default, metavar="MODEL",
+                   help="a navigation model with safety and avoidance parameters (default: the shipped "
+                        "models/nav_crossing.py)")
+    x.add_argument("-o", "--output", dest="out", metavar="DIR",
+                   help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
+    for command in ("run", "experiment"):
+        for action in commands[command]._actions:
+            if action.dest == "format" and action.help is None:
+                action.help = FORMAT_HELP
+
+
+def _spelled(args: argparse.Namespace) -> argparse.Namespace:
+    """Resolve `_one_spelling`'s aliases: ``experiment --model M --out D`` is ``experiment M -o D`` (with a
+    warning)."""
+    if getattr(args, "command", None) == "experiment":
+        for old, new in (("--model", "the model first, bpverify experiment MODEL"), ("--out", "-o/--output")):
+            if getattr(args, f"{old[2:]}_option") is not None:
+                print(f"bpverify experiment: {old} is deprecated: give {new}", file=sys.stderr)
+        args.model = args.model_option or args.model_arg
+        args.out = args.out or args.out_option
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -314,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
-        return args.func(args)
+        return args.func(_spelled(args))
     except KeyboardInterrupt:
         print("bpverify: interrupted", file=sys.stderr)
         return 130

@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 from xml.sax.saxutils import escape, quoteattr
 
+from . import __version__
 from .check import CheckResult
 from .kernel import Kernel
 
-__all__ = ["format_text", "format_json", "format_junit"]
+__all__ = ["format_text", "format_json", "format_junit", "last_state"]
 
 
 def _status(r: CheckResult) -> str:
@@ -17,8 +18,11 @@ def _status(r: CheckResult) -> str:
     return " (as expected)" if r.expected else " (NOT as expected: FAILED)"
 
 
-def _last_step(r: CheckResult, v: dict) -> list[str]:
-    """Who requested and who blocked what in the last state of a counterexample."""
+def last_state(r: CheckResult, v: dict) -> list[dict]:
+    """Who failed, requested, blocked or is hot in the last state of a counterexample: for each such b-thread
+    ``{"bthread", "state", "failed", "requests", "blocks", "blocks_more", "hot"}``. `blocks` lists the blocked
+    events that some b-thread requests there, or else the first five blocked; `blocks_more` how many are not
+    listed."""
     program = r.program
     if program is None:
         return []
@@ -28,28 +32,41 @@ def _last_step(r: CheckResult, v: dict) -> list[str]:
     for e in v["trace"]:
         state = k.step(state, idx[e])
     ev = program.events
-    lines = []
+    req = k.requested(state)
+    out = []
     for i, s in enumerate(state):
         sp = k.spec(i, s)
-        name = program.bthreads[i].name
-        parts = []
-        if sp.fail is not None:
-            parts.append(f"failed: {sp.fail}")
-        if sp.request:
-            parts.append("requests " + ", ".join(ev[e] for e in sorted(sp.request)))
-        if sp.block:
-            req = k.requested(state)
-            shown = sorted(sp.block & req) or sorted(sp.block)[:5]
-            more = "" if sp.block & req or len(sp.block) <= 5 else f" (+{len(sp.block) - 5} more)"
-            parts.append("blocks " + ", ".join(ev[e] for e in shown) + more)
-        if sp.hot:
+        shown = sorted(sp.block & req) or sorted(sp.block)[:5]
+        if sp.fail is not None or sp.request or sp.block or sp.hot:
+            out.append({"bthread": program.bthreads[i].name, "state": sp.label or str(s), "failed": sp.fail,
+                        "requests": [ev[e] for e in sorted(sp.request)], "blocks": [ev[e] for e in shown],
+                        "blocks_more": len(sp.block) - len(shown), "hot": sp.hot})
+    return out
+
+
+def _last_step(r: CheckResult, v: dict) -> list[str]:
+    lines = []
+    for b in last_state(r, v):
+        parts = [f"failed: {b['failed']}"] if b["failed"] is not None else []
+        if b["requests"]:
+            parts.append("requests " + ", ".join(b["requests"]))
+        if b["blocks"]:
+            more = f" (+{b['blocks_more']} more)" if b["blocks_more"] else ""
+            parts.append("blocks " + ", ".join(b["blocks"]) + more)
+        if b["hot"]:
             parts.append("hot")
-        if parts:
-            lines.append(f"      {name} [{sp.label or s}]: " + "; ".join(parts))
+        lines.append(f"      {b['bthread']} [{b['state']}]: " + "; ".join(parts))
     return lines
 
 
-def format_text(results: list[CheckResult]) -> str:
+def _found(v: dict) -> str:
+    n = len(v["trace"])
+    return f"{v['kind']} in the initial state" if not n else f"{v['kind']} in {n} event{'s' if n > 1 else ''}"
+
+
+def format_text(results: list[CheckResult], detail: bool = False) -> str:
+    """One line per model, then each violation's trace and last state, except for models that failed as
+    expected (one line, unless `detail`)."""
     out = []
     for r in results:
         head = f"{r.model}"
@@ -65,12 +82,14 @@ def format_text(results: list[CheckResult]) -> str:
         if reduction:
             counts += {"bisimulation": " (bisimulation-reduced b-threads)", "symmetry": " (orbits under the symmetry)",
                        "bisimulation+symmetry": " (orbits of the bisimulation-reduced product)"}[reduction]
+        brief = r.expected is True and not detail
+        found = "; " + ", ".join(_found(v) for v in r.violations) if brief and r.violations else ""
         out.append(f"{head}: {r.verdict}{'' if r.complete else ' (incomplete)'}{_status(r)} — {counts}, "
-                   f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s")
+                   f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s{found}")
         if not r.complete:
             out.append(f"    {r.message}")
         out.extend(f"  warning: {w}" for w in r.warnings)
-        for v in r.violations:
+        for v in () if brief else r.violations:
             who = f" by {v['bthread']}" if v["bthread"] else ""
             out.append(f"  {v['kind']}{who}: {v['message']} ({len(v['trace'])} events, "
                        f"strategy {v['strategy']})")
@@ -87,7 +106,13 @@ def format_text(results: list[CheckResult]) -> str:
 
 
 def format_json(results: list[CheckResult]) -> str:
-    return json.dumps({"results": [r.to_json() for r in results]}, indent=1)
+    """``{"tool", "version", "results"}``, each violation with its `last_state`."""
+    out = []
+    for r in results:
+        doc = r.to_json()
+        doc["violations"] = [{**v, "last_state": last_state(r, v)} for v in r.violations]
+        out.append(doc)
+    return json.dumps({"tool": "bpverify", "version": __version__, "results": out}, indent=1)
 
 
 def format_junit(results: list[CheckResult]) -> str:
@@ -100,7 +125,7 @@ def format_junit(results: list[CheckResult]) -> str:
     for r in results:
         name = r.name or r.model
         lines.append(f'  <testcase classname={quoteattr(r.model)} name={quoteattr(name)} time="{r.seconds:.3f}">')
-        detail = format_text([r]).rsplit("\n", 1)[0]
+        detail = format_text([r], detail=True).rsplit("\n", 1)[0]
         if r.verdict in ("error", "incomplete"):
             lines.append(f'    <error message={quoteattr(r.message)}>{escape(detail)}</error>')
         elif not r.passed:

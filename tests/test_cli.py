@@ -109,9 +109,56 @@ def test_errors_are_results_not_tracebacks(tmp_path, capsys):
 
 
 def test_text_counterexample_shows_last_step(capsys):
-    code, out, _ = run(capsys, "check", MODELS / "broken_clearance.py")
+    code, out, _ = run(capsys, "check", MODELS / "broken_clearance.py", "-v")
     assert code == 0
     assert "requests takeoff" in out and "blocks takeoff" in out
+
+
+def test_as_expected_is_one_line_unless_verbose(capsys):
+    """A model that fails as expected gets one line (its kinds and trace lengths); -v shows the traces."""
+    code, out, _ = run(capsys, "check", MODELS / "philosophers.py", "-p", "n=3")
+    assert code == 0 and out.splitlines() == [out.splitlines()[0], "1 of 1 models passed"]
+    assert "deadlock (as expected)" not in out and "(as expected)" in out and "; deadlock in 3 events" in out
+    code, out, _ = run(capsys, "check", MODELS / "philosophers.py", "-p", "n=3", "-v")
+    assert "at the last state:" in out and "       1. take(0,0)" in out
+
+
+def test_json_has_version_and_last_state(capsys):
+    from bpverify import __version__
+
+    code, out, _ = run(capsys, "check", MODELS / "philosophers.py", "-p", "n=3", "--format", "json")
+    doc = json.loads(out)
+    assert doc["tool"] == "bpverify" and doc["version"] == __version__
+    last = doc["results"][0]["violations"][0]["last_state"]
+    # the deadlock: each philosopher holds its left fork and requests its right one, which its fork blocks
+    assert [b["requests"] for b in last if b["bthread"].startswith("philosopher")] == \
+        [["take(0,1)"], ["take(1,2)"], ["take(2,0)"]]
+    blocked = sorted(e for b in last for e in b["blocks"])
+    assert blocked == ["take(0,1)", "take(1,2)", "take(2,0)"]
+    code, out, _ = run(capsys, "check", MODELS / "philosophers.py", "-p", "n=3", "-v")
+    for b in last:
+        assert f"{b['bthread']} [{b['state']}]: " in out
+
+
+def test_check_help_lists_exit_codes_and_every_option_has_help():
+    from bpverify.cli import build_parser
+
+    parser = build_parser()
+    assert "exit codes:" in parser._subparsers._group_actions[0].choices["check"].format_help()
+    for name, sub in parser._subparsers._group_actions[0].choices.items():
+        for action in sub._actions:
+            assert action.help, f"{name} {action.option_strings or action.dest} has no help"
+
+
+def test_old_spellings_of_experiment_still_parse(capsys):
+    from bpverify.cli import _spelled, build_parser
+
+    parse = build_parser().parse_args
+    new = _spelled(parse(["experiment", "m.py", "-o", "d"]))
+    old = _spelled(parse(["experiment", "--model", "m.py", "--out", "d"]))
+    assert (new.model, new.out) == (old.model, old.out) == ("m.py", "d")
+    assert "--model is deprecated" in capsys.readouterr().err
+    assert _spelled(parse(["experiment"])).model.endswith("nav_crossing.py")
 
 
 def test_junit(capsys):

@@ -16,8 +16,8 @@ ARM_KEYS = {"name", "runs", "landed", "collisions", "failsafe", "timeouts", "mea
 
 def test_the_verified_arm_lands_and_the_baseline_collides(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    code = main(["experiment", "--model", str(CROSSING), "--runs", "3", "--jobs", "2", "--seed", "5",
-                 "--out", "out", "--format", "json"])
+    code = main(["experiment", str(CROSSING), "--runs", "3", "--jobs", "2", "--seed", "5",
+                 "-o", "out", "--format", "json"])
     report = json.loads(capsys.readouterr().out)
     assert code == 0
     bp, baseline = report["arms"]
@@ -52,7 +52,7 @@ def test_summary_means_landed_runs_only():
     (["-p", "battery_bug=true"], "the bp arm is not verified (violation"),
 ])
 def test_bad_input_exits_2(argv, message, capsys):
-    assert main(["experiment", "--model", str(CROSSING), *argv]) == 2
+    assert main(["experiment", str(CROSSING), *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("bpverify experiment: ") and message in err
 
@@ -60,5 +60,5 @@ def test_bad_input_exits_2(argv, message, capsys):
 def test_a_model_without_the_ablation_parameters_is_an_error(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "small.py").write_text(SMALL_NAV_MODEL)
-    assert main(["experiment", "--model", "small.py", "--runs", "1", "--jobs", "1"]) == 2
+    assert main(["experiment", "small.py", "--runs", "1", "--jobs", "1"]) == 2
     assert "safety" in capsys.readouterr().err
