@@ -323,16 +323,17 @@ def _one_spelling(commands: dict[str, argparse.ArgumentParser]) -> None:
     first argument (``experiment --model`` stays as a deprecated spelling), files written with
     ``-o/--output`` (``experiment --out`` likewise), and help for every option."""
     x = commands["experiment"]
-    for action in x._actions:  # the old spellings still work, unlisted
-        if action.dest in ("model", "out"):
-            if action.dest == "model":
-                default = action.default
-            action.dest, action.default, action.help = f"{action.dest}_option", None, argparse.SUPPRESS
-    x.add_argument("model_arg", nargs="?", default=default, metavar="MODEL",
-                   help="a navigation model with safety and avoidance parameters (default: the shipped "
-                        "models/nav_crossing.py)")
-    x.add_argument("-o", "--output", dest="out", metavar="DIR",
-                   help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
+    old = {a.option_strings[0]: a for a in x._actions if a.option_strings in (["--model"], ["--out"])}
+    default = old["--model"].default if "--model" in old else None
+    for action in old.values():  # the old spellings still work, unlisted
+        action.dest, action.default, action.help = f"{action.dest}_option", None, argparse.SUPPRESS
+    if "--model" in old:
+        x.add_argument("model_arg", nargs="?", default=default, metavar="MODEL",
+                       help="a navigation model with safety and avoidance parameters (default: the shipped "
+                            "models/nav_crossing.py)")
+    if "--out" in old:
+        x.add_argument("-o", "--output", dest="out", metavar="DIR",
+                       help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
     for command in ("run", "experiment"):
         for action in commands[command]._actions:
             if action.dest == "format" and action.help is None:
@@ -344,10 +345,12 @@ def _spelled(args: argparse.Namespace) -> argparse.Namespace:
     warning)."""
     if getattr(args, "command", None) == "experiment":
         for old, new in (("--model", "the model first, bpverify experiment MODEL"), ("--out", "-o/--output")):
-            if getattr(args, f"{old[2:]}_option") is not None:
+            if getattr(args, f"{old[2:]}_option", None) is not None:
                 print(f"bpverify experiment: {old} is deprecated: give {new}", file=sys.stderr)
-        args.model = args.model_option or args.model_arg
-        args.out = args.out or args.out_option
+        if hasattr(args, "model_arg"):
+            args.model = args.model_option or args.model_arg
+        if hasattr(args, "out_option"):
+            args.out = args.out or args.out_option
     return args
 
 
