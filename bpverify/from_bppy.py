@@ -114,8 +114,6 @@ def from_bprogram(bprogram: Any, name: str) -> BProgram:
         if seen[label] > 1:
             label += f"#{seen[label]}"
         specs.append(BThreadSpec(func, args, (), label, False, _ADAPTER))
-    if not specs:
-        raise ModelError(f"BProgram {name}: it has no b-threads")
     return BProgram(specs, name=name)
 
 

@@ -259,6 +259,9 @@ def load_bprogram(path: Path, params: dict[str, Any],
             raise ModelError(f"{path}: {exc}") from None
     if not isinstance(bprogram, BProgram):
         raise ModelError(f"{path}: model() must return a BProgram, got {type(bprogram).__name__}")
+    if not bprogram.bthreads:
+        shown = ", ".join(f"{k}={json.dumps(v)}" for k, v in used.items())
+        raise ModelError(f"{path}: model({shown}) returned a program with no b-threads")
     return bprogram, ModelFile(path, expect, strategy, _symmetry(module, used, path)), used
 
 

@@ -179,6 +179,11 @@ def test_export_round_trip_every_model(tmp_path, capsys):
         assert {k: a[0][k] for k in keep} == {k: b[0][k] for k in keep}, model.name
 
 
+def test_a_program_without_bthreads_is_an_error(capsys):
+    code, res = results(capsys, "check", MODELS / "philosophers.py", "-p", "n=0")
+    assert code == 2 and res[0]["message"].endswith("model(n=0) returned a program with no b-threads")
+
+
 def test_missing_path(capsys):
     code, _, err = run(capsys, "check", "no/such/dir")
     assert code == 2 and "no such file" in err
