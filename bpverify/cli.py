@@ -154,7 +154,8 @@ def _cmd_check(args) -> int:
             record_verified(results[-1].program, results[-1].to_json())
         if args.verbose:
             _verbose(results[-1])
-    text = {"text": format_text, "json": format_json, "junit": format_junit}[args.format](results)
+    text = format_text(results, args.verbose) if args.format == "text" else \
+        {"json": format_json, "junit": format_junit}[args.format](results)
     print(text)
     if any(r.verdict in ("error", "incomplete") for r in results):
         return 2
@@ -182,10 +183,12 @@ def _cmd_export(args) -> int:
                 progress.done()
         if args.to == "json":
             text = json.dumps(program_to_json(program, decl.expect), indent=1)
-        else:
+        elif args.to == "promela":
             from .promela import program_to_promela
 
             text = program_to_promela(program)
+        else:
+            text = _graph_text(args, program)
     except BPError as exc:
         print(f"bpverify export: {exc}", file=sys.stderr)
         return 2
@@ -194,6 +197,21 @@ def _cmd_export(args) -> int:
     else:
         print(text)
     return 0
+
+
+def _graph_text(args, program) -> str:
+    """``export --to dot|graphml``: the b-threads' LTSs or (``--product``) the product, a trace highlighted."""
+    from .graphs import bthread_graph, product_graph, read_trace, to_dot, to_graphml
+
+    trace = read_trace(Path(args.trace), Path(args.model), args.violation) if args.trace else ()
+    if args.product:
+        g = product_graph(program, args.max_states or PRODUCT_STATES, trace)
+    else:
+        g = bthread_graph(program, trace)
+    return to_dot(g) if args.to == "dot" else to_graphml(g)
+
+
+PRODUCT_STATES = 10_000  # export --product's default --max-states
 
 
 def _cmd_plan(args) -> int:
@@ -218,11 +236,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"bpverify {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    c = sub.add_parser("check", help="verify models: deadlock, safety (assertions), liveness (hot cycles)")
-    c.add_argument("paths", nargs="+", help="model files (.py defining model(), .json) or directories")
+    c = sub.add_parser("check", help="verify models: deadlock, safety (assertions), liveness (hot cycles)",
+                       epilog=CHECK_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("paths", nargs="+", help="model files (.py defining model() or a BPpy program, .json) or "
+                                            "directories")
     c.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter, as a JSON literal (repeatable)")
-    c.add_argument("--format", choices=["text", "json", "junit"], default="text")
+    c.add_argument("--format", choices=["text", "json", "junit"], default="text",
+                   help="text for people (default), json for programs (docs/SEMANTICS.md), junit for CI")
     c.add_argument("--strategy", choices=["all", "priority"], default=None,
                    help="explore every enabled event (all) or the runtime's choice (priority); "
                         "default: the model's STRATEGY for liveness, all for deadlock and safety")
@@ -242,8 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"how long one b-thread step may run without yielding while compiling (default "
                         f"{STEP_SECONDS:g}): longer is an error naming the b-thread and line")
     c.add_argument("-v", "--verbose", action="store_true",
-                   help="also print, on stderr, how each model was compiled: seconds, local transitions per "
-                        "b-thread, b-threads replayed rather than resumed and why")
+                   help="also print the counterexamples of models that failed as expected, and, on stderr, "
+                        "how each model was compiled: seconds, local transitions per b-thread, b-threads replayed "
+                        "rather than resumed and why")
     c.add_argument("--fail-fast", action="store_true", help="stop at the first violation")
     c.add_argument("--reduce", action="store_true",
                    help="minimise each b-thread (bisimulation) before the product: same verdicts and traces, "
@@ -256,10 +278,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vector: the numpy engine (default); reference: the readable breadth-first search")
     c.set_defaults(func=_cmd_check)
 
-    e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file, or as Promela for SPIN")
-    e.add_argument("model")
-    e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE")
-    e.add_argument("--to", choices=["json", "promela"], default="json")
+    e = sub.add_parser("export", help="write a model as bpverify-lts/1 JSON, Promela for SPIN, or a graph (dot, "
+                       "GraphML) of its b-threads or product")
+    e.add_argument("model", help="a model file (.py defining model(), .json)")
+    e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a model() parameter, as a JSON literal (repeatable)")
+    e.add_argument("--to", choices=["json", "promela", "dot", "graphml"], default="json",
+                   help="json: the bpverify-lts/1 tables (default); promela: for SPIN; dot, graphml: graphs, one "
+                        "cluster (dot) or component (graphml) per b-thread")
+    e.add_argument("--product", action="store_true",
+                   help="dot, graphml: the reachable product (every enabled event) instead of the b-threads")
+    e.add_argument("--max-states", type=_positive(int), default=None, metavar="N",
+                   help=f"--product: refuse a product of more than N states (default {PRODUCT_STATES:,})")
+    e.add_argument("--trace", metavar="REPORT.json", default=None,
+                   help="dot, graphml: highlight a counterexample of this `check --format json` report")
+    e.add_argument("--violation", default="0", metavar="N|KIND",
+                   help="which of the report's violations: its index from 0 (default 0) or the first of a kind")
     e.add_argument("-o", "--output", default=None, help="file to write (default: standard output)")
     e.add_argument("--max-seconds", type=_positive(float), default=None, metavar="S",
                    help="seconds for importing, model() and compiling")
@@ -268,12 +302,56 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_export)
 
     pl = sub.add_parser("plan", help="run the A* planner on a Moving AI map's scenarios")
-    pl.add_argument("map")
-    pl.add_argument("--scen", default=None)
-    pl.add_argument("--format", choices=["text", "json"], default="text")
+    pl.add_argument("map", help="a Moving AI map (.map for 2D, .3dmap for 3D)")
+    pl.add_argument("--scen", default=None, help="its scenario file (default: the .scen beside the map)")
+    pl.add_argument("--format", choices=["text", "json"], default="text", help=FORMAT_HELP)
     pl.set_defaults(func=_cmd_plan)
     add_commands(sub)
+    _one_spelling(sub.choices)
     return p
+
+
+FORMAT_HELP = "text for people (default), json for programs"
+CHECK_EPILOG = """exit codes:
+  0  every model got what it declares (EXPECT; without EXPECT: verified)
+  1  some model did not (a violation, or verified where violations were expected)
+  2  an error, or an incomplete check (a limit such as --max-states or --max-seconds was reached)"""
+
+
+def _one_spelling(commands: dict[str, argparse.ArgumentParser]) -> None:
+    """`run` and `experiment` (bpverify.runtime.commands) spelled as the other commands: the model is the
+    first argument (``experiment --model`` stays as a deprecated spelling), files written with
+    ``-o/--output`` (``experiment --out`` likewise), and help for every option."""
+    x = commands["experiment"]
+    old = {a.option_strings[0]: a for a in x._actions if a.option_strings in (["--model"], ["--out"])}
+    default = old["--model"].default if "--model" in old else None
+    for action in old.values():  # the old spellings still work, unlisted
+        action.dest, action.default, action.help = f"{action.dest}_option", None, argparse.SUPPRESS
+    if "--model" in old:
+        x.add_argument("model_arg", nargs="?", default=default, metavar="MODEL",
+                       help="a navigation model with safety and avoidance parameters (default: the shipped "
+                            "models/nav_crossing.py)")
+    if "--out" in old:
+        x.add_argument("-o", "--output", dest="out", metavar="DIR",
+                       help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
+    for command in ("run", "experiment"):
+        for action in commands[command]._actions:
+            if action.dest == "format" and action.help is None:
+                action.help = FORMAT_HELP
+
+
+def _spelled(args: argparse.Namespace) -> argparse.Namespace:
+    """Resolve `_one_spelling`'s aliases: ``experiment --model M --out D`` is ``experiment M -o D`` (with a
+    warning)."""
+    if getattr(args, "command", None) == "experiment":
+        for old, new in (("--model", "the model first, bpverify experiment MODEL"), ("--out", "-o/--output")):
+            if getattr(args, f"{old[2:]}_option", None) is not None:
+                print(f"bpverify experiment: {old} is deprecated: give {new}", file=sys.stderr)
+        if hasattr(args, "model_arg"):
+            args.model = args.model_option or args.model_arg
+        if hasattr(args, "out_option"):
+            args.out = args.out or args.out_option
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -285,13 +363,20 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
-        return args.func(args)
+        return args.func(_spelled(args))
     except KeyboardInterrupt:
         print("bpverify: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader went away (e.g. `| head`): not an error of ours
         sys.stderr.close()
         return 0
+    except OSError as exc:  # a file that cannot be read or written (-o in a missing folder, ...)
+        print(f"bpverify {args.command}: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - one line and exit 2, never a traceback
+        print(f"bpverify {args.command}: internal error: {type(exc).__name__}: {exc} (a bug in bpverify: please "
+              "report it)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -54,6 +54,6 @@ def navigation_program(world: World, options: NavOptions | None = None, name: st
         bts.append(_named(operator_link(plan), "operator"))
     if plan.hidden:
         bts.append(_named(lidar(plan), "lidar"))
-    notes = ["liveness: the UAV lands at the goal" + (
-        "; also accepted: " + "; ".join(ENDINGS[a] for a in opts.accept) if opts.accept else " (no other ending)")]
+    notes = ["liveness: the UAV lands at the goal; also accepted: " + "; ".join(ENDINGS[a] for a in opts.accept)
+             ] if opts.accept else []
     return BProgram(bts, name=name or f"nav-{world.grid.name}", meta={"plan": plan, "notes": notes})
