@@ -168,10 +168,13 @@ def min_height(plan: NavPlan):
 
 @bthread
 def no_collision(plan: NavPlan, k: int):
-    """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet."""
+    """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet: a roamer's
+    cell and the one it moves to, a patrol's cell and the next cell of its route (its front may cross into
+    it in a round it is still reported where it was)."""
     first = sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
     tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
-    here = plan.obstacle_routes()[k][1][0]
+    patrols = plan.obstacle_routes()[k][0] == "patrol"
+    here, pos = plan.obstacle_routes()[k][1][0], 0  # a patrol's `here` is its schedule's cell at `pos`
     while True:
         e = yield first
         mine = frozenset()
@@ -182,20 +185,25 @@ def no_collision(plan: NavPlan, k: int):
             yield tick
         del e
         there = (yield steps).data[1]
-        assert_that(not mine & box(here, there), f"the UAV collided with obstacle {k} near {there}")
+        if patrols:
+            theirs, pos = plan.obstacle_sweep(k, pos), plan.next_position(k, pos)
+            there = plan.obstacle_routes()[k][1][pos]  # what the patrol reports (the schedule, no other cell)
+        else:
+            theirs = box(here, there)
+        assert_that(not mine & theirs, f"the UAV collided with obstacle {k} near {there}")
         here = there
-        del mine, there
+        del mine, there, theirs
 
 
 # -- safety and avoidance (what keeps the monitors quiet) ---------------------------------------------------
 @bthread
 def keep_clear(plan: NavPlan, k: int):
     """Block every UAV action that would sweep a cell obstacle k may sweep in this round."""
-    kind, cells = plan.obstacle_routes()[k]
-    pos = 0 if kind == "patrol" else cells[0]  # the route index of a patrol, the cell of a roamer
+    patrols = plan.obstacle_routes()[k][0] == "patrol"
+    pos = 0 if patrols else plan.obstacle_routes()[k][1][0]  # the schedule index of a patrol, a roamer's cell
     while True:
         e = yield sync(wait_for=steps_of(k), block=plan.blocked_by(k, pos))
-        pos = (pos + 1) % len(cells) if kind == "patrol" else e.data[1]
+        pos = plan.next_position(k, pos) if patrols else e.data[1]
         del e
 
 
@@ -217,14 +225,14 @@ def _trigger(k: int):
 
 @bthread(env=True)
 def patrol(plan: NavPlan, k: int):
-    """Dynamic obstacle k flies its cyclic route, one cell per round (the world's patrol)."""
-    route = plan.obstacle_routes()[k][1]
+    """Dynamic obstacle k flies its cyclic route at its world's speed: each round it is reported in the next
+    cell of its schedule (`NavPlan.schedule`; a cell repeats where it stays a round)."""
     trigger = _trigger(k)
     i = 0
     while True:
         yield trigger
-        i = (i + 1) % len(route)
-        yield sync(request=obstacle(k, route[i]))
+        i = plan.next_position(k, i)
+        yield sync(request=obstacle(k, plan.obstacle_routes()[k][1][i]))
 
 
 @bthread(env=True)

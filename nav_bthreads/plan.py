@@ -56,6 +56,8 @@ class NavOptions:
     obstacle_radius: float = 1.0  # r in the critical angle sin(xi) = r / D
     repulsion: float = 4.0  # eta in U = eta * (1/D - 1/rho)^2
     lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
+    period: float = 2.0  # s: the control period the patrols' schedules are computed for (the preflight holds it)
+    body_radius: float = 0.25  # m: the dynamic obstacles' body radius the schedules assume
     min_height: int = 1  # 3D worlds: lowest flight level outside take-off and landing
     fence: tuple[Cell, Cell] | None = None  # geofence: the lowest and highest corner of the allowed box
     corridor: int | None = None  # fly only within this Chebyshev distance of the global A* route; None: anywhere
@@ -86,6 +88,10 @@ class NavPlan:
         else:
             self.flight_start = self.world.start
         self.corridor  # noqa: B018 -- plan the global route now: the planner's grid cache fills before compiling
+        # the routes as the model sees them, made now: b-threads that keep them share them as the plan's constants
+        patrols = zip(self.world.patrols, self.world.speeds, strict=False)  # the roamers' speeds follow
+        self._routes = tuple([("patrol", self.schedule(r, v)) for r, v in patrols] +
+                             [("roam", r) for r in self.world.roamers]) if self.options.obstacles else ()
 
     # -- the map ------------------------------------------------------------------------------------
     @cached_property
@@ -251,10 +257,53 @@ class NavPlan:
 
     # -- obstacles -------------------------------------------------------------------------------------
     def obstacle_routes(self) -> list[tuple[str, tuple[Cell, ...]]]:
-        """("patrol" | "roam", cells) per dynamic obstacle, in obstacle-index order."""
+        """("patrol" | "roam", cells) per dynamic obstacle, in obstacle-index order, as the model sees them: a
+        patrol's *schedule*, the cell it is reported in at the end of each round of one cycle (`schedule`)."""
+        return list(self._routes)
+
+    def schedule(self, route: tuple[Cell, ...], speed: float) -> tuple[Cell, ...]:
+        """The cells a patrol flying its cyclic `route` at `speed` (m/s) is reported in at the end of each round
+        of `NavOptions.period`, over one cycle of (route position, round) — as `settled_cell` reports a body
+        of `NavOptions.body_radius` — a cell repeated where it stays a round. Its world keeps its speed: a
+        period, radius or speed that differs at run time is refused by the preflight."""
+        from bpverify.runtime.obstacles import MovingObstacle, settled_cell
+
+        c, period = self.world.grid.cell_size, self.options.period
+        body = MovingObstacle(route, speed=speed, radius=self.options.body_radius, cell_size=c, cyclic=len(route) > 1)
+        lap = body.lap_time
+        rounds = next((n for n in range(1, 100_001) if abs(n * period / lap - round(n * period / lap)) < 1e-9), None)
+        if rounds is None:
+            raise ValueError(f"patrol {route[0]}..: {speed} m/s over a {lap * speed:g} m route never repeats its "
+                             f"phase within 100,000 periods of {period} s: use a speed that makes a lap a whole "
+                             f"number of periods' worth")
+        cells, here = [], route[0]
+        for n in range(1, rounds + 1):
+            here = settled_cell(here, body.position(n * period), body.radius, c)
+            cells.append(here)
+        return tuple(cells[-1:] + cells[:-1])  # from the start: the cycle ends where it began
+
+    def next_position(self, k: int, pos: int) -> int:
+        """The schedule index of patrol k a round after `pos`."""
+        return (pos + 1) % len(self._routes[k][1])
+
+    def obstacle_sweep(self, k: int, pos: int) -> frozenset[Cell]:
+        """The cells patrol k's body may sweep in the round that starts at schedule position `pos`: its cell
+        and the next different cell of its schedule (where a stay round may already take its front)."""
+        key = ("sweep", k, pos)
+        if key not in self._syncs:
+            cells = self.obstacle_routes()[k][1]
+            here = cells[pos]
+            nxt = next((cells[(pos + i) % len(cells)] for i in range(1, len(cells) + 1)
+                        if cells[(pos + i) % len(cells)] != here), here)
+            self._syncs[key] = box(here, nxt)
+        return self._syncs[key]
+
+    def obstacle_motion(self) -> list[tuple[str, tuple[Cell, ...], float]]:
+        """("patrol" | "roam", the world's cells, speed in m/s) per dynamic obstacle: what the simulator flies."""
         if not self.options.obstacles:
             return []
-        return [("patrol", r) for r in self.world.patrols] + [("roam", r) for r in self.world.roamers]
+        kinds = [("patrol", r) for r in self.world.patrols] + [("roam", r) for r in self.world.roamers]
+        return [(kind, cells, speed) for (kind, cells), speed in zip(kinds, self.world.speeds, strict=True)]
 
     def roam_steps(self, region: tuple[Cell, ...], c: Cell) -> tuple[Cell, ...]:
         """Where a roaming obstacle in `region` can be after one step from c (staying included)."""
@@ -289,7 +338,7 @@ class NavPlan:
         """The cells obstacle k may sweep in the round that starts at `pos`."""
         kind, cells = self.obstacle_routes()[k]
         if kind == "patrol":
-            return self.threat(cells[pos], (cells[(pos + 1) % len(cells)],))
+            return self.obstacle_sweep(k, pos)
         return self.threat(pos, self.roam_steps(cells, pos))
 
     def _next_positions(self, k: int, pos) -> tuple:

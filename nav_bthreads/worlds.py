@@ -33,7 +33,9 @@ back and forth along row 1. Repeating a waypoint makes the obstacle wait a step.
 the expanded routes; the route is cyclic (the step after the last cell returns to the first).
 ``roam`` lists cells and boxes ``x1,y1..x2,y2`` (all cells between the two corners, inclusive, in order of
 z, then y, then x); the region must be connected by legal moves, and its first cell is where the obstacle
-starts. Every cell of a route or region must be free. `dumps_world` writes this format back.
+starts. Every cell of a route or region must be free. Either line may end with ``speed=M/S``, the
+obstacle's speed in metres per second (default `DEFAULT_SPEED`): the world keeps it whatever the
+vehicle's control period. `dumps_world` writes this format back.
 
 Errors
 ------
@@ -55,10 +57,11 @@ import numpy as np
 
 from bpverify.errors import InvalidArgument, ModelError
 
-__all__ = ["Cell", "Grid", "Move", "Scenario", "World", "dumps_world", "load_movingai_map", "load_scenarios",
-           "load_voxel_map", "load_world", "moves", "parse_world"]
+__all__ = ["DEFAULT_SPEED", "Cell", "Grid", "Move", "Scenario", "World", "dumps_world", "load_movingai_map",
+           "load_scenarios", "load_voxel_map", "load_world", "moves", "parse_world"]
 
 Cell = tuple[int, ...]
+DEFAULT_SPEED = 0.2  # m/s of a dynamic obstacle whose world gives none
 
 _MAP_FREE = frozenset(".GS")
 _MAP_BLOCKED = frozenset("@OTW")
@@ -273,6 +276,10 @@ class World:
         nondeterministically; the first cell is where it starts.
     home : tuple of int
         A free cell; defaults to `start`.
+    speeds : tuple of float
+        The speed (m/s) of each dynamic obstacle, patrols first, then roamers; empty: every one at
+        `DEFAULT_SPEED`. The world keeps its speeds whatever the vehicle's control period: the preflight
+        refuses a period too long or too short for them.
     """
 
     grid: Grid
@@ -281,6 +288,7 @@ class World:
     patrols: tuple[tuple[Cell, ...], ...] = ()
     roamers: tuple[tuple[Cell, ...], ...] = ()
     home: Cell | None = None
+    speeds: tuple[float, ...] = ()
 
     def __post_init__(self):
         if not isinstance(self.grid, Grid):
@@ -300,18 +308,22 @@ class World:
         for i, region in enumerate(roamers):
             if problem := _region_problem(self.grid, region):
                 raise InvalidArgument(f"World roamer {i}: {problem}")
+        speeds = tuple(float(v) for v in self.speeds) or (DEFAULT_SPEED,) * (len(patrols) + len(roamers))
+        if len(speeds) != len(patrols) + len(roamers) or not all(math.isfinite(v) and v > 0 for v in speeds):
+            raise InvalidArgument(f"World speeds must be one positive speed (m/s) per dynamic obstacle "
+                                  f"({len(patrols) + len(roamers)}), got {self.speeds!r}")
         for name, value in (("start", start), ("goal", goal), ("home", home), ("patrols", patrols),
-                            ("roamers", roamers)):
+                            ("roamers", roamers), ("speeds", speeds)):
             object.__setattr__(self, name, value)
 
     @classmethod
     def from_grid(cls, grid: Grid, start: Sequence[int], goal: Sequence[int],
                   patrols: Iterable[Iterable[Sequence[int]]] = (),
                   roamers: Iterable[Iterable[Sequence[int]]] = (),
-                  home: Sequence[int] | None = None) -> World:
+                  home: Sequence[int] | None = None, speeds: Sequence[float] = ()) -> World:
         """Build a world from any sequences of coordinates (lists, arrays); see the class attributes."""
         return cls(grid, tuple(start), tuple(goal), tuple(tuple(r) for r in patrols),
-                   tuple(tuple(r) for r in roamers), None if home is None else tuple(home))
+                   tuple(tuple(r) for r in roamers), None if home is None else tuple(home), tuple(speeds))
 
 
 @dataclass(frozen=True)
@@ -560,9 +572,18 @@ def parse_world(text: str, source: str = "<world>") -> World:
     for mark, what in (("S", "start"), ("G", "goal")):
         if mark not in marks:
             raise ModelError(f"{source}:{last}: no '{mark}' ({what}) mark in the map")
-    patrols, roamers, home = [], [], None
+    patrols, roamers, home, speeds = [], [], None, {"patrol": [], "roam": []}
     for lineno, word, args in keyed:
         where = f"{source}:{lineno}"
+        if word in ("patrol", "roam"):
+            given = [a for a in args if a.startswith("speed=")]
+            args = [a for a in args if not a.startswith("speed=")]
+            if len(given) > 1:
+                raise ModelError(f"{where}: {word} takes at most one speed=M/S")
+            speed = _float(source, lineno, given[0][len("speed="):], "speed") if given else DEFAULT_SPEED
+            if not speed > 0:
+                raise ModelError(f"{where}: {word}: speed must be positive (m/s), got {speed:g}")
+            speeds[word].append(speed)
         if word == "home":
             if home is not None or len(args) != 1:
                 raise ModelError(f"{where}: 'home CELL' takes one cell and appears at most once")
@@ -578,7 +599,8 @@ def parse_world(text: str, source: str = "<world>") -> World:
             roamers.append(region)
         if problem:
             raise ModelError(f"{where}: {word}: {problem}")
-    return World(grid, marks["S"], marks["G"], tuple(patrols), tuple(roamers), home)
+    return World(grid, marks["S"], marks["G"], tuple(patrols), tuple(roamers), home,
+                 tuple(speeds["patrol"] + speeds["roam"]))
 
 
 def _section(where: str, word: str, args: list[str], sections: str | None, count: int) -> str:
@@ -674,10 +696,11 @@ def dumps_world(world: World) -> str:
         for y in range(occ.shape[1]):
             cells = [(x, y) if grid.dims == 2 else (x, y, z) for x in range(occ.shape[0])]
             lines.append("".join(marks.get(c, "#" if occ[c[0], y, z] else ".") for c in cells))
+    speeds = iter(world.speeds)
     for route in world.patrols:
-        lines.append("patrol " + " ".join(_fmt(c) for c in _waypoints(route)))
+        lines.append("patrol " + " ".join(_fmt(c) for c in _waypoints(route)) + f" speed={next(speeds)!r}")
     for region in world.roamers:
-        lines.append("roam " + " ".join(_fmt(c) for c in region))
+        lines.append("roam " + " ".join(_fmt(c) for c in region) + f" speed={next(speeds)!r}")
     if world.home != world.start:
         lines.append(f"home {_fmt(world.home)}")
     return "\n".join(lines) + "\n"

@@ -65,7 +65,7 @@ NO_BATTERY = SMALL_NAV_MODEL.replace("def model(operator: bool = False, hidden: 
                                      "def model(operator: bool = False, hidden: bool = False, accept: bool = False):")
 NO_BATTERY = NO_BATTERY.replace("accept = (\"home-on-operator\", \"anywhere-on-operator\") if operator else ()",
                                 "accept = (\"home-on-battery\",) if accept else ()")
-NO_BATTERY = NO_BATTERY.replace("accept=accept)", "accept=accept, battery=14, battery_margin=1)")
+NO_BATTERY = NO_BATTERY.replace("accept=accept)", "accept=accept, battery=9, battery_margin=1)")
 
 
 def test_verified_means_the_goal_unless_another_ending_is_declared(tmp_path):

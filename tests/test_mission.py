@@ -129,26 +129,35 @@ def test_unsafe_parameters_are_refused_with_a_counterexample(crossing):
     check = mission_module.preflight(crossing.plan, short)
     assert not check.ok and check.counterexample["fact"].startswith("move-feasible")
     big = mission_module.preflight(crossing.plan, MissionConfig(obstacle_radius=0.55))
-    assert [name for name, ok, _ in big.facts if not ok] == ["obstacle-in-swept-cells"]
+    assert sorted(name for name, ok, _ in big.facts if not ok) == [
+        "obstacle-in-swept-cells(0)", "obstacle-in-swept-cells(1)", "obstacle-schedule(0)", "obstacle-schedule(1)"]
     noisy = mission_module.preflight(crossing.plan, MissionConfig(position_noise=0.5))
     assert [name for name, ok, _ in noisy.facts if not ok][:1] == ["uav-in-swept-cells axis"]
     fat = mission_module.preflight(crossing.plan, MissionConfig(vehicle=replace(VehicleParams(), radius=0.48)))
     assert not fat.ok
     ok = mission_module.preflight(crossing.plan, MissionConfig())
     assert ok.ok and {name for name, _, _ in ok.facts} >= {"takeoff-fits", "landing-leaves-the-level",
-                                                           "obstacle-in-swept-cells", "move-feasible diagonal"}
+                                                           "obstacle-in-swept-cells(0)", "obstacle-schedule(1)",
+                                                           "move-feasible diagonal"}
 
 
-def test_a_control_period_too_long_for_the_obstacles_speed_is_refused(crossing):
-    """At 0.5 m/s an obstacle crosses one 1 m cell in a 2 s period, two in a 4 s one (z3's counterexample)."""
-    slow = MissionConfig(vehicle=VehicleParams(control_period=4.0), obstacle_speed=0.5)
+def test_the_world_keeps_its_speed_and_the_preflight_refuses_what_the_model_does_not_cover(crossing):
+    """The crossing's patrols fly 0.2 m/s with 0.25 m bodies in 1 m cells: a period moves them 0.4 m. A 4 s
+    period (0.8 m + 2 x 0.25 m > 1 m) lets a body leave the two cells the model gives it (z3's counterexample),
+    and the schedule the model was compiled with (2 s rounds) is not the flight's; a faster world likewise."""
+    slow = MissionConfig(vehicle=VehicleParams(control_period=4.0))
     check = mission_module.preflight(crossing.plan, slow)
-    assert [name for name, ok, _ in check.facts if not ok] == ["obstacle-one-cell-per-period"]
-    assert check.counterexample["fact"] == "obstacle-one-cell-per-period"
-    assert abs(check.counterexample["end_cell"]) >= 2
-    with pytest.raises(UnsafeParameters, match="2 cells in one step"):
+    failed = sorted(name for name, ok, _ in check.facts if not ok)
+    assert failed == ["obstacle-in-swept-cells(0)", "obstacle-in-swept-cells(1)", "obstacle-schedule(0)",
+                      "obstacle-schedule(1)"]
+    assert check.counterexample["fact"] == "obstacle-in-swept-cells(0)" and check.counterexample["outside_by"] > 0
+    start, moved = check.counterexample["start"], check.counterexample["displacement"]
+    assert 0.25 <= start < 1.25 and 0 <= moved <= 0.8 and start + moved + 0.25 > 2  # the claim, recomputed
+    with pytest.raises(UnsafeParameters, match="beyond the next cell"):
         fly(crossing, slow)
-    assert mission_module.preflight(crossing.plan, MissionConfig(obstacle_speed=0.5)).ok
+    fast = mission_module.preflight(crossing.plan, MissionConfig(obstacle_speed=0.24))
+    assert sorted(name for name, ok, _ in fast.facts if not ok) == ["obstacle-schedule(0)", "obstacle-schedule(1)"]
+    assert mission_module.preflight(crossing.plan, MissionConfig(obstacle_speed=0.2)).ok
 
 
 # -- bpverify run ----------------------------------------------------------------------------------------------

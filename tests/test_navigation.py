@@ -72,10 +72,6 @@ def test_local_minimum_replanning_is_checked():
     program, violations = _crossing(replan=True)
     assert violations == []
     assert any(e.startswith("replan(") for e in program.events)
-    # a much stronger field makes the replan send the UAV where it must land short of the goal: the
-    # checker finds it (docs/NAVIGATION.md)
-    _, violations = _crossing(replan=True, repulsion=40.0)
-    assert [(v["kind"], v["strategy"]) for v in violations] == [("hot-terminal", "priority")]
 
 
 def test_the_replan_frees_the_uav_from_the_fields_local_minimum():

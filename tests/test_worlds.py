@@ -199,7 +199,8 @@ def test_world_text_round_trip(tmp_path):
                             patrols=[[(1, 1), (1, 1), (2, 1), (3, 1), (3, 2), (3, 1), (2, 1)], [(4, 0)]],
                             roamers=[[(0, 3), (0, 2), (1, 3)]], home=(4, 0))
     text = dumps_world(world)
-    assert "patrol 1,1 1,1 3,1 3,2 3,1\n" in text and "patrol 4,0\n" in text and "home 4,0\n" in text
+    assert "patrol 1,1 1,1 3,1 3,2 3,1 speed=0.2\n" in text and "patrol 4,0 speed=0.2\n" in text
+    assert "roam 0,3 0,2 1,3 speed=0.2\n" in text and "home 4,0\n" in text
     assert parse_world(text) == world
     assert dumps_world(parse_world(text)) == text
 

@@ -7,10 +7,12 @@ A UAV action names the reference the vehicle tracks for one control period: the 
 names (``takeoff``: climb at the start cell; ``move(c, n)``: the centre of n; ``hover(c)``: stay;
 ``land(c)``: descend).
 
-Dynamic obstacles (`ObstacleTrack`) are `MovingObstacle`s that take one step of their route per control
-period, from cell centre to cell centre, as the environment b-threads say: a patrol along its cyclic
-route, a roamer along a seeded random walk in its region (staying allowed). At the end of a period the
-cell each one is in becomes ``obstacle(k, cell)``.
+Dynamic obstacles (`ObstacleTrack`) are `MovingObstacle`s that fly their routes at their world's speeds,
+whatever the control period: a patrol along its cyclic route, a roamer along a seeded random walk in its
+region (staying allowed). At the end of a period each one's cell becomes ``obstacle(k, cell)``: the cell
+the model last heard of until the body has left it entirely, then the cell of its centre (`settled`), so
+that within a round the body stays in the reported cell and the one it moves to — the preflight proves
+it of the world's speeds, the radius and the period.
 
 The vehicle (`SimVehicle`) is `Vehicle`, whose state is the truth, flown on the autopilot's *estimate* of
 its position: GPS and barometer fixes (`PoseEstimator`) taken at the true position are blended into the
@@ -34,9 +36,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bpverify.errors import InvalidArgument
+from nav_bthreads.events import box
 
 from ..events import Event
-from .obstacles import MovingObstacle
+from .obstacles import MovingObstacle, settled_cell
 from .sensors import GPS, Barometer, Lidar, WindGusts
 from .vehicle import Phase, Vehicle, VehicleParams, error_loop, tracking_error_bound
 
@@ -127,28 +130,32 @@ class NavWorld:
 
 
 class ObstacleTrack:
-    """Dynamic obstacle `k` of the world, one route step per control period.
+    """Dynamic obstacle `k` of the world, moving at its world's speed whatever the control period.
 
     Parameters
     ----------
     k : int
     kind : str
-        ``"patrol"`` (cyclic `cells`) or ``"roam"`` (`cells` is its region; the walk is drawn from `rng`).
+        ``"patrol"`` (the cyclic `cells` of the world, waits included) or ``"roam"`` (`cells` is its region;
+        the walk, staying allowed, is drawn from `rng`).
     cells : sequence of cells
     world : NavWorld
     radius : float
         Body radius (m).
-    period : float
-        Control period (s).
-    steps : int
-        Roamers: how many steps of walk to draw.
+    speed : float
+        Its speed along its route (m/s).
+    duration : float
+        Roamers: how long (s) the drawn walk must last.
     rng : numpy.random.Generator
         Roamers: the walk's random choices.
+
+    The model's view of a patrol (`NavPlan.obstacle_routes`) is its schedule for the model's period;
+    `report` follows it as the model does.
     """
 
-    def __init__(self, k: int, kind: str, cells: Sequence[Cell], world: NavWorld, radius: float, period: float,
-                 steps: int = 0, rng: np.random.Generator | None = None):
-        self.k, self.kind, self.world, self.period = k, kind, world, float(period)
+    def __init__(self, k: int, kind: str, cells: Sequence[Cell], world: NavWorld, radius: float, speed: float,
+                 duration: float = 0.0, rng: np.random.Generator | None = None):
+        self.k, self.kind, self.world, self.speed = k, kind, world, float(speed)
         self.region = tuple(cells)
         c = world.cell_size
         if kind == "patrol":
@@ -158,114 +165,98 @@ class ObstacleTrack:
             if rng is None:
                 raise InvalidArgument(f"roaming obstacle {k} needs rng to draw its walk")
             route = [cells[0]]
-            for _ in range(max(1, steps)):
+            for _ in range(max(1, math.ceil(duration * self.speed / c) + 2)):
                 options = world.plan.roam_steps(self.region, route[-1])
                 route.append(options[int(rng.integers(len(options)))])
             cyclic = False
         else:
             raise InvalidArgument(f"obstacle kind must be 'patrol' or 'roam', got kind={kind!r}")
         self.route = tuple(route)
-        self.body = MovingObstacle(route, speed=c / self.period, radius=radius, cell_size=c, cyclic=cyclic,
+        self.body = MovingObstacle(route, speed=self.speed, radius=radius, cell_size=c, cyclic=cyclic,
                                    altitude=world.altitude)
         nodes = route + ([route[0]] if cyclic else [])
         self._centres = np.array([world.centre(n) for n in nodes])
         lengths = np.linalg.norm(np.diff(self._centres, axis=0), axis=1)
-        self._lengths = np.where(lengths > 0, lengths, c)
+        self._lengths = np.where(lengths > 0, lengths, c)  # a wait lasts as long as an axis move
         self._arc = np.concatenate([[0.0], np.cumsum(self._lengths)])
         self._cyclic = cyclic
+        self._model = world.plan.obstacle_routes()[k][1] if kind == "patrol" else ()  # its schedule
         self._segments: tuple[tuple[Cell, int], np.ndarray, np.ndarray] | None = None
-        self._deviation: tuple[float, float] | None = None  # (t, route time) where it left its route
+        self._deviation: float | None = None  # when it left its route
         self.here: Cell = tuple(route[0])  # the cell the model last heard of
+        self.pos = 0  # a patrol's index in the model's route
         self.steps = 0  # steps reported to the model
 
     @property
     def radius(self) -> float:
         return self.body.radius
 
-    def _route_time(self, t: float) -> float:
-        """The `MovingObstacle` time at which it is where one step per period puts it at time `t`."""
-        if self._deviation is not None and t >= self._deviation[0]:
-            return self._deviation[1] + (t - self._deviation[0])
-        n = len(self._lengths)
-        if n == 0:
-            return 0.0
-        q = max(t, 0.0) / self.period
-        r = math.floor(q)
-        u = q - r
-        if self._cyclic:
-            arc = self._arc[-1] * (r // n) + self._arc[r % n] + u * self._lengths[r % n]
-        elif r >= n:
-            arc = self._arc[-1]
-        else:
-            arc = self._arc[r] + u * self._lengths[r]
-        return float(arc) / self.body.speed
-
     def position(self, t: float) -> np.ndarray:
         """Centre of the body at time `t` (m)."""
-        return self.body.position(self._route_time(t))
+        return self.body.position(max(t, 0.0))
 
     def positions(self, ts: np.ndarray) -> np.ndarray:
         """Centres at the times `ts` (n,): shape (n, 3); vectorised along the route, as `position` computes."""
         n = len(self._lengths)
         out = np.empty((len(ts), 3))
-        off = np.zeros(len(ts), dtype=bool) if self._deviation is None else ts >= self._deviation[0]
+        off = np.zeros(len(ts), dtype=bool) if self._deviation is None else ts >= self._deviation
         on = ~off
         if n == 0:
             out[on] = self._centres[0]
         elif on.any():
-            q = np.maximum(ts[on], 0.0) / self.period
-            r = np.floor(q)
-            u = q - r
-            r = r.astype(np.int64)
-            if self._cyclic:
-                i = r % n
-            else:
-                u = np.where(r >= n, 1.0, u)
-                i = np.minimum(r, n - 1)
+            arc = np.maximum(ts[on], 0.0) * self.speed
+            arc = arc % self._arc[-1] if self._cyclic else np.minimum(arc, self._arc[-1])
+            i = np.minimum(np.searchsorted(self._arc, arc, side="right") - 1, n - 1)
+            u = (arc - self._arc[i]) / self._lengths[i]
             a = self._centres[i]
             out[on] = a + u[:, None] * (self._centres[i + 1] - a)
         for j in np.flatnonzero(off):
             out[j] = self.position(float(ts[j]))
         return out
 
-    def cell(self, t: float) -> Cell:
-        """The cell it is in at time `t`."""
-        return tuple(self.body.cell(self._route_time(t)))
+    def settled(self, centre: np.ndarray, margin: float = 0.0) -> Cell:
+        """The cell the model should hear of a body centred at `centre` (`settled_cell`), the body grown by
+        `margin` (m)."""
+        return settled_cell(self.here, centre, self.radius + margin, self.world.cell_size)
 
     def deviate(self, t: float, towards: Sequence[int]) -> None:
         """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed."""
-        tau = self._route_time(t)
-        self.body.deviate(tau, towards)
-        self._deviation = (t, tau)
+        self.body.deviate(t, towards)
+        self._deviation = t
+
+    def report(self, cell: Cell) -> None:
+        """The model heard that it is in `cell` now: follow it as the model does."""
+        if self.kind == "patrol":
+            self.pos = (self.pos + 1) % len(self._model)
+        self.here, self.steps = tuple(cell), self.steps + 1
 
     def options(self) -> tuple[Cell, ...]:
-        """Where the model lets it step this round: the next route cell, or a roamer's neighbours."""
+        """Where the model lets it be reported at the end of this round: a patrol's next cell of its schedule,
+        a roamer's neighbours or its cell."""
         if self.kind == "patrol":
-            return (tuple(self.route[(self.steps + 1) % len(self.route)]),)
+            return (self._model[(self.pos + 1) % len(self._model)],)
         return tuple(self.world.plan.roam_steps(self.region, self.here))
 
     def corridor_excess(self, positions: np.ndarray) -> tuple[float, int]:
         """How far (m) the body strays beyond the cells the model lets it sweep this round, and where.
 
-        The model lets it sweep the box of its cell and the next one; moving from centre to centre its body
-        stays inside while its centre is within ``c/2 - radius`` of that segment. Returns the largest
-        excess over `positions` (<= 0 while inside) and its index.
+        Those are a patrol's `NavPlan.obstacle_sweep`, a roamer's cell and the one it moves to (boxes of
+        cells). Returns the largest excess over `positions` (<= 0 while inside) and its index.
         """
-        w = self.world.cell_size / 2 - self.radius
-        d = self.world.dims
+        d, c, r = self.world.dims, self.world.cell_size, self.radius
         key = (self.here, self.steps)
         if self._segments is None or self._segments[0] != key:
-            a = self.world.centre(self.here)[:d]
-            ab = np.array([self.world.centre(n)[:d] - a for n in self.options()])  # (m, d)
-            self._segments = (key, a, ab)
-        _, a, ab = self._segments
-        rel = positions[:, None, :d] - a  # (n, 1, d)
-        length2 = (ab * ab).sum(axis=1)
-        s = np.clip((rel * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)  # (n, m)
-        gap = rel - s[:, :, None] * ab
-        best = np.sqrt((gap * gap).sum(axis=2)).min(axis=1)
+            boxes = [self.world.plan.obstacle_sweep(self.k, self.pos)] if self.kind == "patrol" else \
+                [box(self.here, o) for o in self.options()]
+            lo = np.array([[min(cell[a] for cell in b) * c for a in range(d)] for b in boxes])  # (m, d)
+            hi = np.array([[(max(cell[a] for cell in b) + 1) * c for a in range(d)] for b in boxes])
+            self._segments = (key, lo, hi)
+        _, lo, hi = self._segments
+        p = positions[:, None, :d]  # (n, 1, d)
+        out = np.maximum(lo - (p - r), (p + r) - hi).max(axis=2)  # (n, m): beyond the box, per box
+        best = out.min(axis=1)
         i = int(np.argmax(best))
-        return float(best[i] - w), i
+        return float(best[i]), i
 
 
 _RATE = 10.0  # GPS fixes per second

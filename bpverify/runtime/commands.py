@@ -139,11 +139,11 @@ def add_commands(subparsers) -> None:
     w.add_argument("--uav-radius", type=_positive, default=None, metavar="M", help="the UAV's radius (default 0.3)")
     w.add_argument("--climb-rate", type=_positive, default=None, metavar="M/S",
                    help="the take-off's climb rate (default 1; the climb must fit in a control period)")
-    w.add_argument("--obstacle-radius", type=_positive, default=0.3, metavar="M",
-                   help="the dynamic obstacles' radius (default 0.3)")
+    w.add_argument("--obstacle-radius", type=_positive, default=None, metavar="M",
+                   help="the dynamic obstacles' radius (default the model's, NavOptions.body_radius 0.25)")
     w.add_argument("--obstacle-speed", type=_positive, default=None, metavar="M/S",
-                   help="the world's obstacles' top speed: refuse a control period in which they could cross "
-                        "more than one cell")
+                   help="fly every dynamic obstacle at this speed instead of its world's (the preflight refuses a "
+                        "speed the model's schedules do not cover)")
     w.add_argument("--max-time", type=_positive, default=None, metavar="S",
                    help="simulated seconds before a timeout (default: the battery's rounds and a margin)")
     r.set_defaults(func=run_command)

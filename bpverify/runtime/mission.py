@@ -62,7 +62,13 @@ from .adapter import (
 )
 from .engine import STRATEGIES, Engine, bits
 from .monitor import Alarm, Monitor
-from .refinement import RefinementParams, RefinementResult, format_refinement, prove_refinement
+from .refinement import (
+    RefinementParams,
+    RefinementResult,
+    format_refinement,
+    obstacle_round_facts,
+    prove_refinement,
+)
 from .sensors import Lidar, WindGusts
 from .vehicle import Phase, VehicleParams, move_time, tracking_error_bound
 
@@ -89,13 +95,12 @@ class MissionConfig:
     vehicle : VehicleParams
     strategy : str
         ``"priority"`` (the verified one) or ``"random"``.
-    obstacle_radius : float
-        Radius of the dynamic obstacles' bodies (m).
+    obstacle_radius : float, optional
+        Radius of the dynamic obstacles' bodies (m); default the model's (`NavOptions.body_radius`).
     obstacle_speed : float, optional
-        The top speed (m/s) of the obstacles in the world being flown, where known: the preflight then
-        proves with z3 that at this speed no obstacle crosses more than one cell per control period (the
-        steps the model lets it take), and refuses a control period too long for it. The simulated
-        obstacles step exactly one cell per period, the model's worst case.
+        A scenario's speed (m/s) for every dynamic obstacle instead of its world's (`World.speeds`). The
+        obstacles keep their speed whatever the control period; the preflight proves with z3 that the
+        model's steps cover them (`obstacle_round_facts`) and refuses the flight when they do not.
     lidar_rays, lidar_range, lidar_noise, lidar_dropout
         The lidar (`Lidar`): rays, range (m), range noise (m), probability a ray gives no return. Its scans
         find hidden obstacles and check the position estimate against the map (`ScanMatcher`).
@@ -118,7 +123,7 @@ class MissionConfig:
     seed: int = 0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     strategy: str = "priority"
-    obstacle_radius: float = 0.3
+    obstacle_radius: float | None = None
     obstacle_speed: float | None = None
     lidar_rays: int = 180
     lidar_range: float = 10.0
@@ -137,13 +142,12 @@ class MissionConfig:
             raise InvalidArgument(f"vehicle must be a VehicleParams, got vehicle={self.vehicle!r}")
         if self.strategy not in STRATEGIES:
             raise InvalidArgument(f"strategy must be one of {STRATEGIES}, got strategy={self.strategy!r}")
-        for name in ("obstacle_radius", "lidar_range"):
-            _number(name, getattr(self, name), positive=True)
+        _number("lidar_range", self.lidar_range, positive=True)
         for name in ("lidar_noise", "position_noise", "gust"):
             _number(name, getattr(self, name))
         if not 0 <= self.lidar_dropout < 1:
             raise InvalidArgument(f"lidar_dropout must be a probability in [0, 1), got {self.lidar_dropout!r}")
-        for name in ("max_time", "obstacle_speed"):
+        for name in ("max_time", "obstacle_speed", "obstacle_radius"):
             if getattr(self, name) is not None:
                 _number(name, getattr(self, name), positive=True)
         for cmd, t in self.operator:
@@ -241,10 +245,11 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     the flight.
 
     Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the tracking error bound
-    plus the estimation allowance of the position noise; ``obstacle-in-swept-cells`` (an obstacle moving
-    between cell centres keeps its body in the box of the two cells iff its radius is below half a cell,
-    and the track monitor alarms before it leaves); with `MissionConfig.obstacle_speed`, `prove_refinement`'s
-    ``obstacle-one-cell-per-period`` at that speed; ``takeoff-fits`` (the climb ends within a period);
+    plus the estimation allowance of the position noise; per dynamic obstacle, at its world's speed (or
+    `MissionConfig.obstacle_speed`), `obstacle_round_facts`: ``obstacle-in-swept-cells(k)`` (its body stays
+    in its reported cell and the next within a period) and, for a patrol, ``obstacle-stays-bounded(k)``
+    (it leaves each cell of its route within the rounds the model lets it stay); ``takeoff-fits`` (the climb
+    ends within a period);
     ``landing-leaves-the-level`` (the model forgets the UAV once it lands, but keeps its last cell clear for
     one more round with look-ahead 2: within that round the descent must take the UAV's ball below the
     obstacles' balls at the flight level).
@@ -261,21 +266,16 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     uav = ("uav-in-swept-cells", "move-feasible")
     facts = [f for f in proof.facts if f[0].startswith(uav)]
     cex = proof.counterexample
-    r, half = config.obstacle_radius, c / 2
-    if r < half:
-        facts.append(("obstacle-in-swept-cells", True,
-                      f"proved: from centre to centre, a body of radius {r:g} m keeps {half - r:.4g} m inside the "
-                      f"box of the two cells (half a cell is {half:g} m); the track monitor alarms beyond that"))
-    else:
-        facts.append(("obstacle-in-swept-cells", False,
-                      f"an obstacle of radius {r:g} m reaches {r - half:.4g} m beyond the cells it moves between, "
-                      f"even on its route: radius must be below half a cell ({half:g} m)"))
-        cex = cex or {"fact": "obstacle-in-swept-cells", "obstacle_radius": r, "half_cell": half}
-    if config.obstacle_speed is not None:
-        step = _prove(replace(rp, obstacle_speed=config.obstacle_speed, obstacle_radius=r))
-        facts += [f for f in step.facts if f[0] == "obstacle-one-cell-per-period"]
-        if not facts[-1][1] and step.counterexample and step.counterexample["fact"] == facts[-1][0]:
-            cex = cex or step.counterexample
+    r = body_radius(plan, config)
+    for k, (kind, cells, speed) in enumerate(plan.obstacle_motion()):
+        v = speed if config.obstacle_speed is None else config.obstacle_speed
+        for name, ok, detail, found in obstacle_round_facts(k, c, r, v, period):
+            facts.append((name, ok, detail))
+            cex = cex or found
+        if kind == "patrol":
+            name, ok, detail, found = _schedule_fact(plan, k, cells, v, r, period)
+            facts.append((name, ok, detail))
+            cex = cex or found
     climb = move_time(vp, vp.takeoff_height, vp.climb_rate)
     if climb <= period:
         facts.append(("takeoff-fits", True, f"proved: the climb to {vp.takeoff_height:g} m takes {climb:.3f} s "
@@ -285,7 +285,7 @@ def preflight(plan, config: MissionConfig) -> Preflight:
                                              f"control period {period:g} s"))
         cex = cex or {"fact": "takeoff-fits", "climb_time": climb, "period": period}
     lookahead = plan.options.lookahead
-    drop = vp.radius + config.obstacle_radius + tracking_error_bound(vp)
+    drop = vp.radius + r + tracking_error_bound(vp)
     descent = _descent_time(vp, drop)
     if lookahead >= 2 and descent <= period:
         facts.append(("landing-leaves-the-level", True,
@@ -301,9 +301,41 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     notes = [f"tracking error {rp.tracking_error:.4g} m = the vehicle's bound {tracking_error_bound(vp):.4g} m in "
              f"gusts up to {vp.max_gust:g} m/s + estimation allowance {allowance:.4g} m "
              f"(position noise {config.position_noise:g} m)",
-             "the simulated obstacles step one cell per period between cell centres (obstacle-in-swept-cells); "
-             "with obstacle_speed, obstacle-one-cell-per-period proves that the world's obstacles are no faster"]
+             "the obstacles fly at their world's speeds; each is reported in a cell until its body has left it "
+             "(obstacle-in-swept-cells), and the track monitor alarms when a body strays from its modelled step"]
     return Preflight(all(ok for _, ok, _ in facts), facts, cex, rp, notes)
+
+
+def _schedule_fact(plan, k: int, route, speed: float, radius: float, period: float
+                   ) -> tuple[str, bool, str, dict | None]:
+    """``obstacle-schedule(k)``: patrol k, flying at `speed` with `radius` in rounds of `period`, is reported
+    in exactly the cells of the schedule the model was compiled with (`NavPlan.schedule`)."""
+    model = plan.obstacle_routes()[k][1]
+    opts = plan.options
+    name = f"obstacle-schedule({k})"
+    if (period, radius, speed) == (opts.period, opts.body_radius, plan.world.speeds[k]):
+        return name, True, (f"proved: the model's schedule of patrol {k} ({len(model)} rounds) is the one of its "
+                            f"world's {speed:g} m/s, radius {radius:g} m and period {period:g} s"), None
+    try:
+        flown = replace(plan, options=replace(opts, period=period, body_radius=radius)).schedule(route, speed)
+    except ValueError as exc:
+        flown, why = (), str(exc)
+    else:
+        why = ""
+    n = next((i for i in range(min(len(flown), len(model)) or 1) if not flown or flown[i] != model[i]),
+             min(len(flown), len(model)))
+    detail = (f"patrol {k} at {speed:g} m/s, radius {radius:g} m, period {period:g} s is not the model's "
+              f"({plan.world.speeds[k]:g} m/s, {opts.body_radius:g} m, {opts.period:g} s)" +
+              (f": at round {n} it is in {flown[n] if n < len(flown) else 'a later cycle'}, the model says "
+               f"{model[n] if n < len(model) else 'a new cycle'}" if flown else f": {why}") +
+              "; check the model for this period and radius (NavOptions.period, body_radius)")
+    return name, False, detail, {"fact": name, "round": n, "period": period, "model_period": opts.period,
+                                 "radius": radius, "model_radius": opts.body_radius, "speed": speed}
+
+
+def body_radius(plan, config: MissionConfig) -> float:
+    """The dynamic obstacles' radius in the flown world: `config`'s, else the model's."""
+    return plan.options.body_radius if config.obstacle_radius is None else config.obstacle_radius
 
 
 def _descent_time(vp: VehicleParams, drop: float) -> float:
@@ -452,9 +484,10 @@ class _Flight:
         seeds = np.random.SeedSequence(config.seed).spawn(5)
         rng_obs, rng_wind, rng_gps, self.rng_lidar, rng_fix = (np.random.default_rng(s) for s in seeds)
         self.max_time = config.max_time if config.max_time is not None else (plan.battery + 10) * self.period
-        rounds = math.ceil(self.max_time / self.period) + 2
-        self.tracks = [ObstacleTrack(k, kind, cells, self.world, config.obstacle_radius, self.period, rounds,
-                                     rng_obs) for k, (kind, cells) in enumerate(plan.obstacle_routes())]
+        self.tracks = [ObstacleTrack(k, kind, cells, self.world, body_radius(plan, config),
+                                     speed if config.obstacle_speed is None else config.obstacle_speed,
+                                     self.max_time + 2 * self.period, rng_obs)
+                       for k, (kind, cells, speed) in enumerate(plan.obstacle_motion())]
         for k, _, _ in config.deviations:
             if k >= len(self.tracks):
                 raise InvalidArgument(f"deviation of obstacle {k}: the world has {len(self.tracks)} dynamic "
@@ -596,7 +629,7 @@ class _Flight:
             self.log.write({"type": "step", "n": self.bp_steps, "t": round(t, 6), "event": str(ev), "source": source,
                             "state": list(self.state), "pose": _xyz(self.port.estimate()),
                             "truth": _xyz(self.port.truth()), "reference": _xyz(self.reference if ref is None else ref),
-                            "obstacles": [{"k": tr.k, "cell": list(tr.cell(t)), "position": _xyz(tr.position(t))}
+                            "obstacles": [{"k": tr.k, "cell": list(tr.here), "position": _xyz(tr.position(t))}
                                           for tr in self.tracks],
                             "seen": [list(c) for c in sorted(self.reported)]})
 
@@ -687,13 +720,11 @@ class _Flight:
                 excess, i = tr.corridor_excess(ob)
                 if excess > 0:
                     p = ob[i]
-                    w = self.world.cell_size / 2 - tr.radius
                     self._raise("obstacle-track",
-                                f"obstacle {tr.k} at ({', '.join(f'{x:.2f}' for x in p[:self.world.dims])}) is "
-                                f"{w + excess:.2f} m off its modelled step from {fmt_cell(tr.here)} to "
-                                f"{' or '.join(fmt_cell(c) for c in tr.options())}: beyond {w:.2f} m its body leaves "
-                                f"the cells the model lets it sweep",
-                                f"obstacle {tr.k} follows its modelled route, one cell per control period",
+                                f"obstacle {tr.k} at ({', '.join(f'{x:.2f}' for x in p[:self.world.dims])}) reaches "
+                                f"{excess:.2f} m beyond the cells the model lets it sweep this round, from "
+                                f"{fmt_cell(tr.here)} to {' or '.join(fmt_cell(c) for c in tr.options())}",
+                                f"obstacle {tr.k} follows its modelled route at its world's speed",
                                 time_=float(s.t[i]))
                     break
         return False
@@ -720,10 +751,10 @@ class _Flight:
         if e is not None and self.objects[e] == TICK:  # the round's clock, before the world's steps
             self._step(e, TICK, "system")
         for tr in self.tracks:
-            cell = tr.cell(t)
+            cell = tr.settled(tr.position(t))
             if not self._world_event(Event("obstacle", (tr.k, cell)), t):
                 return
-            tr.here, tr.steps = cell, tr.steps + 1
+            tr.report(cell)
         if self.world.hidden and not self._sense(t):
             return
         while self.pending_operator and self.pending_operator[0][1] <= t + 1e-9:

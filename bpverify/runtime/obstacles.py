@@ -17,7 +17,7 @@ import numpy as np
 
 from bpverify.errors import InvalidArgument
 
-__all__ = ["MovingObstacle", "obstacle_arrays"]
+__all__ = ["MovingObstacle", "obstacle_arrays", "settled_cell"]
 
 
 def _number(name: str, value: float, positive: bool = True) -> float:
@@ -102,6 +102,11 @@ class MovingObstacle:
     def _centre(self, cell: Sequence[int]) -> np.ndarray:
         xyz = (np.array(cell, dtype=np.float64) + 0.5) * self.cell_size
         return xyz if self.dims == 3 else np.append(xyz, self.altitude)
+
+    @property
+    def lap_time(self) -> float:
+        """Seconds a lap of a cyclic route takes (a one-way route: its whole length)."""
+        return float(self._arc[-1]) / self.speed if len(self._lengths) else math.inf
 
     def _time(self, t: float) -> float:
         return _number("t", t, positive=False)
@@ -205,6 +210,24 @@ class MovingObstacle:
         nearest = np.clip(centre, cells * c, (cells + 1) * c)
         close = np.linalg.norm(nearest - centre, axis=1) <= reach
         return {tuple(int(i) for i in row) for row in cells[close]}
+
+
+def settled_cell(here: Sequence[int], centre: Sequence[float], radius: float, cell_size: float) -> tuple[int, ...]:
+    """The cell a model should hear of a body of `radius` centred at `centre` that it last heard of in `here`:
+    `here` until the body has left it entirely, then the cell containing the centre. Reported so, a body
+    moving at most ``cell_size - 2 radius`` between two reports stays inside the reported cell and the one
+    it moves to (`bpverify.runtime.refinement.obstacle_round_facts`).
+
+    >>> settled_cell((0, 0), (1.2, 0.5), 0.3, 1.0), settled_cell((0, 0), (1.31, 0.5), 0.3, 1.0)
+    ((0, 0), (1, 0))
+    """
+    d = len(here)
+    lo = np.asarray(here, dtype=np.float64) * cell_size
+    p = np.asarray(centre, dtype=np.float64)[:d]
+    gap = np.maximum(np.maximum(lo - p, p - (lo + cell_size)), 0.0)
+    if math.sqrt(float(gap @ gap)) < radius:
+        return tuple(int(i) for i in here)
+    return tuple(int(i) for i in np.floor(p / cell_size))
 
 
 def obstacle_arrays(obstacles: Iterable[MovingObstacle], t: float) -> tuple[np.ndarray, np.ndarray]:

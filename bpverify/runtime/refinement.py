@@ -293,6 +293,42 @@ def _feasible_fact(p: RefinementParams, axes: int) -> tuple[bool, str, dict | No
                   f"(peak speed {top:.3f} m/s)"), None
 
 
+def obstacle_round_facts(k: int, cell_size: float, radius: float, speed: float, period: float
+                         ) -> list[tuple[str, bool, str, dict | None]]:
+    """What the model assumes of dynamic obstacle k moving at `speed` along its route, proved with z3.
+
+    The runtime reports an obstacle's cell as the one the model last heard of until its body (radius
+    `radius`) has left that cell entirely, then the cell of its centre (`ObstacleTrack.settled`). With x
+    the centre's position along the route from where it entered the reported cell, that cell is reported
+    while ``radius <= x < cell_size + radius``. ``obstacle-in-swept-cells``: within a period it moves at
+    most ``speed * period``, and its body stays inside the reported cell and the next one,
+    ``x + speed * period + radius <= 2 cell_size`` — so it also enters at most one new cell a period.
+
+    Returns (name, proved, detail, counterexample) per fact.
+    """
+    c, reach = cell_size, speed * period
+    x, d = z3.Real("x"), z3.Real("d")
+    verdict, model, why = _check([x >= _q(radius), x < _q(c + radius), d >= 0, d <= _q(reach),
+                                  x + d + _q(radius) > _q(2 * c)])
+    facts = []
+    name = f"obstacle-in-swept-cells({k})"
+    if verdict == z3.unknown:
+        facts.append((name, False, f"z3 gave no answer: {why}", None))
+    elif verdict == z3.sat:
+        x0, dx = _val(model, x), _val(model, d)
+        over = x0 + dx + radius - 2 * c
+        facts.append((name, False,
+                      f"obstacle {k} reported at x={x0:.3f} m into its cell, moving {dx:.3f} m of the {reach:g} m "
+                      f"one period allows ({speed:g} m/s x {period:g} s), reaches {over:.3f} m beyond the next cell "
+                      f"with its body (radius {radius:g} m): speed * period + 2 radius must be <= the cell ({c:g} m)",
+                      {"fact": name, "start": x0, "displacement": dx, "outside_by": over}))
+    else:
+        facts.append((name, True, f"proved: obstacle {k} moves at most {reach:.4g} m a period, and with its "
+                                  f"radius {radius:g} m twice that leaves {c - reach - 2 * radius:.4g} m of its "
+                                  f"{c:g} m cell: its body stays in its cell and the next one", None))
+    return facts
+
+
 def prove_refinement(params: RefinementParams | None = None) -> RefinementResult:
     """Prove facts (a), (b) and (c) of the module docstring with z3.
 
