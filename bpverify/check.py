@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ from .program import CompiledProgram
 from .reduce import minimise_program
 from .symmetry import group_of
 
-__all__ = ["CheckOptions", "CheckResult", "check_model", "check_program", "passes_for"]
+__all__ = ["CheckOptions", "CheckResult", "check_model", "check_program", "engine_for", "passes_for"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,8 @@ class CheckOptions:
     max_step_seconds: float | None = None  # None: the compiler's STEP_SECONDS
     compile_progress: Any = field(default=None, compare=False)  # (b-thread, local states, transitions)
     report: bool = False  # collect the compile report (b-threads replayed rather than resumed)
+    address: str | None = None  # engine "ray": the cluster (None: a local Ray instance)
+    workers: int | None = None  # engine "ray": how many workers (None: one per CPU of the cluster)
 
 
 @dataclass(frozen=True)
@@ -91,12 +95,22 @@ def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[st
     return [(strategy or "all", props)]
 
 
+def engine_for(options: CheckOptions) -> Callable[[CompiledProgram, Settings], Exploration]:
+    """The exploration function `options.engine` names: one of `ENGINES`, or the Ray engine on
+    `options.address` with `options.workers`."""
+    if options.engine == "ray":
+        from .explorer import distributed
+
+        return functools.partial(distributed.explore, address=options.address, n_workers=options.workers)
+    return ENGINES[options.engine]
+
+
 def check_program(program: CompiledProgram, options: CheckOptions,
                   symmetry: tuple = ()) -> tuple[list[Exploration], list[dict]]:
     """Explore `program` pass by pass; every counterexample is re-checked by the kernel before it is returned.
 
     With `options.symmetry`, `symmetry` holds the model's generators (see `bpverify.symmetry`)."""
-    engine = ENGINES[options.engine]
+    engine = engine_for(options)
     if options.reduce:
         program = minimise_program(program)
     group = None

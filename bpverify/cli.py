@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -108,6 +109,25 @@ def _memory(text: str) -> int:
     return size
 
 
+def _address(text: str) -> str:
+    """An argparse type: a Ray cluster address, `auto` or HOST:PORT (or ray://HOST:PORT, Ray Client)."""
+    if text != "auto" and not re.fullmatch(r"(ray://)?[^\s:/]+:\d{1,5}", text):
+        raise argparse.ArgumentTypeError(f"expected auto or HOST:PORT, got {text!r}")
+    return text
+
+
+def _start_ray(args) -> None:
+    """For `--engine ray`, connect to Ray and start the workers; BPError when that cannot be done, or when
+    --address or --workers come without it."""
+    if args.engine != "ray":
+        if args.address is not None or args.workers is not None:
+            raise BPError(f"{'--address' if args.address is not None else '--workers'} needs --engine ray")
+        return
+    from .explorer import distributed
+
+    distributed.connect(args.address, args.workers)
+
+
 def _verbose(result: CheckResult, stream=None) -> None:
     """-v: how the model was compiled (time, local transitions per b-thread, b-threads replayed and why)."""
     program = result.program
@@ -137,6 +157,22 @@ def _cmd_check(args) -> int:
     if not paths:
         print(f"bpverify check: no models found in {' '.join(args.paths)}", file=sys.stderr)
         return 2
+    try:
+        try:
+            _start_ray(args)
+        except BPError as exc:
+            print(f"bpverify check: {exc}", file=sys.stderr)
+            return 2
+        return _check_paths(args, params, paths)
+    finally:
+        if args.engine == "ray":
+            from .explorer import distributed
+
+            distributed.shutdown()
+
+
+def _check_paths(args, params: dict, paths: list[Path]) -> int:
+    """Check every model of `paths` and print the results: the exit code."""
     results = []
     tty = sys.stderr.isatty()
     for path in paths:
@@ -144,7 +180,7 @@ def _cmd_check(args) -> int:
         options = CheckOptions(args.strategy, args.check, args.max_states, args.max_seconds, args.max_memory,
                                args.fail_fast, args.engine, args.max_bthread_states, args.reduce, args.symmetry,
                                progress, args.max_step_seconds, progress.compiling if progress else None,
-                               args.verbose)
+                               args.verbose, address=args.address, workers=args.workers)
         try:
             results.append(check_model(path, params if path.suffix == ".py" else {}, options))
         finally:
@@ -236,6 +272,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "exploring, incomplete")
     c.add_argument("--max-memory", type=_memory, default=None, metavar="SIZE",
                    help="end the check as incomplete before the visited set needs more (e.g. 8G)")
+    c.add_argument("--address", type=_address, default=None, metavar="auto|HOST:PORT",
+                   help="--engine ray: the Ray cluster to run on (auto: the one `ray start` began on this machine; "
+                        "default: a private local Ray instance)")
+    c.add_argument("--workers", type=_positive(int), default=None, metavar="N",
+                   help="--engine ray: how many workers, one CPU each (default: every CPU of the cluster)")
     c.add_argument("--max-bthread-states", type=_positive(int), default=None, metavar="N",
                    help="per-b-thread state limit while compiling Python b-threads")
     c.add_argument("--max-step-seconds", type=_positive(float), default=STEP_SECONDS, metavar="S",
@@ -252,8 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="explore one state per orbit of the model's symmetry(**params) group: the same deadlock "
                         "and safety verdicts, real (shortest) traces, counts of orbits; with --check "
                         "deadlock,safety")
-    c.add_argument("--engine", choices=sorted(ENGINES), default="vector",
-                   help="vector: the numpy engine (default); reference: the readable breadth-first search")
+    c.add_argument("--engine", choices=sorted(ENGINES) + ["ray"], default="vector",
+                   help="vector: the numpy engine (default); reference: the readable breadth-first search; "
+                        "ray: the vector engine's search spread over a Ray cluster (extra distributed)")
     c.set_defaults(func=_cmd_check)
 
     e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file, or as Promela for SPIN")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -49,6 +50,7 @@ __all__ = ["explore", "connect", "shutdown", "workers", "owners"]
 
 _MIX = np.uint64(0x9E3779B97F4A7C15)  # Fibonacci hashing, as kernel.c
 _KINDS = ("assertion", "deadlock", "hot-terminal")
+_CONNECT_SECONDS = 5.0
 _POLL = 0.2  # seconds between returns to Python while waiting for the workers (signals, limits)
 
 
@@ -256,18 +258,28 @@ def connect(address: str | None = None, n_workers: int | None = None) -> int:
     if not ray.is_initialized():
         import bpverify
 
-        env = {"py_modules": [str(Path(bpverify.__file__).parent)]}  # the workers run the driver's bpverify
-        quiet = {"include_dashboard": False, "logging_level": logging.WARNING, "log_to_driver": False,
-                 "runtime_env": env}
+        # The workers must run the driver's bpverify: a cluster gets it shipped (a runtime environment, some
+        # 2 s per start); a local instance inherits the driver's PYTHONPATH with it in front (its
+        # processes start during ray.init and keep the environment they were started with).
+        package = Path(bpverify.__file__).parent
+        quiet = {"include_dashboard": False, "logging_level": logging.WARNING, "log_to_driver": False}
+        saved = os.environ.get("PYTHONPATH")
         try:
             if address is None:
+                os.environ["PYTHONPATH"] = os.pathsep.join([str(package.parent)] + ([saved] if saved else []))
                 ray.init(address="local", num_cpus=n_workers or os.cpu_count() or 1, **quiet)
             else:
-                ray.init(address=address, **quiet)
+                _probe(address)
+                ray.init(address=address, runtime_env={"py_modules": [str(package)]}, **quiet)
         except Exception as exc:  # noqa: BLE001 - Ray raises many kinds; each becomes one clear line
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             where = "start a local Ray instance" if address is None else f"connect to the Ray cluster at {address}"
             raise BPError(f"--engine ray: could not {where}: {first}") from None
+        finally:
+            if saved is None:
+                os.environ.pop("PYTHONPATH", None)
+            else:
+                os.environ["PYTHONPATH"] = saved
         _POOL.started = True
     cpus = int(ray.cluster_resources().get("CPU", 0))
     n = n_workers or cpus
@@ -280,6 +292,17 @@ def connect(address: str | None = None, n_workers: int | None = None) -> int:
         nodes = _get([a.node_id.remote() for a in _POOL.actors])
         _POOL.per_node = [nodes.count(x) for x in nodes]
     return n
+
+
+def _probe(address: str) -> None:
+    """Fail fast where nothing listens at HOST:PORT (ray.init would retry for minutes)."""
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host, int(port)), timeout=_CONNECT_SECONDS).close()
+    except (OSError, ValueError) as exc:
+        raise ConnectionError(f"nothing answers at {host}:{port} ({exc.strerror or exc})") from None
 
 
 def workers() -> int:
