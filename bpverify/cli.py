@@ -116,16 +116,17 @@ def _address(text: str) -> str:
     return text
 
 
-def _start_ray(args) -> None:
-    """For `--engine ray`, connect to Ray and start the workers; BPError when that cannot be done, or when
-    --address or --workers come without it."""
+def _start_ray(args) -> bool:
+    """For `--engine ray`, connect to Ray and start the workers: whether Ray was connected here (then
+    `distributed.shutdown` ends it). BPError when that cannot be done, or for --address or --workers without
+    --engine ray."""
     if args.engine != "ray":
         if args.address is not None or args.workers is not None:
             raise BPError(f"{'--address' if args.address is not None else '--workers'} needs --engine ray")
-        return
+        return False
     from .explorer import distributed
 
-    distributed.connect(args.address, args.workers)
+    return distributed.connect(args.address, args.workers)
 
 
 def _verbose(result: CheckResult, stream=None) -> None:
@@ -158,14 +159,14 @@ def _cmd_check(args) -> int:
         print(f"bpverify check: no models found in {' '.join(args.paths)}", file=sys.stderr)
         return 2
     try:
-        try:
-            _start_ray(args)
-        except BPError as exc:
-            print(f"bpverify check: {exc}", file=sys.stderr)
-            return 2
+        ray = _start_ray(args)
+    except BPError as exc:
+        print(f"bpverify check: {exc}", file=sys.stderr)
+        return 2
+    try:
         return _check_paths(args, params, paths)
     finally:
-        if args.engine == "ray":
+        if ray:
             from .explorer import distributed
 
             distributed.shutdown()

@@ -251,11 +251,13 @@ class _Pool:
 _POOL = _Pool()
 
 
-def connect(address: str | None = None, n_workers: int | None = None) -> int:
+def connect(address: str | None = None, n_workers: int | None = None) -> bool:
     """Connect to Ray (`address`: "auto", HOST:PORT, or None for a private local instance; an initialised
-    Ray is used as it is) and start `n_workers` workers (default: one per CPU of the cluster); how many."""
+    Ray is used as it is) and start `n_workers` workers (default: one per CPU of the cluster; a local
+    instance gets that many CPUs). Whether this call connected (the caller then owns it: `shutdown`)."""
     ray = _ray()
-    if not ray.is_initialized():
+    connected = not ray.is_initialized()
+    if connected:
         import bpverify
 
         # The workers must run the driver's bpverify: a cluster gets it shipped (a runtime environment, some
@@ -284,6 +286,8 @@ def connect(address: str | None = None, n_workers: int | None = None) -> int:
     cpus = int(ray.cluster_resources().get("CPU", 0))
     n = n_workers or cpus
     if n > cpus:
+        if connected:
+            shutdown()
         raise BPError(f"--workers {n}: the Ray cluster has {cpus} CPU(s), one per worker")
     if len(_POOL.actors) != n:
         _drop_actors()
@@ -291,7 +295,7 @@ def connect(address: str | None = None, n_workers: int | None = None) -> int:
         _POOL.actors = [actor.options(scheduling_strategy="SPREAD").remote(i, n) for i in range(n)]
         nodes = _get([a.node_id.remote() for a in _POOL.actors])
         _POOL.per_node = [nodes.count(x) for x in nodes]
-    return n
+    return connected
 
 
 def _probe(address: str) -> None:
