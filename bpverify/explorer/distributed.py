@@ -128,10 +128,13 @@ class _Shard:
         self.run.link_bytes = (self.visited.nbytes + self.link_bytes + self.ranks.nbytes
                                + (self.edges.nbytes if self.edges is not None else 0))
 
-    def expand(self, want: frozenset, size: int) -> list:
-        """Expand this worker's frontier of a level of `size` states: [summary, successors for worker 0, ...].
+    def expand(self, want: frozenset, size: int, offset: int, *ranks: np.ndarray) -> list:
+        """Commit the pending level with `ranks` (if given: see `commit`), then expand this worker's frontier
+        of that level of `size` states: [summary, successors for worker 0, ...].
 
         A part is (keys, least orders, hot edges' sources, events, target keys, hot bits), keys sorted."""
+        if ranks:
+            self.commit(offset, *ranks)
         run, tb, E = self.run, self.tables, self.E
         self._count_bytes()
         n = len(self.frontier)
@@ -198,9 +201,12 @@ class _Shard:
                    "sent": sum(p[0].nbytes for k, p in enumerate(split) if k != self.index)}
         return [summary] + [p[0] for p in split]
 
-    def rank(self, base: int, level: int, size: int, *parts: np.ndarray) -> list:
-        """Number the new states of parent range `self.index` from `base`, keep their orders as the links
-        of `level`; [ranks for worker 0's orders, ...], each in the order it was sent."""
+    def rank(self, level: int, size: int, *args: Any) -> list:
+        """Number the new states of parent range `self.index` (args: every worker's `merge` summary, then
+        the orders it sent here), keep their orders as the links of `level`; [ranks for worker 0's orders,
+        ...], each in the order it was sent."""
+        summaries, parts = args[:self.n], args[self.n:]
+        base = sum(sum(x["ranges"][:self.index]) for x in summaries)
         order = np.concatenate(parts)
         perm = order.argsort()
         ranks = np.empty(len(order), np.int64)
@@ -395,11 +401,15 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         return tuple(reversed(out))
 
     stop = StopReason.COMPLETE
+    rk: list = []  # the last level's ranks, per ranking worker and destination, for its commit
     while size:
         level, t_level = len(offsets) - 1, time.perf_counter()
         want = kinds.difference(found)
-        exp = [_call(a.expand, W + 1, want, size) for a in actors]
+        # one round of calls per level, chained by references; a level is committed by the next expand
+        exp = [_call(a.expand, W + 1, want, size, offsets[-1], *[r[d] for r in rk]) for d, a in enumerate(actors)]
         mer = [_call(a.merge, W + 1, size, *[exp[s][1 + d] for s in range(W)]) for d, a in enumerate(actors)]
+        rk = [_call(a.rank, W, level + 1, size, *[m[0] for m in mer], *[mer[s][1 + k] for s in range(W)])
+              for k, a in enumerate(actors)]
         done = _get([e[0] for e in exp])
         for kind in _KINDS:
             hits = [x["found"][kind] for x in done if kind in x["found"]]
@@ -424,14 +434,8 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         if not all(x["fits"] for x in merged):
             stop = StopReason.MAX_MEMORY
             break
-        per_range = np.sum([x["ranges"] for x in merged], axis=0)
-        base = np.concatenate([[0], np.cumsum(per_range)])
-        rk = [_call(a.rank, W, int(base[k]), level + 1, size, *[mer[s][1 + k] for s in range(W)])
-              for k, a in enumerate(actors)]
+        bounds[level + 1] = np.concatenate([[0], np.cumsum(np.sum([x["ranges"] for x in merged], axis=0))])
         offsets.append(offsets[-1] + size)
-        for d, a in enumerate(actors):
-            a.commit.remote(offsets[-1], *[rk[k][d] for k in range(W)])
-        bounds[level + 1] = base
         level_transitions = sum(x["transitions"] for x in done)
         transitions += level_transitions
         states += count
@@ -446,6 +450,8 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
             settings.progress(states, transitions, depth, time.perf_counter() - t0)
 
     if cycles and not (settings.fail_fast and found):
+        if stop is StopReason.COMPLETE:  # the last level's hot edges
+            _get([a.commit.remote(offsets[-1], *[r[d] for r in rk]) for d, a in enumerate(actors)])
         edges = HotEdges(tb.hot_words)
         for part in _get([a.hot_edges.remote() for a in actors]):
             edges.add(*part)
