@@ -336,14 +336,22 @@ def shutdown() -> None:
         _POOL.started = False
 
 
-def _get(refs: Sequence) -> list:
-    """ray.get, returning to Python every `_POLL` s so that signal handlers (the time limits) can run."""
+def _get(refs: Sequence, deadline: float | None = None) -> list | None:
+    """ray.get, returning to Python every `_POLL` s so that signal handlers (the time limits) can run;
+    None once `deadline` (a perf_counter time) has passed."""
     ray = _ray()
     refs = list(refs)
     while True:
-        _, rest = ray.wait(refs, num_returns=len(refs), timeout=_POLL)
+        try:
+            _, rest = ray.wait(refs, num_returns=len(refs), timeout=_POLL)
+        except SystemError as exc:  # Ray wraps what a signal handler raised inside its wait
+            if isinstance(exc.__cause__, BaseException) and not isinstance(exc.__cause__, Exception):
+                raise exc.__cause__ from None
+            raise
         if not rest:
             return ray.get(refs)
+        if deadline is not None and time.perf_counter() > deadline:
+            return None
 
 
 def _call(method: Any, n: int, *args: Any) -> list:
@@ -401,6 +409,8 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         return tuple(reversed(out))
 
     stop = StopReason.COMPLETE
+    deadline = None if settings.max_seconds is None else t0 + settings.max_seconds
+    busy = False  # the workers are still on a level that was given up
     rk: list = []  # the last level's ranks, per ranking worker and destination, for its commit
     while size:
         level, t_level = len(offsets) - 1, time.perf_counter()
@@ -410,7 +420,10 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         mer = [_call(a.merge, W + 1, size, *[exp[s][1 + d] for s in range(W)]) for d, a in enumerate(actors)]
         rk = [_call(a.rank, W, level + 1, size, *[m[0] for m in mer], *[mer[s][1 + k] for s in range(W)])
               for k, a in enumerate(actors)]
-        done = _get([e[0] for e in exp])
+        done = _get([e[0] for e in exp], deadline)
+        if done is None:  # time ran out inside the level: it is dropped, and the busy workers with it
+            stop, busy = StopReason.MAX_SECONDS, True
+            break
         for kind in _KINDS:
             hits = [x["found"][kind] for x in done if kind in x["found"]]
             if hits and kind not in found:
@@ -426,7 +439,10 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         if not all(x["generated"] for x in done):
             stop = StopReason.MAX_MEMORY
             break
-        merged = _get([m[0] for m in mer])
+        merged = _get([m[0] for m in mer], deadline)
+        if merged is None:
+            stop, busy = StopReason.MAX_SECONDS, True
+            break
         count = sum(x["count"] for x in merged)
         if settings.max_states is not None and states + count > settings.max_states:
             stop = StopReason.MAX_STATES
@@ -449,7 +465,9 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         if settings.progress:
             settings.progress(states, transitions, depth, time.perf_counter() - t0)
 
-    if cycles and not (settings.fail_fast and found):
+    if busy:
+        _drop_actors()
+    elif cycles and not (settings.fail_fast and found):
         if stop is StopReason.COMPLETE:  # the last level's hot edges
             _get([a.commit.remote(offsets[-1], *[r[d] for r in rk]) for d, a in enumerate(actors)])
         edges = HotEdges(tb.hot_words)
