@@ -85,9 +85,13 @@ class _Shard:
     def node_id(self) -> str:
         return self.node
 
-    def reset(self, program: CompiledProgram, settings: Settings, cycles: bool, budget: int | None) -> None:
-        """Start an exploration of `program`: nothing visited, nothing pending."""
+    def reset(self, program: CompiledProgram, settings: Settings, cycles: bool, budget: int | None,
+              sharing: int) -> None:
+        """Start an exploration of `program`: nothing visited, nothing pending; `budget` bytes (None: the
+        vector engine's share of this node's MemAvailable, divided among the `sharing` workers on it)."""
         self.close()
+        if budget is None:
+            budget = int(vector.DEFAULT_MEMORY_FRACTION * vector.available_memory()) // sharing
         tb = self.tables = vector.tables(program)
         self.E = max(1, tb.n_events)
         self.settings = settings
@@ -389,10 +393,7 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
     share = None if settings.max_memory is None else settings.max_memory // W
     shipped = ray.put(replace(program, event_objects=None))
     remote = replace(settings, progress=None)
-    _get([a.reset.remote(shipped, remote, cycles,
-                         share if share is not None
-                         else int(vector.DEFAULT_MEMORY_FRACTION * vector.available_memory()) // _POOL.per_node[i])
-          for i, a in enumerate(actors)])
+    _get([a.reset.remote(shipped, remote, cycles, share, _POOL.per_node[i]) for i, a in enumerate(actors)])
     del shipped
     for a in actors:
         a.start.remote(tb.initial)
