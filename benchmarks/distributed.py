@@ -7,7 +7,8 @@ For each n and each worker count: a fresh private local Ray instance with that m
 `distributed.explore` (deadlock and safety; with `--hot` liveness too), and the vector engine in this process
 for comparison (one process: its two-process level sharing off). The counts, verdicts and traces must be
 the vector engine's (asserted). Memory is each worker's peak RSS (VmHWM, read from /proc on this machine)
-minus its RSS before the exploration, per state it owns.
+minus its RSS before the exploration, per state; CPU is each worker's user + system time over the
+exploration (/proc), which a loaded machine does not inflate as it does wall time.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ def _rss(pid: int, field: str) -> int:
     raise ValueError(field)
 
 
+def _cpu(pid: int) -> float:
+    """User + system CPU seconds of a process on this machine."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def measure(n: int, workers: int, hot: bool = False, address: str | None = None) -> dict:
     """One exploration on `workers` Ray workers and the same in the vector engine: a row of figures."""
     import ray
@@ -50,11 +57,13 @@ def measure(n: int, workers: int, hot: bool = False, address: str | None = None)
         pids = ray.get([a.__ray_call__.remote(lambda self: os.getpid()) for a in actors])
         local = all(Path(f"/proc/{p}").exists() for p in pids)
         before = [_rss(p, "VmRSS") for p in pids] if local else []
+        cpu0 = [_cpu(p) for p in pids] if local else []
         levels: list[dict] = []
         t0 = time.perf_counter()
         ex = distributed.explore(program, settings, levels=levels)
         seconds = time.perf_counter() - t0
         peak = [_rss(p, "VmHWM") - b for p, b in zip(pids, before, strict=True)] if local else []
+        cpu = [_cpu(p) - c for p, c in zip(pids, cpu0, strict=True)] if local else []
     finally:
         distributed.shutdown()
     t0 = time.perf_counter()
@@ -70,7 +79,9 @@ def measure(n: int, workers: int, hot: bool = False, address: str | None = None)
             "sent_bytes": sum(sent), "sent_max_level": max(sent, default=0),
             "sent_per_transition": round(sum(sent) / max(1, ex.transitions), 2),
             "worker_peak_bytes": peak, "bytes_per_state": round(sum(peak) / ex.states, 1) if peak else None,
-            "engine_estimate_bytes": ex.peak_bytes, "vector_seconds": round(vector_seconds, 3),
+            "engine_estimate_bytes": ex.peak_bytes, "worker_cpu_seconds": [round(c, 2) for c in cpu],
+            "states_per_worker_cpu_second": round(ex.states / max(cpu)) if cpu else None,
+            "vector_seconds": round(vector_seconds, 3),
             "seconds_per_level": round(seconds / max(1, len(levels)), 4)}
 
 
@@ -84,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     rows = []
     head = (f"{'n':>3} {'W':>2} {'states':>11} {'levels':>6} {'s':>7} {'states/s':>10} {'/worker':>9} "
-            f"{'sent MB':>8} {'max/level':>9} {'B/trans':>7} {'B/state':>7} {'s/level':>7} {'vector s':>8}")
+            f"{'sent MB':>8} {'max/level':>9} {'B/trans':>7} {'B/state':>7} {'s/level':>7} {'vector s':>8} "
+            f"{'worker CPU s':>12}")
     print(head)
     for n in args.n:
         for w in args.workers:
@@ -94,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['states_per_second']:>10,} {r['per_worker']:>9,} {r['sent_bytes'] / 1e6:>8.1f} "
                   f"{r['sent_max_level'] / 1e6:>8.1f}M {r['sent_per_transition']:>7} "
                   f"{r['bytes_per_state'] if r['bytes_per_state'] is not None else '-':>7} "
-                  f"{r['seconds_per_level']:>7} {r['vector_seconds']:>8.2f}", flush=True)
+                  f"{r['seconds_per_level']:>7} {r['vector_seconds']:>8.2f} "
+                  f"{'+'.join(map(str, r['worker_cpu_seconds'])):>12}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0

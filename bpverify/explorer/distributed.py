@@ -44,7 +44,7 @@ from ..program import CompiledProgram
 from . import compiled, vector
 from .liveness import HotEdges, find_hot_cycle
 from .result import Exploration, Settings, StopReason, Violation
-from .visited import SortedRuns
+from .visited import SortedRuns, merge_sorted
 
 __all__ = ["explore", "connect", "shutdown", "workers", "owners"]
 
@@ -187,10 +187,11 @@ class _Shard:
         """Gather this worker's successors of a level of `size` states: keep each key's least order, drop the
         visited keys; [summary, orders in parent range 0, ...] for the ranking."""
         tb, E = self.tables, self.E
-        keys = np.concatenate([p[0] for p in parts])
-        order = np.concatenate([p[1] for p in parts])
-        if len(keys):
-            keys, order, _, _ = vector._least(keys, order)
+        runs = [(p[0], p[1]) for p in parts if len(p[0])]  # each sorted by key
+        while len(runs) > 1:  # merged pairwise, each key with its least order (`merge_sorted` writes into its
+            pairs = zip(runs[:-1:2], runs[1::2], strict=True)  # first values: a copy, Ray's arrays are read-only)
+            runs = [merge_sorted(a, b, va.copy(), vb) for (a, va), (b, vb) in pairs] + runs[len(runs) & ~1:]
+        keys, order = runs[0] if runs else (np.zeros((0, tb.width), np.int64), np.zeros(0, np.int64))
         fresh = ~self.visited.lookup(keys)[0]
         keys, order = keys[fresh], order[fresh]
         bucket = (order // E) * self.n // max(1, size)
@@ -225,7 +226,8 @@ class _Shard:
         keys, _, bucket, (src, ev, dst, bits) = self.pending
         self.pending = None
         ranks = np.empty(len(keys), np.int64)
-        ranks[np.argsort(bucket, kind="stable")] = np.concatenate(parts)  # as `_split` sent them
+        ranks[np.argsort(bucket.astype(np.int16) if self.n < (1 << 15) else bucket, kind="stable")] = \
+            np.concatenate(parts)  # as `_split` sent them
         by_rank = ranks.argsort()
         self.frontier, self.ranks, self.offset = keys[by_rank], ranks[by_rank], offset
         self.visited.add(keys, offset + ranks if self.edges is not None else None)
@@ -244,7 +246,7 @@ def _split(owner: np.ndarray, n: int, *arrays: np.ndarray) -> list[tuple[np.ndar
     """The rows of `arrays` per owner 0..n-1, each in its original order."""
     if n == 1:
         return [tuple(np.ascontiguousarray(a) for a in arrays)]
-    order = np.argsort(owner, kind="stable")
+    order = np.argsort(owner.astype(np.int16) if n < (1 << 15) else owner, kind="stable")  # radix sort
     cuts = np.searchsorted(owner[order], np.arange(1, n))
     return list(zip(*(np.split(a[order], cuts) for a in arrays), strict=True)) if len(arrays) else []
 
