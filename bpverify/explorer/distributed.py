@@ -83,6 +83,7 @@ class _Shard:
         self.run: vector._Run | None = None
 
     def node_id(self) -> str:
+        """The Ray node this worker runs on."""
         return self.node
 
     def reset(self, program: CompiledProgram, settings: Settings, cycles: bool, budget: int | None,
@@ -115,6 +116,7 @@ class _Shard:
                 self.run.native.drop_levels()
 
     def close(self) -> None:
+        """Free the compiled kernel's buffers."""
         if self.run is not None and self.run.native is not None:
             self.run.native.close()
         self.run = None
@@ -132,9 +134,9 @@ class _Shard:
         self.run.link_bytes = (self.visited.nbytes + self.link_bytes + self.ranks.nbytes
                                + (self.edges.nbytes if self.edges is not None else 0))
 
-    def expand(self, want: frozenset, size: int, offset: int, *ranks: np.ndarray) -> list:
-        """Commit the pending level with `ranks` (if given: see `commit`), then expand this worker's frontier
-        of that level of `size` states: [summary, successors for worker 0, ...].
+    def expand(self, want: frozenset, offset: int, *ranks: np.ndarray) -> list:
+        """Commit the pending level with `ranks` (if given: see `commit`), then expand this worker's part
+        of that level's frontier, looking for the violations `want`: [summary, successors for worker 0, ...].
 
         A part is (keys, least orders, hot edges' sources, events, target keys, hot bits), keys sorted."""
         if ranks:
@@ -239,6 +241,7 @@ class _Shard:
         return int(self.links[level][at])
 
     def hot_edges(self) -> tuple[np.ndarray, ...]:
+        """The hot edges this worker resolved (source, event, target, hot bits), handed over."""
         return self.edges.arrays()
 
 
@@ -248,7 +251,7 @@ def _split(owner: np.ndarray, n: int, *arrays: np.ndarray) -> list[tuple[np.ndar
         return [tuple(np.ascontiguousarray(a) for a in arrays)]
     order = np.argsort(owner.astype(np.int16) if n < (1 << 15) else owner, kind="stable")  # radix sort
     cuts = np.searchsorted(owner[order], np.arange(1, n))
-    return list(zip(*(np.split(a[order], cuts) for a in arrays), strict=True)) if len(arrays) else []
+    return list(zip(*(np.split(a[order], cuts) for a in arrays), strict=True))
 
 
 @dataclass
@@ -419,7 +422,7 @@ def _explore(ray: Any, actors: list, program: CompiledProgram, settings: Setting
         level, t_level = len(offsets) - 1, time.perf_counter()
         want = kinds.difference(found)
         # one round of calls per level, chained by references; a level is committed by the next expand
-        exp = [_call(a.expand, W + 1, want, size, offsets[-1], *[r[d] for r in rk]) for d, a in enumerate(actors)]
+        exp = [_call(a.expand, W + 1, want, offsets[-1], *[r[d] for r in rk]) for d, a in enumerate(actors)]
         mer = [_call(a.merge, W + 1, size, *[exp[s][1 + d] for s in range(W)]) for d, a in enumerate(actors)]
         rk = [_call(a.rank, W, level + 1, size, *[m[0] for m in mer], *[mer[s][1 + k] for s in range(W)])
               for k, a in enumerate(actors)]
