@@ -338,7 +338,7 @@ def _drop_actors() -> None:
 
 
 def shutdown() -> None:
-    """Stop the workers, and Ray itself if `connect` started it."""
+    """Stop the workers; if `connect` connected, disconnect from Ray too (which stops a local instance)."""
     _drop_actors()
     if _POOL.started:
         _ray().shutdown()
