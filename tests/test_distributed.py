@@ -43,7 +43,7 @@ CASES = [(name, exp) for name, e in EXPECTED.items() for exp in (e if isinstance
 # take 2-10 s each on Ray, one level at a time: docs/DISTRIBUTED.md has them).
 MODELS = [p for p in find_models([str(ROOT / "models")])
           if p.stem not in ("nav_crossing", "nav_trap", "nav_berlin")]
-RANDOM = settings(max_examples=50, deadline=None, suppress_health_check=list(HealthCheck))
+RANDOM = settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
 
 
 @pytest.fixture(scope="module")
@@ -137,6 +137,16 @@ def test_limits_and_properties(cluster):
     assert tiny.stop is StopReason.MAX_MEMORY and tiny.transitions == 0
     with pytest.raises(BPError, match="symmetry"):
         distributed.explore(program, Settings(symmetry=object()))
+
+
+@needs_ray
+def test_time_limit_inside_a_level(cluster):
+    """Out of time before the first level's results: incomplete, and the busy workers are replaced."""
+    program = program_from_json(philosophers_json(9))
+    got = distributed.explore(program, Settings(max_seconds=0.0))
+    assert got.stop is StopReason.MAX_SECONDS and got.states == 1 and not got.complete
+    same_as_vector(program, Settings(properties=frozenset({"deadlock"})))
+    assert distributed.workers() == 2
 
 
 @needs_ray

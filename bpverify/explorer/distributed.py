@@ -260,7 +260,7 @@ class _Pool:
 
     actors: list = field(default_factory=list)
     per_node: list = field(default_factory=list)  # how many workers share each worker's node
-    started: bool = False  # this process started the (local) Ray instance
+    started: bool = False  # `connect` connected to Ray (`shutdown` disconnects)
 
 
 _POOL = _Pool()
