@@ -7,14 +7,16 @@ distributed, and how (docs/DISTRIBUTED.md has the measurements):
 - Each worker (a Ray actor) owns the states whose key hashes to it: their visited keys and, per level, the
   part of the frontier among them, ordered by global rank (a state's place in the order of least shortest
   traces, as in `vector.py`).
-- A level takes three calls per worker, chained by object references (the driver handles no arrays):
-  `expand` runs `vector`'s chunk expansion over the worker's frontier (with its compiled kernel where it
-  applies) and splits the distinct successors, each with its least (parent rank, event), by owner: one
-  bulk exchange; `merge` gathers a worker's successors from every worker, keeps each key's least order and
-  drops the visited ones; `rank` numbers the new states: the orders are split by parent rank into one
-  range per worker, and range k's owner, told by the driver how many new states lie in lower ranges,
-  sorts its range and sends each rank back (8 bytes each way per new state). Range k's owner keeps its
-  sorted orders as the level's parent links, from which the driver rebuilds a trace one level at a time.
+- A level takes three calls per worker, chained by object references (the driver handles no arrays, and
+  waits once per level for the small summaries): `expand` commits the previous level, runs `vector`'s
+  chunk expansion (`vector._Run.expand`, with its compiled kernel where it applies) over the worker's
+  frontier and splits the distinct successors, each with its least (parent rank, event), by owner: the
+  one bulk exchange; `merge` gathers a worker's successors from every worker as sorted runs, keeps each
+  key's least order and drops the visited ones; `rank` numbers the new states: the orders are split by
+  parent rank into one range per worker, and range k's owner, which reads from every `merge` summary how
+  many new states lie in lower ranges, sorts its range and sends each rank back (8 bytes each way per new
+  state). Range k's owner keeps its sorted orders as the level's parent links, from which the driver
+  rebuilds a trace one level at a time. (The expansion is vector's own code: the tests compare both.)
 - Each worker reports its frontier's first failed, deadlocked and hot terminal state (least rank); the
   driver keeps the least over the workers, as `vector._classify` keeps the least over chunks.
 - Hot cycles: transitions hot at both ends travel with the successors to the owner of their target, which
