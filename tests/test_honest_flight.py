@@ -57,7 +57,7 @@ def test_the_start_row_carries_the_vehicle_limits(crossing, tmp_path):
     log = tmp_path / "calm.jsonl"
     fly(crossing, MissionConfig(seed=0), record=log)
     start, rows = samples(log)
-    assert (start["max_speed"], start["max_accel"]) == (2.0, 4.0) and rows
+    assert (start["max_speed"], start["max_accel"]) == (3.0, 6.0) and rows
     assert set(rows[0]) == {"type", "t", "truth", "velocity", "estimate"}
 
 

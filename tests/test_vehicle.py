@@ -163,7 +163,7 @@ def test_same_seed_same_flight():
 
 
 def test_bound_is_documented_value_and_smaller_steps_keep_it_close():
-    assert BOUND == pytest.approx(0.0475, abs=1e-4)
+    assert BOUND == pytest.approx(0.0525, abs=1e-4)  # 0.6 / w² (wind) + 6 * dt² / 4 * 2 / (w dt) (sampling)
     assert 0 < P.plan_accel < P.max_accel and 0 < P.plan_speed < P.max_speed
     assert tracking_error_bound(P, dt=P.sim_dt / 2) <= BOUND
     calm = VehicleParams(max_gust=0.0)

@@ -148,16 +148,16 @@ class VehicleParams:
         controller at no more than this speed (`SimVehicle` eases them in).
 
     The defaults move one 1 m cell per 2 s period in every one of the 26 directions (the longest, a
-    sqrt(3) m diagonal, takes `move_time` 1.86 s) with a tracking error below 5 cm in 2 m/s gusts.
+    sqrt(3) m diagonal, takes `move_time` 1.32 s) with a tracking error below 5.3 cm in 2 m/s gusts.
     """
 
-    max_speed: float = 2.0
-    max_accel: float = 4.0
+    max_speed: float = 3.0
+    max_accel: float = 6.0
     radius: float = 0.3
     control_period: float = 2.0
     sim_dt: float = 0.02
     takeoff_height: float = 1.5
-    climb_rate: float = 1.0
+    climb_rate: float = 1.5
     land_rate: float = 0.5
     bandwidth: float = 4.0
     drag: float = 0.3
@@ -254,7 +254,7 @@ def tracking_error_bound(params: VehicleParams, dt: float | None = None) -> floa
     Examples
     --------
     >>> round(tracking_error_bound(VehicleParams()), 4)
-    0.0475
+    0.0525
     """
     step = params.sim_dt if dt is None else _positive("dt", dt, "give the integration step in seconds")
     if step > params.sim_dt:
@@ -283,7 +283,7 @@ def move_time(params: VehicleParams, distance: float, speed_limit: float | None 
 
     >>> p = VehicleParams()
     >>> round(move_time(p, 1.0), 3), round(move_time(p, 3 ** 0.5), 3)
-    (1.405, 1.863)
+    (1.001, 1.317)
     """
     if not (math.isfinite(distance) and distance >= 0):
         raise InvalidArgument(f"distance must be a finite number >= 0, got distance={distance!r}")

@@ -1,0 +1,121 @@
+"""The honest-flight fault sweep: thousands of simulated missions under faults, and what the true vehicle did.
+
+Every shipped navigation model flies, with its defaults, under each fault class:
+
+- ``gps-jump`` — 0.1 m position noise, 30 % lidar dropout, 2 m/s gusts and a GPS jump of 0.1-1.5 m
+  (6 sizes, random direction and time within the flight);
+- ``deviation`` — the same noise, dropout and gusts, and one obstacle diverted towards the UAV's cell at
+  every whole second of the flight (every obstacle in turn);
+- ``calm`` — the noise, dropout and gusts alone.
+
+For each mission the true state is read at every integration step (`MissionResult.top_speed`,
+``top_accel``), the clearance between the bodies is measured on the truth, and a collision is the bodies
+meeting. The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the missions over processes.
+
+    PYTHONPATH=. python benchmarks/fault_sweep.py [--seeds 8] [--jobs 2] [--out docs/FAULTS.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import os
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from bpverify.runtime.mission import MissionConfig, fly, load_mission
+
+ROOT = Path(__file__).resolve().parent.parent
+MODELS = ["nav_crossing", "nav_trap", "nav_tower", "nav_berlin"]
+BASE = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
+JUMPS = (0.1, 0.3, 0.5, 0.8, 1.0, 1.5)
+
+
+def missions(seeds: int) -> list[tuple[str, str, dict]]:
+    """(model, fault class, MissionConfig keywords) of every mission of the sweep."""
+    out = []
+    for name in MODELS:
+        mission = load_mission(ROOT / "models" / f"{name}.py")
+        calm = fly(mission, MissionConfig(seed=0, **BASE))
+        span = max(1, int(calm.sim_time))
+        obstacles = len(mission.plan.obstacle_routes())
+        for seed in range(seeds):
+            out.append((name, "calm", dict(seed=seed, **BASE)))
+            rng = np.random.default_rng([seed, len(name)])
+            for size in JUMPS:
+                angle = float(rng.uniform(0, 2 * math.pi))
+                at = float(rng.uniform(1.0, span))
+                out.append((name, "gps-jump", dict(seed=seed, gps_jump=(at, (size * math.cos(angle),
+                                                                            size * math.sin(angle))), **BASE)))
+        for k in range(obstacles):
+            for at in range(span + 1):
+                out.append((name, "deviation", dict(seed=at, deviations=((k, float(at), None),), **BASE)))
+    return out
+
+
+def _fly(job: tuple[str, str, dict]) -> dict:
+    name, fault, kw = job
+    mission = load_mission(ROOT / "models" / f"{name}.py")
+    r = fly(mission, MissionConfig(**kw))
+    vp = MissionConfig().vehicle
+    return {"model": name, "fault": fault, "outcome": r.outcome, "collision": r.collision is not None,
+            "speed": r.top_speed, "accel": r.top_accel, "clearance": r.min_clearance, "sim": r.sim_time,
+            "wall": r.wall_time, "over": r.top_speed > vp.max_speed or r.top_accel > vp.max_accel}
+
+
+def table(rows: list[dict]) -> str:
+    """The markdown table: per model and fault class."""
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["model"], r["fault"])].append(r)
+    lines = ["| model | faults | missions | reached goal | fail-safe | other | collisions | limits exceeded | "
+             "top true speed (m/s) | top true accel (m/s²) | min clearance (m) | sim s / wall s |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for (model, fault), rs in sorted(groups.items()):
+        goal = sum(r["outcome"] == "reached_goal" for r in rs)
+        safe = sum(r["outcome"] == "failsafe" for r in rs)
+        clear = [r["clearance"] for r in rs if r["clearance"] is not None]
+        rate = sum(r["sim"] for r in rs) / max(sum(r["wall"] for r in rs), 1e-9)
+        lines.append(f"| {model} | {fault} | {len(rs)} | {goal} | {safe} | {len(rs) - goal - safe} | "
+                     f"{sum(r['collision'] for r in rs)} | {sum(r['over'] for r in rs)} | "
+                     f"{max(r['speed'] for r in rs):.3f} | {max(r['accel'] for r in rs):.3f} | "
+                     f"{min(clear):.3f} | {rate:.0f}x |")
+    total = len(rows)
+    lines.append(f"| **all** | | **{total}** | {sum(r['outcome'] == 'reached_goal' for r in rows)} | "
+                 f"{sum(r['outcome'] == 'failsafe' for r in rows)} | | **{sum(r['collision'] for r in rows)}** | "
+                 f"**{sum(r['over'] for r in rows)}** | {max(r['speed'] for r in rows):.3f} | "
+                 f"{max(r['accel'] for r in rows):.3f} | "
+                 f"{min(r['clearance'] for r in rows if r['clearance'] is not None):.3f} | |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=8, help="seeds per model for the calm and GPS-jump classes")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", type=Path, help="write the table (markdown) here too")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    jobs = missions(args.seeds)
+    with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
+        rows = []
+        for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8), 1):
+            rows.append(row)
+            if sys.stderr.isatty() and n % 50 == 0:
+                print(f"\r{n}/{len(jobs)} missions", end="", file=sys.stderr, flush=True)
+    load = os.getloadavg()[0]
+    text = table(rows) + (f"\n\n{len(rows)} missions in {time.perf_counter() - t0:.0f} s with {args.jobs} processes "
+                          f"(load average {load:.1f} at the end).\n")
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+    return 1 if any(r["collision"] or r["over"] for r in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
