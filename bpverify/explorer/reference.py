@@ -16,6 +16,8 @@ import math
 import time
 from collections import deque
 
+import numpy as np
+
 from ..program import CompiledProgram
 from .result import Exploration, Settings, StopReason, Violation
 
@@ -160,8 +162,9 @@ def explore(program: CompiledProgram, settings: Settings) -> Exploration:
             if settings.fail_fast and stop is StopReason.COMPLETE:
                 stop = StopReason.FAIL_FAST
     violations = tuple(found[k] for k in ("deadlock", "assertion", "hot-cycle", "hot-terminal") if k in found)
+    reached = np.array(list(parent), np.int64).reshape(len(parent), tb.n) if settings.keep_states else None
     return Exploration(len(parent), transitions, violations, stop, time.perf_counter() - t0,
-                       settings.strategy, settings.properties, depth, "reference")
+                       settings.strategy, settings.properties, depth, "reference", reached=reached)
 
 
 def _hot_cycle(program, tb, order, edges, trace):

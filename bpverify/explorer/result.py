@@ -25,6 +25,7 @@ class Settings:
     fail_fast: bool = False
     progress: Callable[[int, int, int, float], None] | None = field(default=None, compare=False)
     symmetry: Any = field(default=None, compare=False)  # a symmetry.Group: explore one state per orbit
+    keep_states: bool = False  # return the reached states (`Exploration.reached`): certificates, vacuity
 
     def kinds(self) -> frozenset[str]:
         return frozenset(k for p in self.properties for k in PROPERTIES[p])
@@ -53,10 +54,15 @@ class Violation:
 
 @dataclass(frozen=True)
 class Exploration:
-    """The result of one exploration of a compiled program."""
+    """The result of one exploration of a compiled program.
 
-    states: int
-    transitions: int
+    `states` and `transitions` are None where an engine does not count them (the symbolic engine). With
+    `Settings.keep_states`, an explicit engine returns `reached`: the (states, b-threads) local states of
+    every state it reached (rows in no particular order). A symbolic proof returns `invariants` (see
+    `symbolic.explore`)."""
+
+    states: int | None
+    transitions: int | None
     violations: tuple[Violation, ...]
     stop: StopReason
     seconds: float
@@ -65,6 +71,8 @@ class Exploration:
     depth: int = 0
     engine: str = ""
     peak_bytes: int = 0
+    reached: Any = field(default=None, compare=False, repr=False)  # np.ndarray (n, B) or None
+    invariants: tuple = field(default=(), compare=False, repr=False)
 
     @property
     def complete(self) -> bool:

@@ -681,6 +681,7 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
         run.peak = max(run.peak, run.persistent())
         if stop is None:
             stop = _array_levels(run, kinds)
+        reached = _reached(run) if settings.keep_states else None
     finally:
         if run.native is not None:
             run.native.close()
@@ -698,7 +699,22 @@ def explore(program: CompiledProgram, settings: Settings, processes: int | None 
     violations = tuple(run.found[k] for k in ("deadlock", "assertion", "hot-cycle", "hot-terminal")
                        if k in run.found)
     return Exploration(run.states, run.transitions, violations, stop, time.perf_counter() - run.t0,
-                       settings.strategy, settings.properties, run.depth, "vector", run.peak)
+                       settings.strategy, settings.properties, run.depth, "vector", run.peak, reached)
+
+
+def _reached(run: _Run) -> np.ndarray:
+    """The local states of every visited key, (states, b-threads), in the smallest unsigned dtype."""
+    tb = run.tables
+    if run.visited.size or run.native is None:
+        keys = np.concatenate(run.visited.runs) if run.visited.runs else np.zeros((0, tb.width), np.int64)
+    else:  # the compiled kernel kept every key
+        keys = run.native.keys().reshape(-1, 1)
+    top = max(tb.sizes, default=1)
+    out = np.empty((len(keys), len(tb.sizes)), np.uint8 if top <= 256 else np.uint16 if top <= 65536 else np.int64)
+    step = 1 << 18
+    for a in range(0, len(keys), step):
+        out[a:a + step] = tb.locals(keys[a:a + step])
+    return out
 
 
 def _array_levels(run: _Run, kinds: frozenset) -> StopReason:
