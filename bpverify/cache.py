@@ -35,7 +35,7 @@ import numpy as np
 from .program import CompiledProgram
 
 __all__ = ["cached_compile", "compiled_folder", "library_dirs", "private", "private_folder", "record_folder",
-           "tracking", "user_folders"]
+           "source_key", "tracking", "user_folders"]
 
 _FORMAT = 1
 _STARTED = time.time_ns()  # a module file changed after this may not be the code this process runs
@@ -197,6 +197,13 @@ def _name(path: Path, params: Mapping, settings: Mapping) -> tuple[str, str]:
     rest = short([_FORMAT, hashlib.sha256(path.read_bytes()).hexdigest(), sys.version,
                   sys.implementation.cache_tag, np.__version__, _bpverify_source()])
     return f"{prefix}-{rest}.pickle", prefix
+
+
+def source_key(path: Path, params: Mapping, settings: Mapping) -> str:
+    """The key the cache files a model's tables under (model file bytes and resolved path, parameters, compile
+    settings, Python, numpy and bpverify versions): what a certificate names as its source. The files the
+    compile read are not in it: a change to one makes the cache miss, and the recompiled tables then show it."""
+    return _name(path, params, settings)[0].removesuffix(".pickle")
 
 
 def _load(entry: Path) -> CompiledProgram | None:

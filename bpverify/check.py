@@ -10,15 +10,22 @@ from typing import Any
 
 from .compiler import CompileReport
 from .errors import BPError, CompileTimeout, KernelError
-from .explorer import ENGINES, PROPERTIES, Exploration, Settings
+from .explorer import ENGINES, PROPERTIES, SYMBOLIC, Exploration, Settings
+from .explorer.certificate import certificate as make_certificate
+from .explorer.evidence import Facts, facts, vacuity
 from .kernel import Kernel
 from .limits import TimeLimit, Watchdog, deadline_after
-from .models import _user_line, compile_model, load_model
+from .models import _user_line, compile_model, json_source, load_model
 from .program import CompiledProgram
 from .reduce import minimise_program
 from .symmetry import group_of
 
-__all__ = ["CheckOptions", "CheckResult", "check_model", "check_program", "passes_for"]
+__all__ = ["CheckOptions", "CheckResult", "ENGINE_CHOICES", "check_model", "check_program", "passes_for", "run_passes"]
+
+# --engine: each choice and the engines it runs; with more than one, they must agree (a disagreement is an
+# internal error, never a verdict). A new engine in explorer.ENGINES is a choice of its own.
+ENGINE_CHOICES = {**{name: (name,) for name in ENGINES}, "explicit": ("vector",), **{n: (n,) for n in SYMBOLIC},
+                  "both": ("vector", "symbolic")}
 
 
 @dataclass(frozen=True)
@@ -31,7 +38,7 @@ class CheckOptions:
     max_seconds: float | None = None
     max_memory: int | None = None
     fail_fast: bool = False
-    engine: str = "vector"
+    engine: str = "explicit"  # a key of ENGINE_CHOICES
     max_bthread_states: int | None = None
     reduce: bool = False  # minimise each b-thread (bisimulation) before the product
     symmetry: bool = False  # explore one state per orbit of the model's declared symmetry
@@ -39,6 +46,8 @@ class CheckOptions:
     max_step_seconds: float | None = None  # None: the compiler's STEP_SECONDS
     compile_progress: Any = field(default=None, compare=False)  # (b-thread, local states, transitions)
     report: bool = False  # collect the compile report (b-threads replayed rather than resumed)
+    vacuity: str = "warn"  # "error": anything never exercised fails the check
+    certify: bool = False  # keep the evidence of a verified check (CheckResult.certificate)
 
 
 @dataclass(frozen=True)
@@ -62,10 +71,13 @@ class CheckResult:
     program: CompiledProgram | None = field(default=None, compare=False, repr=False)
     compile_report: tuple[str, ...] = ()  # with CheckOptions.report; empty when the tables were cached
     cached: bool = False  # the tables came from the compile cache
+    vacuity: dict | None = None  # what the exploration never exercised (explorer.evidence.vacuity)
+    vacuity_error: bool = False  # --vacuity error and something was never exercised
+    certificate: dict | None = field(default=None, compare=False, repr=False)  # with CheckOptions.certify
 
     @property
     def passed(self) -> bool:
-        if self.verdict in ("error", "incomplete"):
+        if self.verdict in ("error", "incomplete") or self.vacuity_error:
             return False
         return self.expected if self.expected is not None else self.verdict == "verified"
 
@@ -74,7 +86,7 @@ class CheckResult:
                 "complete": self.complete, "states": self.states, "transitions": self.transitions,
                 "seconds": round(self.seconds, 6), "expected": self.expected, "message": self.message,
                 "violations": list(self.violations), "compile_seconds": round(self.compile_seconds, 6),
-                "passes": list(self.passes), "warnings": list(self.warnings)}
+                "passes": list(self.passes), "warnings": list(self.warnings), "vacuity": self.vacuity}
 
 
 def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[str, frozenset[str]]]:
@@ -94,35 +106,75 @@ def passes_for(program: CompiledProgram, options: CheckOptions) -> list[tuple[st
 def check_program(program: CompiledProgram, options: CheckOptions,
                   symmetry: tuple = ()) -> tuple[list[Exploration], list[dict]]:
     """Explore `program` pass by pass; every counterexample is re-checked by the kernel before it is returned.
+    With several engines (``--engine both``) the first one's explorations are returned.
 
     With `options.symmetry`, `symmetry` holds the model's generators (see `bpverify.symmetry`)."""
-    engine = ENGINES[options.engine]
+    runs, violations = run_passes(program, options, symmetry)
+    return [r[0] for r in runs], violations
+
+
+def run_passes(program: CompiledProgram, options: CheckOptions,
+               symmetry: tuple = ()) -> tuple[list[list[Exploration]], list[dict]]:
+    """`check_program` with every engine's exploration of each pass (they agreed)."""
+    if options.engine not in ENGINE_CHOICES:
+        raise BPError(f"--engine {options.engine!r}: choose from {sorted(ENGINE_CHOICES)}")
+    engines = {**ENGINES, **SYMBOLIC}
+    names = ENGINE_CHOICES[options.engine]
     if options.reduce:
         program = minimise_program(program)
     group = None
     if options.symmetry:
         if not symmetry:
             raise BPError("--symmetry: the model declares no symmetry(**params)")
-        if options.engine != "vector":
+        if names != ("vector",):
             raise BPError("--symmetry: symmetry reduction is built into the vector engine")
         group = group_of(program, symmetry)
     kernel = Kernel(program)
     t0 = time.perf_counter()
-    explorations, violations = [], []
+    runs, violations = [], []
     for strategy, props in passes_for(program, options):
-        left = None if options.max_seconds is None else max(0.0, options.max_seconds - (time.perf_counter() - t0))
-        settings = Settings(strategy, props, options.max_states, left, options.max_memory, options.fail_fast,
-                            options.progress, group)
-        ex = engine(program, settings)
-        explorations.append(ex)
+        pass_runs = []
+        for name in names:
+            left = None if options.max_seconds is None else max(0.0, options.max_seconds - (time.perf_counter() - t0))
+            settings = Settings(strategy, props, options.max_states, left, options.max_memory, options.fail_fast,
+                                options.progress, group, keep_states=group is None)
+            pass_runs.append(engines[name](program, settings))
+        for ex in pass_runs:
+            for v in ex.violations:
+                kernel.recheck(v, strategy)
+        _agree(pass_runs, strategy)
+        runs.append(pass_runs)
+        ex = pass_runs[0]
         for v in ex.violations:
-            kernel.recheck(v, strategy)
             violations.append({"kind": v.kind, "trace": [program.events[e] for e in v.trace],
                                "message": v.message, "bthread": v.bthread, "cycle_start": v.cycle_start,
                                "strategy": strategy})
-        if (options.fail_fast and ex.violations) or not ex.complete:
+        if (options.fail_fast and ex.violations) or not all(r.complete for r in pass_runs):
             break
-    return explorations, violations
+    return runs, violations
+
+
+class Disagreement(BPError):
+    """Two engines gave different results for one pass: an internal error."""
+
+
+def _agree(runs: list[Exploration], strategy: str) -> None:
+    """Raise Disagreement unless the engines found the same kinds and, for deadlock, assertion and hot terminal
+    states, the same traces (hot cycles: each engine's own, re-checked by the kernel). Only complete passes
+    are compared (fail-fast passes: the first kinds found)."""
+    done = [r for r in runs if r.complete or r.stop.name == "FAIL_FAST"]
+    for a, b in zip(done, done[1:], strict=False):
+        va = {v.kind: v for v in a.violations}
+        vb = {v.kind: v for v in b.violations}
+        if a.stop != b.stop or set(va) != set(vb):
+            raise Disagreement(f"the {a.engine} and {b.engine} engines disagree under strategy {strategy}: "
+                               f"{sorted(va) or 'verified'} ({a.stop.name.lower()}) vs {sorted(vb) or 'verified'} "
+                               f"({b.stop.name.lower()})")
+        for kind, v in va.items():
+            w = vb[kind]
+            if kind != "hot-cycle" and (v.trace, v.message, v.bthread) != (w.trace, w.message, w.bthread):
+                raise Disagreement(f"the {a.engine} and {b.engine} engines give different {kind} counterexamples "
+                                   f"under strategy {strategy}: {len(v.trace)} vs {len(w.trace)} events")
 
 
 def env_block_warnings(program: CompiledProgram) -> list[str]:
@@ -163,12 +215,12 @@ GRACE = 0.5  # seconds past --max-seconds before the watchdog stops an explorati
 
 
 def _load(path: Path, params: dict, options: CheckOptions, deadline: float | None,
-          phase: list[str]) -> tuple[CompiledProgram, Any, dict, tuple[str, ...], bool]:
+          phase: list[str]) -> tuple[CompiledProgram, Any, dict, tuple[str, ...], bool, str]:
     """Load and compile (through the compile cache): (program, declarations, parameters used, compile report,
-    whether the tables were cached)."""
+    whether the tables were cached, the source key of a certificate)."""
     if path.suffix == ".json":
         program, decl, used = load_model(path, params)
-        return program, decl, used, (), False
+        return program, decl, used, (), False, json_source(path)
     extra: dict[str, Any] = {"deadline": deadline}
     if options.max_bthread_states is not None:
         extra["max_bthread_states"] = options.max_bthread_states
@@ -180,7 +232,7 @@ def _load(path: Path, params: dict, options: CheckOptions, deadline: float | Non
     if report is not None:
         extra["report"] = report
     m = compile_model(path, params, phase=phase.append, **extra)
-    return m.program, m.decl, m.used, tuple(report or ()), m.cached
+    return m.program, m.decl, m.used, tuple(report or ()), m.cached, m.source
 
 
 def _stopped(path: Path, options: CheckOptions, phase: str, exc: BaseException | None = None) -> str:
@@ -224,7 +276,7 @@ def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult
         with dog(None if deadline is None else deadline + GRACE):
             try:
                 with dog(deadline):
-                    program, decl, used, report, cached = _load(path, params, options, deadline, phase)
+                    program, decl, used, report, cached, source = _load(path, params, options, deadline, phase)
             except TimeLimit as exc:
                 return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0,
                                    None, _stopped(path, options, phase[-1], exc))
@@ -235,7 +287,13 @@ def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult
             explore = options if deadline is None else replace(options, max_seconds=max(0.0, deadline -
                                                                                         time.monotonic()))
             try:
-                explorations, violations = check_program(program, explore, decl.symmetry)
+                if options.certify and (options.reduce or options.symmetry):
+                    raise BPError("--certify: a certificate is of the tables as compiled: drop --reduce and --symmetry")
+                runs, violations = run_passes(program, explore, decl.symmetry)
+                explorations = [r[0] for r in runs]
+            except Disagreement as exc:
+                return CheckResult(model, program.name, used, "error", False, None, None,
+                                   time.perf_counter() - t0, None, f"internal error: {exc}", program=program)
             except KernelError as exc:
                 return CheckResult(model, program.name, used, "error", False, None, None,
                                    time.perf_counter() - t0, None,
@@ -251,14 +309,14 @@ def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult
                            None if decl.expect is None else False,
                            f"stopped at --max-seconds={options.max_seconds:g} while exploring", program=program,
                            compile_report=report, cached=cached)
-    complete = all(ex.complete for ex in explorations) and bool(explorations)
+    complete = all(ex.complete for r in runs for ex in r) and bool(explorations)
     if violations:
         verdict = "violation"
     elif not complete:
         verdict = "incomplete"
     else:
         verdict = "verified"
-    stops = [ex.stop for ex in explorations if not ex.complete]
+    stops = [ex.stop for r in runs for ex in r if not ex.complete]
     if stops:
         message = stops[0].value
     elif violations:
@@ -274,8 +332,29 @@ def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult
                     "reduction": "+".join(name for name, on in (("bisimulation", options.reduce),
                                                                 ("symmetry", options.symmetry)) if on) or None}
                    for ex in explorations)
+    vac = _vacuity(program, runs, options)
+    certificate = None
+    if options.certify and verdict == "verified":
+        compile_options = {} if options.max_bthread_states is None else {
+            "max_bthread_states": options.max_bthread_states}
+        certificate = make_certificate(model, used, source, program, options.engine, runs, compile_options)
     return CheckResult(model, program.name, used, verdict, complete,
                        first.states if first else 0, first.transitions if first else 0,
                        time.perf_counter() - t0, _judge(decl.expect, verdict, kinds, options), message,
                        tuple(violations), program.compile_seconds, passes, tuple(env_block_warnings(program)),
-                       program, report, cached)
+                       program, report, cached, vac, options.vacuity == "error" and bool(vac and vac["count"]),
+                       certificate)
+
+
+def _vacuity(program: CompiledProgram, runs: list[list[Exploration]], options: CheckOptions) -> dict | None:
+    """What the explicit explorations never exercised, over every pass (None: no explicit engine ran, or it
+    explored orbits or a reduced program)."""
+    if options.reduce or options.symmetry:
+        return None
+    merged = Facts()
+    for r in runs:
+        ex = next((e for e in r if e.reached is not None), None)
+        if ex is None:
+            return None
+        merged.merge(facts(program, ex.reached, ex.strategy, ex.complete))
+    return vacuity(program, merged)

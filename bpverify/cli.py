@@ -11,14 +11,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 from . import __version__
-from .check import CheckOptions, CheckResult, check_model
+from .check import ENGINE_CHOICES, CheckOptions, CheckResult, check_model
 from .errors import BPError
-from .explorer import ENGINES, PROPERTIES
+from .explorer import PROPERTIES
+from .explorer.certificate import write_certificate
 from .limits import STEP_SECONDS, TimeLimit, Watchdog, deadline_after
 from .models import find_models, load_model, parse_params
 from .report import format_json, format_junit, format_text
 from .runtime.commands import add_commands
 from .runtime.monitor import record_verified
+from .sarif import format_sarif
 
 __all__ = ["main"]
 
@@ -144,7 +146,7 @@ def _cmd_check(args) -> int:
         options = CheckOptions(args.strategy, args.check, args.max_states, args.max_seconds, args.max_memory,
                                args.fail_fast, args.engine, args.max_bthread_states, args.reduce, args.symmetry,
                                progress, args.max_step_seconds, progress.compiling if progress else None,
-                               args.verbose)
+                               args.verbose, args.vacuity, args.certify is not None)
         try:
             results.append(check_model(path, params if path.suffix == ".py" else {}, options))
         finally:
@@ -154,11 +156,50 @@ def _cmd_check(args) -> int:
             record_verified(results[-1].program, results[-1].to_json())
         if args.verbose:
             _verbose(results[-1])
-    text = {"text": format_text, "json": format_json, "junit": format_junit}[args.format](results)
+        if results[-1].certificate is not None:
+            try:
+                write_certificate(Path(args.certify), results[-1].certificate)
+            except OSError as exc:
+                print(f"bpverify check: --certify {args.certify}: {exc}", file=sys.stderr)
+                return 2
+    if args.format == "text":
+        text = format_text(results, args.verbose)
+    else:
+        text = {"json": format_json, "junit": format_junit, "sarif": format_sarif}[args.format](results)
     print(text)
     if any(r.verdict in ("error", "incomplete") for r in results):
         return 2
     return 0 if all(r.passed for r in results) else 1
+
+
+def _cmd_recheck(args) -> int:
+    from .recheck import recheck_file
+
+    folder = Path(args.folder)
+    files = sorted(folder.glob("*.cert.json")) if folder.is_dir() else []
+    if not files:
+        print(f"bpverify recheck: no certificates (*.cert.json) in {folder}", file=sys.stderr)
+        return 2
+    rows, failed = [], 0
+    for f in files:
+        try:
+            c = recheck_file(f)
+            rows.append({"certificate": str(f), "model": c.model, "name": c.name, "confirmed": True,
+                         "message": c.summary, "seconds": round(c.seconds, 6)})
+        except BPError as exc:  # Rejected, or a model that no longer loads
+            failed += 1
+            rows.append({"certificate": str(f), "model": None, "name": None, "confirmed": False,
+                         "message": str(exc), "seconds": None})
+    if args.format == "json":
+        print(json.dumps({"results": rows}, indent=1))
+    else:
+        for row in rows:
+            if row["confirmed"]:
+                print(f"{row['model']} [{row['name']}]: confirmed — {row['message']}, {row['seconds']:.2f} s")
+            else:
+                print(f"{row['certificate']}: REJECTED — {row['message']}")
+        print(f"{len(rows) - failed} of {len(rows)} certificates confirmed")
+    return 2 if failed else 0
 
 
 def _cmd_export(args) -> int:
@@ -222,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("paths", nargs="+", help="model files (.py defining model(), .json) or directories")
     c.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter, as a JSON literal (repeatable)")
-    c.add_argument("--format", choices=["text", "json", "junit"], default="text")
+    c.add_argument("--format", choices=["text", "json", "junit", "sarif"], default="text",
+                   help="text (default), json, junit (XML for CI), sarif (SARIF 2.1.0, for code scanning)")
     c.add_argument("--strategy", choices=["all", "priority"], default=None,
                    help="explore every enabled event (all) or the runtime's choice (priority); "
                         "default: the model's STRATEGY for liveness, all for deadlock and safety")
@@ -252,8 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="explore one state per orbit of the model's symmetry(**params) group: the same deadlock "
                         "and safety verdicts, real (shortest) traces, counts of orbits; with --check "
                         "deadlock,safety")
-    c.add_argument("--engine", choices=sorted(ENGINES), default="vector",
-                   help="vector: the numpy engine (default); reference: the readable breadth-first search")
+    c.add_argument("--engine", choices=sorted(ENGINE_CHOICES), default="explicit",
+                   help="explicit (= vector): the numpy engine (default); reference: the readable breadth-first "
+                        "search; symbolic: z3 (Spacer proofs, bounded model checking; states not counted); both: "
+                        "explicit and symbolic, and any disagreement is an internal error (exit 2)")
+    c.add_argument("--certify", default=None, metavar="DIR",
+                   help="write a certificate of each verified model into DIR (bpverify recheck DIR confirms them)")
+    c.add_argument("--vacuity", choices=["warn", "error"], default="warn",
+                   help="what the exploration never exercised: warn (default: reported) or error (the check "
+                        "fails, exit 1)")
     c.set_defaults(func=_cmd_check)
 
     e = sub.add_parser("export", help="write a model as a bpverify-lts/1 JSON file, or as Promela for SPIN")
@@ -266,6 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--max-step-seconds", type=_positive(float), default=STEP_SECONDS, metavar="S",
                    help=f"how long one b-thread step may run without yielding (default {STEP_SECONDS:g})")
     e.set_defaults(func=_cmd_export)
+
+    r = sub.add_parser("recheck", help="confirm the certificates in DIR (from check --certify) without searching")
+    r.add_argument("folder", metavar="DIR")
+    r.add_argument("--format", choices=["text", "json"], default="text")
+    r.set_defaults(func=_cmd_recheck)
 
     pl = sub.add_parser("plan", help="run the A* planner on a Moving AI map's scenarios")
     pl.add_argument("map")

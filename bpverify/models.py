@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .bthreads import BProgram
-from .cache import cached_compile, tracking
+from .cache import cached_compile, source_key, tracking
 from .compiler import DEFAULT_MAX_BTHREAD_STATES, compile_program
 from .errors import BPError, ModelError
 from .explorer.result import KINDS
@@ -23,7 +23,8 @@ from .limits import STEP_SECONDS
 from .lts_json import load_json_model
 from .program import CompiledProgram
 
-__all__ = ["CompiledModel", "ModelFile", "compile_model", "find_models", "parse_params", "load_bprogram", "load_model"]
+__all__ = ["CompiledModel", "ModelFile", "compile_model", "find_models", "json_source", "parse_params", "load_bprogram",
+           "load_model"]
 
 _RUN_ONLY = ("deadline", "progress", "report")  # compile options that never change the tables: not in the key
 
@@ -41,13 +42,14 @@ class ModelFile:
 @dataclass(frozen=True, eq=False)
 class CompiledModel:
     """A Python model compiled: the tables, the b-program they came from, its declarations, the parameters
-    used, and whether the tables came from the compile cache (bpverify.cache)."""
+    used, whether the tables came from the compile cache (bpverify.cache), and the cache's key for them."""
 
     program: CompiledProgram
     bprogram: BProgram
     decl: ModelFile
     used: dict
     cached: bool
+    source: str = ""
 
 
 def find_models(paths: list[str]) -> list[Path]:
@@ -203,7 +205,12 @@ def compile_model(path: Path, params: dict[str, Any], *, phase: Callable[[str], 
         del settings["step_seconds"]
     program, hit = cached_compile(path, used, lambda: compile_program(bprogram, strategy=decl.strategy, **options),
                                   settings=settings, reads=reads)
-    return CompiledModel(program, bprogram, decl, used, hit)
+    return CompiledModel(program, bprogram, decl, used, hit, source_key(path, used, settings))
+
+
+def json_source(path: Path) -> str:
+    """What a certificate names as the source of a JSON model: a hash of its resolved path and bytes."""
+    return hashlib.sha256(str(path.resolve()).encode() + b"\0" + path.read_bytes()).hexdigest()
 
 
 def load_bprogram(path: Path, params: dict[str, Any],

@@ -51,6 +51,7 @@ class BThreadTable:
     fail: tuple[str | None, ...]
     cost: np.ndarray | None  # float64 (S, L), or None when the b-thread gives no costs
     labels: tuple[str, ...]
+    source: str = ""  # the file of the b-thread's function (the labels give lines in it); "" when not compiled
 
     @property
     def n_states(self) -> int:
@@ -90,16 +91,17 @@ class CompiledProgram:
     @classmethod
     def build(cls, name: str, events: Sequence[str], bthreads: Sequence[tuple[str, bool, int, Sequence[StateSpec]]],
               event_objects: Sequence[Event] | None = None, strategy: str | None = None,
-              compile_seconds: float = 0.0) -> CompiledProgram:
+              compile_seconds: float = 0.0, sources: Sequence[str] | None = None) -> CompiledProgram:
         """Build from per-state specs whose event indices point into `events` (any order, no duplicates).
 
-        The events are re-indexed in string order; b-threads are given as (name, env, initial, states).
+        The events are re-indexed in string order; b-threads are given as (name, env, initial, states), and
+        `sources` are their functions' files.
         """
         order = sorted(range(len(events)), key=lambda i: events[i])
         new = np.empty(len(events), dtype=np.int64)
         new[order] = np.arange(len(events))
         tables = []
-        for bname, env, initial, states in bthreads:
+        for k, (bname, env, initial, states) in enumerate(bthreads):
             touched: set[int] = set()
             for st in states:
                 touched |= st.request | st.wait_for | st.block | set(st.cost)
@@ -122,7 +124,7 @@ class CompiledProgram:
                 table[rows, cols] = [v for st in states for v in getattr(st, of).values()]
             tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
                                        tuple(st.fail for st in states), cost if cost.any() else None,
-                                       tuple(st.label for st in states)))
+                                       tuple(st.label for st in states), sources[k] if sources else ""))
         objs = None if event_objects is None else tuple(event_objects[i] for i in order)
         return cls(name, tuple(events[i] for i in order), tuple(tables), objs, strategy, compile_seconds)
 

@@ -49,7 +49,20 @@ def _last_step(r: CheckResult, v: dict) -> list[str]:
     return lines
 
 
-def format_text(results: list[CheckResult]) -> str:
+def _vacuity_lines(r: CheckResult) -> list[str]:
+    """-v: each thing the exploration never exercised."""
+    v = r.vacuity or {}
+    out = [f"    event never selected: {e}" for e in v.get("events_never_selected", [])]
+    out += [f"    wait never triggered: {w['bthread']} waits for {w['event']}" for w in v.get("waits_never_triggered", [])]
+    out += [f"    assertion never armed: {a['bthread']} ({a['message']})" for a in v.get("assertions_never_armed", [])]
+    out += [f"    hot state never entered: {h['bthread']} [{h['state']}]" for h in v.get("hot_states_never_entered", [])]
+    out += [f"    b-thread never left its initial state: {b}" for b in v.get("bthreads_never_moved", [])]
+    return out
+
+
+def format_text(results: list[CheckResult], verbose: bool = False) -> str:
+    """One line per model, then what needs reading: limits, warnings, counterexamples (and with `verbose`,
+    what the exploration never exercised)."""
     out = []
     for r in results:
         head = f"{r.model}"
@@ -60,13 +73,18 @@ def format_text(results: list[CheckResult]) -> str:
         if r.verdict == "error":
             out.append(f"{head}: error{_status(r)}\n    {r.message}")
             continue
-        counts = f"{r.states:,} states, {r.transitions:,} transitions"
+        counts = "states not counted (symbolic engine)" if r.states is None else \
+            f"{r.states:,} states, {r.transitions:,} transitions"
         reduction = next((p["reduction"] for p in r.passes if p.get("reduction")), None)
         if reduction:
             counts += {"bisimulation": " (bisimulation-reduced b-threads)", "symmetry": " (orbits under the symmetry)",
                        "bisimulation+symmetry": " (orbits of the bisimulation-reduced product)"}[reduction]
+        vac = r.vacuity["count"] if r.vacuity else 0
+        never = f", {vac} never exercised{' (FAILED: --vacuity error)' if r.vacuity_error else ''}" if vac else ""
         out.append(f"{head}: {r.verdict}{'' if r.complete else ' (incomplete)'}{_status(r)} — {counts}, "
-                   f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s")
+                   f"compile {r.compile_seconds:.2f} s, total {r.seconds:.2f} s{never}")
+        if vac and verbose:
+            out.extend(_vacuity_lines(r))
         if not r.complete:
             out.append(f"    {r.message}")
         out.extend(f"  warning: {w}" for w in r.warnings)

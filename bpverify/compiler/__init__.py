@@ -92,7 +92,8 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
         _finish(comps)
         if collecting:
             gc.enable()
-    return CompiledProgram.build(program.name, strings, threads, events, strategy, time.perf_counter() - t0)
+    return CompiledProgram.build(program.name, strings, threads, events, strategy, time.perf_counter() - t0,
+                                 [c.code.co_filename for c in comps])
 
 
 def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress | None,
