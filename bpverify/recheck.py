@@ -11,7 +11,7 @@ once more, over a whole set of states at a time.
   decreases along every transition between two of its hot states (so no cycle stays hot).
 - ``invariant``: z3 proves Init ⇒ Inv, Inv ∧ T ⇒ Inv′ and Inv ⇒ ¬Bad for each claimed kind, and for each hot
   b-thread the same for the liveness-to-safety product (a copy saved at a hot state, kept while hot; back at
-  the copy is Bad).
+  the copy is Bad). Inv is the certificate's formula and "every bit-vector holds a state of its b-thread".
 
 Any failure is a `Rejected` naming the model and what failed.
 """
@@ -320,11 +320,16 @@ class _Formulas:
                                                    z3.fpLEQ(cost[e], cost[f])) for f in range(E) if f != e]))
                    for e in range(E)]
         self.init = z3.And([xi == b.initial for xi, b in zip(self.x, bts, strict=True)] + [True])
+        self.domain = self.within(self.x)
         self.step = z3.And(z3.Or([z3.And(self.ev == e, sel[e]) for e in range(E)] + [False]),
                            *[self.y[i] == self._next(i) for i in range(len(bts))])
 
     def vars(self, tag: str) -> list:
         return [z3.BitVec(f"{tag}_{i}", w) for i, w in enumerate(self.widths)]
+
+    def within(self, x: list) -> z3.BoolRef:
+        """Every b-thread's bit-vector holds one of its states (what reachable states do)."""
+        return z3.And([z3.ULE(xi, b.n_states - 1) for xi, b in zip(x, self.p.bthreads, strict=True)] + [True])
 
     def _where(self, e: int, table: str, which) -> z3.BoolRef:
         """Some b-thread (of `which`) has event e in `table` at its state."""
@@ -369,7 +374,7 @@ def _valid(claim: z3.BoolRef, what: str, where: str) -> None:
     s.add(z3.Not(claim))
     r = s.check()
     if r != z3.unsat:
-        raise Rejected(f"{where}: {what} does not hold" + (" (z3: unknown)" if r == z3.unknown else ""))
+        raise Rejected(f"{where}: {what} does not hold" + (f" (z3: {s.reason_unknown()})" if r == z3.unknown else ""))
 
 
 def _invariant(program: CompiledProgram, strategy: str, kinds: set, e: dict, where: str) -> None:
@@ -379,7 +384,7 @@ def _invariant(program: CompiledProgram, strategy: str, kinds: set, e: dict, whe
     proven: set = set()
     for item in _field(e, "safe", list):
         ks = set(_field(item, "kinds", list))
-        inv = _parse(_field(item, "smt2", str), names, where)
+        inv = z3.And(_parse(_field(item, "smt2", str), names, where), f.domain)
         _valid(z3.Implies(f.init, inv), "Init ⇒ Inv", where)
         _valid(z3.Implies(z3.And(inv, f.step), z3.substitute(inv, *sub)), "Inv ∧ T ⇒ Inv′", where)
         for k in ks:
@@ -395,7 +400,7 @@ def _invariant(program: CompiledProgram, strategy: str, kinds: set, e: dict, whe
         if set(live) != set(hot):
             raise Rejected(f"{where}: hot-cycle invariants for {sorted(live)}, hot b-threads {sorted(hot)}")
         for name, i in hot.items():
-            inv = _parse(_field(live[name], "smt2", str), names, where)
+            inv = z3.And(_parse(_field(live[name], "smt2", str), names, where), f.domain, f.within(c))
             same = z3.And([a == b for a, b in zip(c, f.x, strict=True)] + [True])
             keep = z3.And([a == b for a, b in zip(c2, c, strict=True)] + [True])
             save = z3.And([a == b for a, b in zip(c2, f.x, strict=True)] + [True])

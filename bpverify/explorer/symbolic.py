@@ -199,6 +199,10 @@ def spacer(enc: Encoding, bad: z3.BoolRef, clock: _Clock) -> z3.ExprRef | None:
 
 def _horn(reach: z3.FuncDeclRef, x: list, init: z3.BoolRef, step: z3.BoolRef, ev: z3.ExprRef, y: list,
           bad: z3.BoolRef, clock: _Clock) -> z3.ExprRef | None:
+    """Spacer on the clauses of `reach`: the invariant (quantifier-free: a quantified one, which the
+    rechecker could not decide, counts as unknown), or None when `bad` is reachable."""
+    if z3.is_false(z3.simplify(bad)):
+        return z3.BoolVal(True)
     s = z3.SolverFor("HORN")
     s.set("engine", "spacer")
     if x:
@@ -209,7 +213,25 @@ def _horn(reach: z3.FuncDeclRef, x: list, init: z3.BoolRef, step: z3.BoolRef, ev
         s.add(z3.Implies(z3.And(init, bad), False))
     if not clock.check(s):
         return None
-    return s.model().eval(reach(*x), model_completion=True) if x else z3.BoolVal(True)
+    if not x:
+        return z3.BoolVal(True)
+    inv = s.model().eval(reach(*x), model_completion=False)
+    if _quantified(inv):
+        raise _Unknown
+    return inv
+
+
+def _quantified(term: z3.ExprRef) -> bool:
+    seen, todo = set(), [term]
+    while todo:
+        t = todo.pop()
+        if t.get_id() in seen:
+            continue
+        seen.add(t.get_id())
+        if z3.is_quantifier(t):
+            return True
+        todo.extend(t.children())
+    return False
 
 
 def l2s(enc: Encoding, i: int) -> tuple[list, z3.BoolRef, z3.BoolRef, list, z3.BoolRef, z3.BoolRef]:
