@@ -78,12 +78,15 @@ def recheck_file(path: Path) -> Confirmed:
         raise Rejected(f"format is {doc.get('format')!r}, not {FORMAT!r}")
     model = Path(_field(doc, "model", str))
     params, options = _field(doc, "params", dict), _field(doc, "compile", dict)
-    if model.suffix == ".json":
-        program, _, _ = load_model(model, params)
-        source = json_source(model)
-    else:
-        compiled = compile_model(model, params, **options)
-        program, source = compiled.program, compiled.source
+    try:
+        if model.suffix == ".json":
+            program, _, _ = load_model(model, params)
+            source = json_source(model)
+        else:
+            compiled = compile_model(model, params, **options)
+            program, source = compiled.program, compiled.source
+    except (BPError, OSError, TypeError) as exc:  # TypeError: compile options it does not take
+        raise Rejected(f"model: {exc}") from None
     if _field(doc, "source", str) != source:
         raise Rejected("source: the model, its parameters, compile options or bpverify changed since certification")
     if _field(doc, "tables", str) != program.fingerprint():

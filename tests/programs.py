@@ -53,33 +53,59 @@ def shuffled(doc: dict, seed: int) -> dict:
     return {**doc, "events": events, "bthreads": threads}
 
 
+def _spec(doc: dict, i: int, s: int) -> tuple:
+    st_ = doc["bthreads"][i]["states"][s]
+    return (set(st_.get("request", [])), set(st_.get("wait_for", [])), set(st_.get("block", [])),
+            st_.get("next", {}), st_.get("hot", False), st_.get("fail"), st_.get("cost", {}))
+
+
+def _moves(doc: dict, state: tuple, strategy: str):
+    """(the (event, successor) pairs the strategy explores, or None in a failed state; the states' specs)."""
+    ths = doc["bthreads"]
+    specs = [_spec(doc, i, s) for i, s in enumerate(state)]
+    if any(x[5] is not None for x in specs):
+        return None, specs
+    req = set().union(*(x[0] for x in specs))
+    blk = set().union(*(x[2] for x in specs))
+    en = req - blk
+    if strategy == "priority" and en:
+        env_req = set().union(*(x[0] for i, x in enumerate(specs) if ths[i].get("env", False)))
+        system = en - env_req
+        chosen = en & env_req
+        if system:
+            chosen.add(min(system, key=lambda e: (math.fsum(x[6].get(e, 0.0) for x in specs), e)))
+        en = chosen
+    out = []
+    for e in sorted(en):
+        out.append((e, tuple(x[3][e] if e in x[0] | x[1] else s for x, s in zip(specs, state, strict=True))))
+    return out, specs
+
+
+def naive_lasso_ok(doc: dict, trace: list[str], cycle_start: int, bthread: str, strategy: str = "all") -> bool:
+    """Whether `trace` replays over the JSON, returns to the state at `cycle_start`, with `bthread` hot from there."""
+    names = [t["name"] for t in doc["bthreads"]]
+    state = tuple(t.get("initial", 0) for t in doc["bthreads"])
+    states = [state]
+    for e in trace:
+        succ = dict(_moves(doc, state, strategy)[0] or [])
+        if e not in succ:
+            return False
+        state = succ[e]
+        states.append(state)
+    i = names.index(bthread)
+    return 0 <= cycle_start < len(trace) and states[cycle_start] == states[-1] and all(
+        _spec(doc, i, st[i])[4] for st in states[cycle_start:])
+
+
 def naive_explore(doc: dict, strategy: str = "all") -> dict:
     """States, transitions, violation kinds and least shortest traces, by brute force over the JSON."""
     ths = doc["bthreads"]
 
     def sp(i, s):
-        st_ = ths[i]["states"][s]
-        return (set(st_.get("request", [])), set(st_.get("wait_for", [])), set(st_.get("block", [])),
-                st_.get("next", {}), st_.get("hot", False), st_.get("fail"), st_.get("cost", {}))
+        return _spec(doc, i, s)
 
     def moves(state):
-        specs = [sp(i, s) for i, s in enumerate(state)]
-        if any(x[5] is not None for x in specs):
-            return None, specs
-        req = set().union(*(x[0] for x in specs))
-        blk = set().union(*(x[2] for x in specs))
-        en = req - blk
-        if strategy == "priority" and en:
-            env_req = set().union(*(x[0] for i, x in enumerate(specs) if ths[i].get("env", False)))
-            system = en - env_req
-            chosen = en & env_req
-            if system:
-                chosen.add(min(system, key=lambda e: (math.fsum(x[6].get(e, 0.0) for x in specs), e)))
-            en = chosen
-        out = []
-        for e in sorted(en):
-            out.append((e, tuple(x[3][e] if e in x[0] | x[1] else s for x, s in zip(specs, state, strict=True))))
-        return out, specs
+        return _moves(doc, state, strategy)
 
     init = tuple(t.get("initial", 0) for t in ths)
     best = {init: []}

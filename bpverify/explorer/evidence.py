@@ -52,7 +52,7 @@ def _enabled_pairs(program: CompiledProgram, locs: np.ndarray) -> tuple[np.ndarr
     E = max(1, program.n_events)
     code = np.concatenate(rows) * E + np.concatenate(evs)
     code.sort()
-    code = code[np.concatenate([[True], code[1:] != code[:-1]])]
+    code = code[np.concatenate([[True], code[1:] != code[:-1]])] if len(code) else code
     row, ev = np.divmod(code, E)
     ok = np.ones(len(row), bool)
     for i, b in enumerate(program.bthreads):

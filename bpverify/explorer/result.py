@@ -39,6 +39,7 @@ class StopReason(Enum):
     MAX_STATES = "stopped at max_states: the state space is larger"
     MAX_SECONDS = "stopped at max_seconds: time ran out"
     MAX_MEMORY = "stopped at max_memory: the visited set would not fit"
+    UNDECIDED = "stopped: z3 answered unknown, or gave an invariant with quantifiers (symbolic engine)"
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@
   which it is, then the least event at each step in turn, which is the lexicographically least shortest
   trace, the explicit engines' own; hot cycles as shortest lassos (which one is the engine's choice).
 - Limits: every z3 call gets the time left of `Settings.max_seconds`; z3's unknown ends the pass as
-  `StopReason.MAX_SECONDS` (incomplete), never as verified.
+  `StopReason.MAX_SECONDS` (or `UNDECIDED` when time was left: incomplete either way), never as verified.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ _MESSAGES = {"deadlock": "no requested event is enabled",
 
 
 class _Unknown(Exception):
-    """z3 answered unknown (its time ran out)."""
+    """z3 answered unknown; its argument: whether the time limit had passed."""
 
 
 def _in_set(x: z3.BitVecRef, states: np.ndarray, n: int) -> z3.BoolRef:
@@ -175,18 +175,21 @@ class _Clock:
     def __init__(self, seconds: float | None):
         self.end = None if seconds is None else time.monotonic() + seconds
 
+    def expired(self) -> bool:
+        return self.end is not None and time.monotonic() >= self.end - 0.05
+
     def arm(self, solver: z3.Solver | z3.Fixedpoint) -> None:
         if self.end is not None:
             left = self.end - time.monotonic()
             if left <= 0:
-                raise _Unknown
+                raise _Unknown(True)
             solver.set("timeout", max(1, int(left * 1000)))
 
     def check(self, solver: z3.Solver, *assumptions: z3.BoolRef) -> bool:
         self.arm(solver)
         r = solver.check(*assumptions)
         if r == z3.unknown:
-            raise _Unknown
+            raise _Unknown(self.expired())
         return r == z3.sat
 
 
@@ -199,25 +202,32 @@ def spacer(enc: Encoding, bad: z3.BoolRef, clock: _Clock) -> z3.ExprRef | None:
 
 def _horn(reach: z3.FuncDeclRef, x: list, init: z3.BoolRef, step: z3.BoolRef, ev: z3.ExprRef, y: list,
           bad: z3.BoolRef, clock: _Clock) -> z3.ExprRef | None:
-    """Spacer on the clauses of `reach`: the invariant (quantifier-free: a quantified one, which the
-    rechecker could not decide, counts as unknown), or None when `bad` is reachable."""
+    """Spacer on the clauses of `reach`: its cover, an inductive invariant (quantifier-free: a quantified one,
+    which the rechecker could not decide, counts as unknown), or None when `bad` is reachable."""
     if z3.is_false(z3.simplify(bad)):
         return z3.BoolVal(True)
-    s = z3.SolverFor("HORN")
-    s.set("engine", "spacer")
-    if x:
-        s.add(z3.ForAll(x, z3.Implies(init, reach(*x))))
-        s.add(z3.ForAll(x + [ev] + y, z3.Implies(z3.And(reach(*x), step), reach(*y))))
-        s.add(z3.ForAll(x, z3.Implies(z3.And(reach(*x), bad), False)))
-    else:
-        s.add(z3.Implies(z3.And(init, bad), False))
-    if not clock.check(s):
+    fp = z3.Fixedpoint()
+    fp.set(engine="spacer")
+    for option in ("xform.slice", "xform.inline_linear", "xform.inline_eager"):  # keep `reach` as it is
+        fp.set(option, False)
+    err = z3.Bool("err")
+    fp.register_relation(reach, err.decl())
+    fp.declare_var(*x, ev, *y)
+    fp.rule(reach(*x), init)
+    fp.rule(reach(*y), [reach(*x), step])
+    fp.rule(err, [reach(*x), bad])
+    clock.arm(fp)
+    try:
+        r = fp.query(err)
+    except z3.Z3Exception:  # "canceled": its timeout
+        raise _Unknown(clock.expired()) from None
+    if r == z3.unknown:
+        raise _Unknown(clock.expired())
+    if r == z3.sat:
         return None
-    if not x:
-        return z3.BoolVal(True)
-    inv = s.model().eval(reach(*x), model_completion=False)
+    inv = z3.substitute_vars(fp.get_cover_delta(-1, reach), *x)
     if _quantified(inv):
-        raise _Unknown
+        raise _Unknown(False)
     return inv
 
 
@@ -339,8 +349,8 @@ def explore(program: CompiledProgram, settings: Settings) -> Exploration:
                 found["hot-cycle"] = _lasso(enc, cyclic, clock, kernel, settings.strategy)
                 if settings.fail_fast:
                     stop = StopReason.FAIL_FAST
-    except _Unknown:
-        stop = StopReason.MAX_SECONDS
+    except _Unknown as exc:
+        stop = StopReason.MAX_SECONDS if exc.args[0] else StopReason.UNDECIDED
     violations = tuple(found[k] for k in ("deadlock", "assertion", "hot-cycle", "hot-terminal") if k in found)
     return Exploration(None, None, violations, stop, time.perf_counter() - t0, settings.strategy,
                        settings.properties, depth, "symbolic", invariants=tuple(invariants))
