@@ -53,9 +53,12 @@ def _vacuity_lines(r: CheckResult) -> list[str]:
     """-v: each thing the exploration never exercised."""
     v = r.vacuity or {}
     out = [f"    event never selected: {e}" for e in v.get("events_never_selected", [])]
-    out += [f"    wait never triggered: {w['bthread']} waits for {w['event']}" for w in v.get("waits_never_triggered", [])]
-    out += [f"    assertion never armed: {a['bthread']} ({a['message']})" for a in v.get("assertions_never_armed", [])]
-    out += [f"    hot state never entered: {h['bthread']} [{h['state']}]" for h in v.get("hot_states_never_entered", [])]
+    out += [f"    wait never triggered: {w['bthread']} waits for {w['event']}"
+            for w in v.get("waits_never_triggered", [])]
+    out += [f"    assertion never armed: {a['bthread']} ({a['message']})"
+            for a in v.get("assertions_never_armed", [])]
+    out += [f"    hot state never entered: {h['bthread']} [{h['state']}]"
+            for h in v.get("hot_states_never_entered", [])]
     out += [f"    b-thread never left its initial state: {b}" for b in v.get("bthreads_never_moved", [])]
     return out
 
