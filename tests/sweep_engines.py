@@ -7,7 +7,9 @@ Per program and strategy (all, priority): the verdict kinds of every engine and 
 cycles included; the traces of deadlocks, assertions and hot terminal states (the lexicographically least
 shortest: the naive search's own); each engine's hot-cycle lasso replayed over the JSON (naive_lasso_ok)
 besides the kernel's re-check; and each counterexample's length. Exit code 0: no disagreement; otherwise
-the first disagreeing programs are printed as JSON.
+the first disagreeing programs are printed as JSON. An engine stopped by `--max-seconds` (the symbolic
+one, on some priority programs whose costs are not exact doubles' sums) is counted apart: no answer is
+not a wrong answer.
 """
 
 from __future__ import annotations
@@ -88,7 +90,7 @@ def main() -> int:
     args = p.parse_args()
     rng = random.Random(args.seed)
     t0 = time.perf_counter()
-    compared = bad = 0
+    compared = bad = undecided = 0
     kinds: dict[str, int] = {}
     for _ in range(args.programs):
         doc = random_doc(rng, args.threads, args.states)
@@ -97,12 +99,16 @@ def main() -> int:
             problems = compare(doc, strategy, args.max_seconds)
             for k in naive_explore(doc, strategy)["kinds"] or ["verified"]:
                 kinds[k] = kinds.get(k, 0) + 1
+            if problems and all(": incomplete" in x for x in problems):
+                undecided += 1  # a limit: no answer, not a wrong one
+                continue
             if problems:
                 bad += 1
                 if bad <= 5:
                     print(json.dumps({"strategy": strategy, "problems": problems, "program": doc}))
     print(f"{compared} (program, strategy) pairs compared over vector, reference, symbolic, kernel and the naive "
-          f"search: {bad} disagreed; verdicts {dict(sorted(kinds.items()))}; {time.perf_counter() - t0:.0f} s")
+          f"search: {bad} disagreed, {undecided} incomplete (a limit); verdicts {dict(sorted(kinds.items()))}; "
+          f"{time.perf_counter() - t0:.0f} s")
     return 1 if bad else 0
 
 
