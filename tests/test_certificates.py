@@ -7,6 +7,8 @@ import copy
 import io
 import json
 import shutil
+import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -73,14 +75,23 @@ def test_recheck_of_nothing_is_an_error(tmp_path, capsys):
     assert "no certificates" in capsys.readouterr().err
 
 
-def test_a_changed_model_is_rejected(tmp_path, capsys):
+def test_a_changed_model_is_rejected(tmp_path):
+    """A Python model edited after certification (in a process of its own: editing a module this process
+    imported would keep its compile cache from storing anything more), and a JSON model edited."""
     model = tmp_path / "two_taps.py"
     shutil.copy(ROOT / "models" / "two_taps.py", model)
-    folder = _certify(tmp_path, str(model))
-    model.write_text(model.read_text().replace("def model(times: int = 3)", "def model(times: int = 4)"))
-    capsys.readouterr()
-    assert main(["recheck", str(folder)]) == 2
-    assert "REJECTED — source" in capsys.readouterr().out
+    script = (f"import pathlib, sys; from bpverify.cli import main; m = pathlib.Path({str(model)!r}); "
+              f"assert main(['check', str(m), '--certify', {str(tmp_path / 'py')!r}]) == 0; "
+              "m.write_text(m.read_text().replace('times: int = 3', 'times: int = 4')); "
+              f"sys.exit(main(['recheck', {str(tmp_path / 'py')!r}]))")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert run.returncode == 2 and "REJECTED — source" in run.stdout, run.stdout + run.stderr
+    doc = tmp_path / "prio.json"
+    doc.write_text(json.dumps(PRIORITY_DOC))
+    folder = _certify(tmp_path, str(doc))
+    doc.write_text(json.dumps({**PRIORITY_DOC, "name": "renamed"}))
+    with pytest.raises(Rejected, match="source"):
+        recheck_file(_one(folder))
 
 
 def _tampered(doc: dict) -> list[tuple[str, dict]]:
