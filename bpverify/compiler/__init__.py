@@ -93,7 +93,7 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
         if collecting:
             gc.enable()
     return CompiledProgram.build(program.name, strings, threads, events, strategy, time.perf_counter() - t0,
-                                 tuple(map(str, program.meta.get("notes", ()))))
+                                 [c.code.co_filename for c in comps], tuple(map(str, program.meta.get("notes", ()))))
 
 
 def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress | None,
