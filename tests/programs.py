@@ -97,6 +97,17 @@ def naive_lasso_ok(doc: dict, trace: list[str], cycle_start: int, bthread: str, 
         _spec(doc, i, st[i])[4] for st in states[cycle_start:])
 
 
+def assert_like_naive(program, got, doc: dict, strategy: str) -> None:
+    """`got` (an exploration of `program`, built from `doc`) has the naive search's counts, kinds and traces
+    (hot cycles aside: which cycle is reported is the engine's choice)."""
+    naive = naive_explore(doc, strategy)
+    assert (got.states, got.transitions) == (naive["states"], naive["transitions"])
+    assert sorted(v.kind for v in got.violations) == naive["kinds"]
+    for v in got.violations:
+        if v.kind != "hot-cycle":
+            assert [program.events[e] for e in v.trace] == naive["traces"][v.kind]
+
+
 def naive_explore(doc: dict, strategy: str = "all") -> dict:
     """States, transitions, violation kinds and least shortest traces, by brute force over the JSON."""
     ths = doc["bthreads"]

@@ -17,7 +17,7 @@ import pytest
 from helpers import CONFORMANCE, ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from programs import lts_docs, naive_explore, shuffled
+from programs import assert_like_naive, lts_docs, shuffled
 
 from bpverify.check import CheckOptions, passes_for
 from bpverify.cli import main
@@ -169,13 +169,7 @@ def test_multi_word_keys(cluster):
 @given(lts_docs(max_threads=5, max_states=5), st.sampled_from(["all", "priority"]))
 def test_random_programs_match_vector_and_naive_search(cluster, doc, strategy):
     program = program_from_json(doc)
-    got = same_as_vector(program, Settings(strategy=strategy))
-    naive = naive_explore(doc, strategy)
-    assert (got.states, got.transitions) == (naive["states"], naive["transitions"])
-    assert sorted(v.kind for v in got.violations) == naive["kinds"]
-    for v in got.violations:
-        if v.kind != "hot-cycle":
-            assert [program.events[e] for e in v.trace] == naive["traces"][v.kind]
+    assert_like_naive(program, same_as_vector(program, Settings(strategy=strategy)), doc, strategy)
 
 
 @needs_ray

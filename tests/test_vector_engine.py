@@ -14,7 +14,7 @@ import pytest
 from helpers import CONFORMANCE, summary
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from programs import lts_docs, naive_explore, shuffled
+from programs import assert_like_naive, lts_docs, shuffled
 
 from bpverify import native
 from bpverify.explorer import ENGINES, Settings, StopReason, compiled, reference, vector, visited
@@ -171,13 +171,7 @@ def test_priority_costs_tie_exactly():
 @given(lts_docs(max_threads=5, max_states=5), st.sampled_from(["all", "priority"]))
 def test_random_programs_match_reference_and_naive_search(doc, strategy):
     program = program_from_json(doc)
-    got = same_as_reference(program, Settings(strategy=strategy))
-    naive = naive_explore(doc, strategy)
-    assert (got.states, got.transitions) == (naive["states"], naive["transitions"])
-    assert sorted(v.kind for v in got.violations) == naive["kinds"]
-    for v in got.violations:
-        if v.kind != "hot-cycle":
-            assert [program.events[e] for e in v.trace] == naive["traces"][v.kind]
+    assert_like_naive(program, same_as_reference(program, Settings(strategy=strategy)), doc, strategy)
 
 
 @HYPOTHESIS
