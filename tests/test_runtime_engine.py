@@ -195,18 +195,21 @@ def test_monitor_accepts_what_the_model_allows_and_names_what_broke(small_nav):
     monitor = Monitor(engine)
     state = engine.step(engine.initial, engine.choose(engine.initial))  # takeoff
     state = engine.step(state, engine.choose(state))  # the round's tick
-    assert monitor.check(state, Event("obstacle", (0, (2, 2)))) is None
+    # the patrol starts at the centre of (1,2) flying +x at 0.2 m/s; its 0.25 m body leaves (1,2) once the
+    # centre passes x = 2.25 m, at 3.75 s: at the end of the first 2 s round it is still reported in (1,2)
+    assert monitor.check(state, Event("obstacle", (0, (1, 2)))) is None
+    assert monitor.check(state, Event("obstacle", (0, (2, 2)))) is not None
     alarm = monitor.check(state, Event("obstacle", (0, (1, 3))), time=2.0)
     assert isinstance(alarm, Alarm) and alarm.kind == "environment" and alarm.time == 2.0
     assert alarm.event == "obstacle(0,(1,3))" and alarm.state == state
-    assert "obstacle(0,(2,2))" in alarm.message
+    assert "obstacle(0,(1,2))" in alarm.message
     assert alarm.assumption.startswith("patrol(0) [")
     # an event outside the alphabet, and an event the model has no b-thread for
     assert monitor.check(state, "obstacle(0,(9,9))") is not None
     unknown = monitor.check(state, Event("operator", ("home",)))
     assert "no environment b-thread" in unknown.assumption
     assert monitor.check(state, "hover((1,1))") is not None  # system events are not the world's to report
-    assert len(monitor.alarms) == 4
+    assert len(monitor.alarms) == 5
 
 
 def test_navigation_alarm_sentences(small_nav):
@@ -217,7 +220,7 @@ def test_navigation_alarm_sentences(small_nav):
     state = engine.step(engine.initial, engine.choose(engine.initial))  # takeoff
     state = engine.step(state, engine.choose(state))  # the round's tick
     alarm = monitor.check(state, Event("obstacle", (0, (1, 3))))
-    assert alarm.message == "obstacle 0 reported in (1,3), the model allows only (2,2)"
+    assert alarm.message == "obstacle 0 reported in (1,3), the model allows only (1,2)"
     alarm = monitor.check(state, Event("operator", ("home",)))
     assert "operator command 'home' is not allowed now" in alarm.message and "-p operator=true" in alarm.message
 
