@@ -93,3 +93,24 @@ def test_run_exits_non_zero_when_the_mission_ends_elsewhere(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert doc["outcome"] != "reached_goal" and not doc["accepted"] and code == 1
     assert math.isfinite(doc["top_speed"])
+
+
+def test_a_sample_of_the_fault_sweep_never_collides_and_keeps_the_limits(crossing):
+    """benchmarks/fault_sweep.py's classes on nav_crossing, a seeded sample: GPS jumps of 0.1-1.5 m, obstacles
+    diverted towards the UAV, with 0.1 m noise, 30 % dropout and 2 m/s gusts. The bodies never meet, and the
+    true vehicle keeps its declared speed and acceleration at every integration step."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from fault_sweep import BASE, JUMPS
+
+    limits = MissionConfig().vehicle
+    configs = [MissionConfig(seed=s, gps_jump=(2.0 + 3 * s, (size, -size / 2)), **BASE)
+               for s, size in enumerate(JUMPS)]
+    configs += [MissionConfig(seed=at, deviations=((k, float(at), None),), **BASE)
+                for k in (0, 1) for at in range(0, 24, 4)]
+    results = [fly(crossing, c) for c in configs]
+    assert all(r.collision is None and r.min_clearance > 0 for r in results)
+    assert all(r.top_speed <= limits.max_speed and r.top_accel <= limits.max_accel for r in results)
+    assert all(r.outcome in ("reached_goal", "failsafe") for r in results)
+    assert sum(r.outcome == "failsafe" for r in results[len(JUMPS):]) >= 6  # most deviations are caught
