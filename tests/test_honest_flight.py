@@ -114,3 +114,16 @@ def test_a_sample_of_the_fault_sweep_never_collides_and_keeps_the_limits(crossin
     assert all(r.top_speed <= limits.max_speed and r.top_accel <= limits.max_accel for r in results)
     assert all(r.outcome in ("reached_goal", "failsafe") for r in results)
     assert sum(r.outcome == "failsafe" for r in results[len(JUMPS):]) >= 6  # most deviations are caught
+
+
+def test_the_failsafe_never_descends_onto_a_structure():
+    """nav_tower: obstacle 0 diverted at 5.5 s trips the track monitor while the UAV flies at level 2 over
+    the tower (levels 0 and 1 occupied below it). The fail-safe first flies, at its level, to the nearest
+    cell with nothing below, then lands there (it used to land onto the tower)."""
+    tower = load_mission(ROOT / "models" / "nav_tower.py", {})
+    r = fly(tower, MissionConfig(seed=1, deviations=((0, 5.5, None),), **FAULTS))
+    assert r.outcome == "failsafe" and r.collision is None
+    moves = [ref for _, ev, ref in r.references if ev == "failsafe move"]
+    grid = tower.plan.world.grid
+    x, y, _ = (int(v // grid.cell_size) for v in r.trajectory[-1])
+    assert moves and not grid.occupied[x, y, :].any()  # it landed beside the tower, not on it

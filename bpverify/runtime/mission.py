@@ -828,12 +828,54 @@ class _Flight:
         if self._run(cap, watch=False, until=lambda: not port.busy and port.phase == Phase.FLYING):
             return "collision", self._collision_reason()
         if port.phase == Phase.FLYING:
+            for cell in self._landing_path():  # in 3D, first to a cell with nothing below it
+                port.goto(self.world.centre(cell))
+                self.references.append((port.time, "failsafe move", _xyz(self.world.centre(cell))))
+                # one step for the vehicle to take the reference, then until the move has ended
+                if self._run(1, watch=False) or self._run(cap, watch=False, until=lambda: not port.busy):
+                    return "collision", self._collision_reason()
+                self.cell = cell
             port.land()
             self.references.append((port.time, "failsafe land", _xyz(self.world.ground(self.cell))))
         if self._run(self._landing_steps(), watch=False, until=lambda: port.phase == Phase.LANDED):
             return "collision", self._collision_reason()
         self.touchdown = port.time if port.phase == Phase.LANDED else None
         return "failsafe", reason
+
+    def _landing_path(self) -> list[tuple[int, ...]]:
+        """Where the fail-safe may descend: in a 2D world, or above a free column, where it is; else the
+        cells (at its level, by legal moves over the known map, breadth first, staying out of the cells
+        next to any dynamic obstacle now) to the nearest cell with nothing below it. Empty when none is
+        reachable: it then lands where it is."""
+        occupied = self.plan.world.grid.occupied
+        if self.world.dims == 2:
+            return []
+
+        def clear(c: tuple[int, ...]) -> bool:
+            return not occupied[c[0], c[1], :c[2]].any()
+
+        if clear(self.cell):
+            return []
+        t = self.port.time
+        near = {n for tr in self.tracks for n in self.plan.around(self.world.cell_of(tr.position(t)))}
+        known = frozenset(self.reported)
+        parent: dict[tuple[int, ...], tuple[int, ...] | None] = {self.cell: None}
+        frontier = [self.cell]
+        while frontier:
+            nxt = []
+            for c in frontier:
+                for n, _ in self.plan.steps(c, known, frozenset()):
+                    if n in parent or n[2] != self.cell[2] or n in near:
+                        continue
+                    parent[n] = c
+                    if clear(n):
+                        path = [n]
+                        while parent[path[-1]] != self.cell:
+                            path.append(parent[path[-1]])
+                        return path[::-1]
+                    nxt.append(n)
+            frontier = nxt
+        return []
 
     def _landing_steps(self) -> int:
         return round((self.vp.takeoff_height / self.vp.land_rate + 2 * self.period) / self.vp.sim_dt) + \
