@@ -6,7 +6,10 @@ Every shipped navigation model flies, with its defaults, under each fault class:
   (6 sizes, random direction and time within the flight);
 - ``deviation`` — the same noise, dropout and gusts, and one obstacle diverted towards the UAV's cell at
   every whole second of the flight (every obstacle in turn);
-- ``calm`` — the noise, dropout and gusts alone.
+- ``calm`` — the noise, dropout and gusts alone;
+- ``lidar`` — the same, with the dynamic obstacles seen through lidar tracks instead of the ground truth
+  (``perception="lidar"``): dropout, noise and occlusion matter. A world the preflight refuses for it (the
+  perception's error does not fit the body the model reserves) counts as ``refused``.
 
 For each mission the true state is read at every integration step (`MissionResult.top_speed`,
 ``top_accel``), the clearance between the bodies is measured on the truth, and a collision is the bodies
@@ -28,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bpverify.runtime.mission import MissionConfig, fly, load_mission
+from bpverify.runtime.mission import MissionConfig, UnsafeParameters, fly, load_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ["nav_crossing", "nav_trap", "nav_tower", "nav_berlin"]
@@ -46,6 +49,7 @@ def missions(seeds: int) -> list[tuple[str, str, dict]]:
         obstacles = len(mission.plan.obstacle_routes())
         for seed in range(seeds):
             out.append((name, "calm", dict(seed=seed, **BASE)))
+            out.append((name, "lidar", dict(seed=seed, perception="lidar", **BASE)))
             rng = np.random.default_rng([seed, len(name)])
             for size in JUMPS:
                 angle = float(rng.uniform(0, 2 * math.pi))
@@ -61,7 +65,11 @@ def missions(seeds: int) -> list[tuple[str, str, dict]]:
 def _fly(job: tuple[str, str, dict]) -> dict:
     name, fault, kw = job
     mission = load_mission(ROOT / "models" / f"{name}.py")
-    r = fly(mission, MissionConfig(**kw))
+    try:
+        r = fly(mission, MissionConfig(**kw))
+    except UnsafeParameters:
+        return {"model": name, "fault": fault, "outcome": "refused", "collision": False, "speed": 0.0,
+                "accel": 0.0, "clearance": None, "sim": 0.0, "wall": 0.0, "over": False}
     vp = MissionConfig().vehicle
     return {"model": name, "fault": fault, "outcome": r.outcome, "collision": r.collision is not None,
             "speed": r.top_speed, "accel": r.top_accel, "clearance": r.min_clearance, "sim": r.sim_time,
@@ -80,6 +88,9 @@ def table(rows: list[dict]) -> str:
         goal = sum(r["outcome"] == "reached_goal" for r in rs)
         safe = sum(r["outcome"] == "failsafe" for r in rs)
         clear = [r["clearance"] for r in rs if r["clearance"] is not None]
+        if not clear:  # every mission refused by the preflight
+            lines.append(f"| {model} | {fault} | {len(rs)} | refused by the preflight | | | 0 | 0 | | | | |")
+            continue
         rate = sum(r["sim"] for r in rs) / max(sum(r["wall"] for r in rs), 1e-9)
         lines.append(f"| {model} | {fault} | {len(rs)} | {goal} | {safe} | {len(rs) - goal - safe} | "
                      f"{sum(r['collision'] for r in rs)} | {sum(r['over'] for r in rs)} | "

@@ -79,7 +79,7 @@ def test_lidar_dropout_and_noise(hidden, dropout, tmp_path):
             assert r.alarms[0].kind == "waiting" and "seen((3,1))" in r.reason
 
 
-@pytest.mark.parametrize("k, at, target", [(0, 3.0, (3, 3)), (1, 8.0, (5, 3)), (1, 8.0, None), (0, 14.0, None),
+@pytest.mark.parametrize("k, at, target", [(0, 3.0, (3, 3)), (1, 8.0, (5, 3)), (1, 8.0, None), (0, 6.0, None),
                                            (1, 2.0, (8, 6)), (0, 9.0, (8, 1))])
 def test_an_obstacle_leaving_its_route_raises_an_alarm_and_fails_safe(crossing, k, at, target, tmp_path):
     log = tmp_path / "deviate.jsonl"

@@ -129,8 +129,8 @@ def test_unsafe_parameters_are_refused_with_a_counterexample(crossing):
     check = mission_module.preflight(crossing.plan, short)
     assert not check.ok and check.counterexample["fact"].startswith("move-feasible")
     big = mission_module.preflight(crossing.plan, MissionConfig(obstacle_radius=0.55))
-    assert sorted(name for name, ok, _ in big.facts if not ok) == [
-        "obstacle-in-swept-cells(0)", "obstacle-in-swept-cells(1)", "obstacle-schedule(0)", "obstacle-schedule(1)"]
+    assert sorted(name for name, ok, _ in big.facts if not ok) == ["perception-margin(0)", "perception-margin(1)"]
+    assert big.counterexample == {"fact": "perception-margin(0)", "radius": 0.55, "margin": 0.0, "reserved": 0.25}
     noisy = mission_module.preflight(crossing.plan, MissionConfig(position_noise=0.5))
     assert [name for name, ok, _ in noisy.facts if not ok][:1] == ["uav-in-swept-cells axis"]
     fat = mission_module.preflight(crossing.plan, MissionConfig(vehicle=replace(VehicleParams(), radius=0.48)))

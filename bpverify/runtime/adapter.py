@@ -214,10 +214,24 @@ class ObstacleTrack:
             out[j] = self.position(float(ts[j]))
         return out
 
-    def settled(self, centre: np.ndarray, margin: float = 0.0) -> Cell:
-        """The cell the model should hear of a body centred at `centre` (`settled_cell`), the body grown by
-        `margin` (m)."""
-        return settled_cell(self.here, centre, self.radius + margin, self.world.cell_size)
+    def settled(self, centre: np.ndarray) -> Cell:
+        """The cell the model should hear of a body centred at `centre`: `settled_cell` with the radius the
+        model reserves for a body (`NavOptions.body_radius`: its own radius and the perception's error)."""
+        return settled_cell(self.here, centre, self.world.plan.options.body_radius, self.world.cell_size)
+
+    def could_be(self, centre: np.ndarray, uncertainty: float, cell: Cell) -> bool:
+        """Whether `settled` of some centre within `uncertainty` (m) of `centre` is `cell`."""
+        d, c, big = self.world.dims, self.world.cell_size, self.world.plan.options.body_radius
+
+        def gap(of: Cell) -> float:
+            lo = np.asarray(of, dtype=np.float64) * c
+            p = np.asarray(centre, dtype=np.float64)[:d]
+            g = np.maximum(np.maximum(lo - p, p - (lo + c)), 0.0)
+            return math.sqrt(float(g @ g))
+
+        if tuple(cell) == self.here:
+            return gap(self.here) < big + uncertainty
+        return gap(self.here) + uncertainty >= big and gap(cell) <= uncertainty
 
     def deviate(self, t: float, towards: Sequence[int]) -> None:
         """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed."""
@@ -237,13 +251,14 @@ class ObstacleTrack:
             return (self._model[(self.pos + 1) % len(self._model)],)
         return tuple(self.world.plan.roam_steps(self.region, self.here))
 
-    def corridor_excess(self, positions: np.ndarray) -> tuple[float, int]:
+    def corridor_excess(self, positions: np.ndarray, margin: float = 0.0) -> tuple[float, int]:
         """How far (m) the body strays beyond the cells the model lets it sweep this round, and where.
 
         Those are a patrol's `NavPlan.obstacle_sweep`, a roamer's cell and the one it moves to (boxes of
-        cells). Returns the largest excess over `positions` (<= 0 while inside) and its index.
+        cells); the body is grown by `margin` (m: how uncertain the positions are). Returns the largest
+        excess over `positions` (<= 0 while inside) and its index.
         """
-        d, c, r = self.world.dims, self.world.cell_size, self.radius
+        d, c, r = self.world.dims, self.world.cell_size, self.radius + margin
         key = (self.here, self.steps)
         if self._segments is None or self._segments[0] != key:
             boxes = [self.world.plan.obstacle_sweep(self.k, self.pos)] if self.kind == "patrol" else \

@@ -124,6 +124,9 @@ def add_commands(subparsers) -> None:
                    help="the event selection strategy (default priority: the one liveness was verified for)")
     f = r.add_argument_group("faults and weather")
     f.add_argument("--lidar-dropout", type=_probability, default=0.0, metavar="P", help="probability a ray is lost")
+    f.add_argument("--perception", choices=["truth", "lidar"], default="truth",
+                   help="where the dynamic obstacles come from: the simulator's ground truth (default) or lidar "
+                        "tracks, so that dropout, noise and occlusion matter")
     f.add_argument("--lidar-noise", type=_metres, default=0.0, metavar="M", help="lidar range noise (std, m)")
     f.add_argument("--position-noise", type=_metres, default=0.0, metavar="M", help="GPS and barometer noise (m)")
     f.add_argument("--gust", type=_metres, default=0.0, metavar="M/S", help="largest wind gust (m/s)")
@@ -139,8 +142,9 @@ def add_commands(subparsers) -> None:
     w.add_argument("--uav-radius", type=_positive, default=None, metavar="M", help="the UAV's radius (default 0.3)")
     w.add_argument("--climb-rate", type=_positive, default=None, metavar="M/S",
                    help="the take-off's climb rate (default 1; the climb must fit in a control period)")
-    w.add_argument("--obstacle-radius", type=_positive, default=None, metavar="M",
-                   help="the dynamic obstacles' radius (default the model's, NavOptions.body_radius 0.25)")
+    w.add_argument("--obstacle-radius", type=_positive, default=0.12, metavar="M",
+                   help="the dynamic obstacles' radius (default 0.12; with the perception's error it must fit in "
+                        "the model's NavOptions.body_radius, 0.25)")
     w.add_argument("--obstacle-speed", type=_positive, default=None, metavar="M/S",
                    help="fly every dynamic obstacle at this speed instead of its world's (the preflight refuses a "
                         "speed the model's schedules do not cover)")
@@ -184,6 +188,7 @@ def config_from_args(args: argparse.Namespace) -> MissionConfig:
                          obstacle_radius=args.obstacle_radius, obstacle_speed=args.obstacle_speed,
                          lidar_noise=args.lidar_noise,
                          lidar_dropout=args.lidar_dropout, position_noise=args.position_noise, gust=args.gust,
+                         perception=args.perception,
                          deviations=tuple(args.deviate), gps_jump=args.gps_jump, operator=tuple(args.operator),
                          max_time=args.max_time)
 

@@ -62,6 +62,7 @@ from .adapter import (
 )
 from .engine import STRATEGIES, Engine, bits
 from .monitor import Alarm, Monitor
+from .perception import ObstacleTracker
 from .refinement import (
     RefinementParams,
     RefinementResult,
@@ -76,7 +77,8 @@ __all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult",
            "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
 
 OUTCOMES = ("reached_goal", "landed", "failsafe", "collision", "timeout")
-_TICK = 0.1  # s between the checks of the continuous assumptions
+_TICK = 0.1  # s between the checks of the continuous assumptions (and the tracking scans)
+_TRACKING_RAYS = 720  # a tracking scan's rays per line (0.5 degrees: a 0.24 m body at 8 m spans 3 or more)
 _REPLANS = frozenset({"replan", "seen", "battery_low", "operator('home')", "operator('land')"})
 _LIVELOCK = 10_000  # system events without a UAV action before the flight counts as stuck
 _ASSUMPTIONS = {"tracking": "gusts stay within the vehicle's max_gust, so the tracking error stays within its bound",
@@ -95,8 +97,13 @@ class MissionConfig:
     vehicle : VehicleParams
     strategy : str
         ``"priority"`` (the verified one) or ``"random"``.
-    obstacle_radius : float, optional
-        Radius of the dynamic obstacles' bodies (m); default the model's (`NavOptions.body_radius`).
+    obstacle_radius : float
+        Radius of the dynamic obstacles' bodies (m). The model reserves `NavOptions.body_radius` for a body:
+        its radius and the perception's error must fit in it (the preflight proves it).
+    perception : str
+        ``"truth"`` (default): the dynamic obstacles reach the model and the monitor from the simulator's
+        ground truth; ``"lidar"``: from lidar tracks (`bpverify.runtime.perception`), so that dropout, noise
+        and occlusion matter (an obstacle unseen or uncertain near the UAV trips the track monitor).
     obstacle_speed : float, optional
         A scenario's speed (m/s) for every dynamic obstacle instead of its world's (`World.speeds`). The
         obstacles keep their speed whatever the control period; the preflight proves with z3 that the
@@ -123,7 +130,8 @@ class MissionConfig:
     seed: int = 0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     strategy: str = "priority"
-    obstacle_radius: float | None = None
+    obstacle_radius: float = 0.12
+    perception: str = "truth"
     obstacle_speed: float | None = None
     lidar_rays: int = 180
     lidar_range: float = 10.0
@@ -147,7 +155,10 @@ class MissionConfig:
             _number(name, getattr(self, name))
         if not 0 <= self.lidar_dropout < 1:
             raise InvalidArgument(f"lidar_dropout must be a probability in [0, 1), got {self.lidar_dropout!r}")
-        for name in ("max_time", "obstacle_speed", "obstacle_radius"):
+        _number("obstacle_radius", self.obstacle_radius, positive=True)
+        if self.perception not in ("lidar", "truth"):
+            raise InvalidArgument(f"perception must be 'lidar' or 'truth', got perception={self.perception!r}")
+        for name in ("max_time", "obstacle_speed"):
             if getattr(self, name) is not None:
                 _number(name, getattr(self, name), positive=True)
         for cmd, t in self.operator:
@@ -266,16 +277,25 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     uav = ("uav-in-swept-cells", "move-feasible")
     facts = [f for f in proof.facts if f[0].startswith(uav)]
     cex = proof.counterexample
-    r = body_radius(plan, config)
+    r, reserved = body_radius(plan, config), plan.options.body_radius
     for k, (kind, cells, speed) in enumerate(plan.obstacle_motion()):
         v = speed if config.obstacle_speed is None else config.obstacle_speed
-        for name, ok, detail, found in obstacle_round_facts(k, c, r, v, period):
+        for name, ok, detail, found in obstacle_round_facts(k, c, reserved, v, period):
             facts.append((name, ok, detail))
             cex = cex or found
         if kind == "patrol":
-            name, ok, detail, found = _schedule_fact(plan, k, cells, v, r, period)
+            name, ok, detail, found = _schedule_fact(plan, k, cells, v, reserved, period)
             facts.append((name, ok, detail))
             cex = cex or found
+        margin = perception_margin(config, dims) + (v * _TICK if config.perception == "lidar" else 0.0)
+        fits = r + margin <= reserved
+        facts.append((f"perception-margin({k})", fits,
+                      ("proved: " if fits else "") + f"obstacle {k}'s radius {r:g} m and the perception's error "
+                      f"{margin:.4g} m (the estimate's allowance, the fit's, a scan interval at {v:g} m/s) "
+                      f"{'fit within' if fits else 'exceed'} the {reserved:g} m the model reserves for a body "
+                      f"(NavOptions.body_radius)"))
+        if not fits:
+            cex = cex or {"fact": f"perception-margin({k})", "radius": r, "margin": margin, "reserved": reserved}
     climb = move_time(vp, vp.takeoff_height, vp.climb_rate)
     if climb <= period:
         facts.append(("takeoff-fits", True, f"proved: the climb to {vp.takeoff_height:g} m takes {climb:.3f} s "
@@ -334,8 +354,18 @@ def _schedule_fact(plan, k: int, route, speed: float, radius: float, period: flo
 
 
 def body_radius(plan, config: MissionConfig) -> float:
-    """The dynamic obstacles' radius in the flown world: `config`'s, else the model's."""
-    return plan.options.body_radius if config.obstacle_radius is None else config.obstacle_radius
+    """The dynamic obstacles' radius in the flown world."""
+    return config.obstacle_radius
+
+
+def perception_margin(config: MissionConfig, dims: int) -> float:
+    """The bound (m) on how far a lidar track's centre may be from the body's, seen within the last scan
+    interval: the estimate's allowance (the points are read from the estimate), four standard errors of a
+    fit of the range noise (plus 2 mm of rounding) over a short arc, and a scan interval's flight at the
+    world's speed is added by the tracker itself."""
+    if config.perception == "truth":
+        return 0.0
+    return estimation_allowance(config.position_noise, dims) + 4 * 2 * (config.lidar_noise + 0.002)
 
 
 def _descent_time(vp: VehicleParams, drop: float) -> float:
@@ -392,7 +422,10 @@ class MissionResult:
     ``landing_site`` is ``goal``, ``home`` or ``elsewhere`` and ``sent_to`` where the mission logic wanted
     it (``goal``, ``home``, or ``anywhere`` after "land now"). ``outcome`` is ``reached_goal`` for a landing at
     the goal and ``landed`` for one elsewhere, ``accepted`` when the model declares that ending acceptable
-    (`nav_bthreads.plan.NavOptions.accept`). ``top_speed`` and ``top_accel`` are the true vehicle's largest, over
+    (`nav_bthreads.plan.NavOptions.accept`). ``perception`` (with lidar tracking): scans, the largest distance
+    of a fresh track from its body, the longest an obstacle went unseen at a round's end, and how many
+    reports came a period or more after the last sighting. ``top_speed`` and ``top_accel`` are the true
+    vehicle's largest, over
     every integration step. ``notices`` are the faults handled without
     failing safe (time, kind, message): a GPS jump the lidar stands in for. The trace: ``times`` (N,),
     ``trajectory`` (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
@@ -416,6 +449,7 @@ class MissionResult:
     collision: dict | None = None
     top_speed: float = 0.0
     top_accel: float = 0.0
+    perception: dict | None = None
     seed: int = 0
     model: str = ""
     notices: list[tuple[float, str, str]] = field(default_factory=list)
@@ -439,7 +473,7 @@ class MissionResult:
                 "reason": self.reason, "landed_at": None if self.landed_at is None else list(self.landed_at),
                 "landing_site": self.landing_site, "sent_to": self.sent_to,
                 "accepted": self.accepted, "collision": self.collision,
-                "top_speed": r(self.top_speed), "top_accel": r(self.top_accel),
+                "top_speed": r(self.top_speed), "top_accel": r(self.top_accel), "perception": self.perception,
                 "alarms": [a.to_json() for a in self.alarms],
                 "notices": [{"time": round(t, 6), "kind": k, "message": m} for t, k, m in self.notices],
                 "seed": self.seed, "model": self.model}
@@ -481,8 +515,9 @@ class _Flight:
         self.period = vp.control_period
         self.steps_per_period = round(self.period / vp.sim_dt)
         self.tick_steps = max(1, round(_TICK / vp.sim_dt))
-        seeds = np.random.SeedSequence(config.seed).spawn(5)
-        rng_obs, rng_wind, rng_gps, self.rng_lidar, rng_fix = (np.random.default_rng(s) for s in seeds)
+        seeds = np.random.SeedSequence(config.seed).spawn(6)
+        rng_obs, rng_wind, rng_gps, self.rng_lidar, rng_fix, self.rng_track = (np.random.default_rng(s)
+                                                                              for s in seeds)
         self.max_time = config.max_time if config.max_time is not None else (plan.battery + 10) * self.period
         self.tracks = [ObstacleTrack(k, kind, cells, self.world, body_radius(plan, config),
                                      speed if config.obstacle_speed is None else config.obstacle_speed,
@@ -496,6 +531,20 @@ class _Flight:
         self.pending_deviations = sorted(config.deviations, key=lambda d: d[1])
         self.pending_operator = sorted(config.operator, key=lambda o: o[1])
         self.lidar = Lidar(config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout)
+        self.tracker: ObstacleTracker | None = None
+        if config.perception == "lidar" and self.tracks:
+            # 3D: scan lines up and down, for obstacles on the other levels
+            beams = (0.0,) if self.world.dims == 2 else tuple(np.radians(np.arange(-40, 41, 10)))
+            self.scanner = Lidar(_TRACKING_RAYS, config.lidar_range, config.lidar_noise, config.lidar_dropout,
+                                 elevations=beams)
+            known = self.world.occupied.copy()
+            for cell in self.world.hidden:
+                known[cell] = False
+            self.tracker = ObstacleTracker(self.scanner.directions, known, self.world.cell_size,
+                                           body_radius(plan, config), [tr.speed for tr in self.tracks],
+                                           [tr.position(0.0) for tr in self.tracks], config.lidar_noise,
+                                           perception_margin(config, self.world.dims))
+        self.perceived = {"scans": 0, "max_error": 0.0, "max_age": 0.0, "unseen_rounds": 0}
         matcher = ScanMatcher(self.world, self.lidar)
 
         def locate(t: float, truth: np.ndarray, estimate: np.ndarray) -> MapFix:
@@ -668,6 +717,7 @@ class _Flight:
             n = min(self.tick_steps, steps - done)
             samples = self.port.advance(n)
             done += n
+            self._perceive()
             if self._physics(samples, watch):
                 return True
             if watch and self.alarm is not None:
@@ -716,18 +766,52 @@ class _Flight:
             if self.alarm is None:
                 self._raise(kind, message, _ASSUMPTIONS[kind], time_=t)
         if watch and self.alarm is None:
+            t = float(s.t[-1])
             for tr, ob in zip(self.tracks, obstacles, strict=True):
-                excess, i = tr.corridor_excess(ob)
+                if self.tracker is None:  # the ground truth
+                    (excess, i), seen, u = tr.corridor_excess(ob), ob, 0.0
+                else:  # what the lidar saw, grown by how uncertain it is, where that can matter to the UAV
+                    seen, u = self.tracker.tracks[tr.k].centre[None], self.tracker.uncertainty(tr.k, t)
+                    (excess, _), i = tr.corridor_excess(seen, u), len(s.t) - 1
+                    if excess > 0 and not self._within_reach(seen[0], tr.radius + u):
+                        excess = 0.0  # unseen or uncertain far from the UAV: no danger yet, the track waits
+                    seen = seen[[0] * len(s.t)]
                 if excess > 0:
-                    p = ob[i]
+                    p = seen[i]
+                    how = "" if self.tracker is None else f" (as the lidar saw it, uncertain by {u:.2f} m)"
                     self._raise("obstacle-track",
-                                f"obstacle {tr.k} at ({', '.join(f'{x:.2f}' for x in p[:self.world.dims])}) reaches "
-                                f"{excess:.2f} m beyond the cells the model lets it sweep this round, from "
+                                f"obstacle {tr.k} at ({', '.join(f'{x:.2f}' for x in p[:self.world.dims])}){how} "
+                                f"reaches {excess:.2f} m beyond the cells the model lets it sweep this round, from "
                                 f"{fmt_cell(tr.here)} to {' or '.join(fmt_cell(c) for c in tr.options())}",
                                 f"obstacle {tr.k} follows its modelled route at its world's speed",
                                 time_=float(s.t[i]))
                     break
         return False
+
+    def _within_reach(self, centre: np.ndarray, radius: float) -> bool:
+        """Whether a ball at `centre` meets the cells the UAV may sweep this round or the next (within two
+        cells of its cell)."""
+        c, d = self.world.cell_size, self.world.dims
+        lo = (np.asarray(self.cell, dtype=np.float64) - 2) * c
+        p = np.asarray(centre, dtype=np.float64)[:d]
+        gap = np.maximum(np.maximum(lo - p, p - (lo + 5 * c)), 0.0)
+        return math.sqrt(float(gap @ gap)) <= radius
+
+    def _perceive(self) -> None:
+        """A tracking scan (at the true position, of the true bodies, read from the estimate), and how far
+        the tracks it updated are from the truth."""
+        if self.tracker is None:
+            return
+        t = self.port.time
+        centres, radii = self._bodies(t)
+        ranges = self.scanner.scan(self.port.truth(), self.world.occupied, self.world.cell_size, centres, radii,
+                                   self.rng_track)
+        self.tracker.update(t, self.port.estimate(), ranges)
+        self.perceived["scans"] += 1
+        for k, track in enumerate(self.tracker.tracks):
+            if track.seen == t:
+                err = float(np.linalg.norm((track.centre - centres[k])[: self.world.dims]))
+                self.perceived["max_error"] = max(self.perceived["max_error"], err)
 
     def _collision_reason(self) -> str:
         c = self.collision or {}
@@ -751,7 +835,7 @@ class _Flight:
         if e is not None and self.objects[e] == TICK:  # the round's clock, before the world's steps
             self._step(e, TICK, "system")
         for tr in self.tracks:
-            cell = tr.settled(tr.position(t))
+            cell = self._observed_cell(tr, t)
             if not self._world_event(Event("obstacle", (tr.k, cell)), t):
                 return
             tr.report(cell)
@@ -761,6 +845,20 @@ class _Flight:
             cmd, _ = self.pending_operator.pop(0)
             if not self._world_event(Event("operator", (cmd,)), t):
                 return
+
+    def _observed_cell(self, tr: ObstacleTrack, t: float) -> tuple[int, ...]:
+        """What the world reports of obstacle `tr` at the end of a round: from the ground truth, or from its
+        lidar track — the cell the model expects when the track, within its uncertainty, is consistent with
+        it, else the track's own (which the monitor then refuses)."""
+        if self.tracker is None:
+            return tr.settled(tr.position(t))
+        track = self.tracker.tracks[tr.k]
+        u = self.tracker.uncertainty(tr.k, t)
+        age = t - track.seen
+        self.perceived["max_age"] = max(self.perceived["max_age"], age)
+        self.perceived["unseen_rounds"] += age >= self.period
+        expected = tr.options()
+        return next((c for c in expected if tr.could_be(track.centre, u, c)), tr.settled(track.centre))
 
     def _sense(self, t: float) -> bool:
         """Scan; report hidden obstacles found within the model's lidar range (rescanning while one in range
@@ -911,7 +1009,8 @@ class _Flight:
             outcome, reason, nav, self.port.time, wall, self.port.odometry,
             None if math.isinf(self.min_clearance) else self.min_clearance, self.replans, self.bp_steps,
             list(self.monitor.alarms), landed[0] if landed else None, landed[1] if landed else None, self.sent_to,
-            self.accepted,
-            self.collision, self.top_speed, self.top_accel, self.config.seed, self.mission.path, list(self.notices),
+            self.accepted, self.collision, self.top_speed, self.top_accel,
+            None if self.tracker is None else {k: round(v, 6) for k, v in self.perceived.items()}, self.config.seed,
+            self.mission.path, list(self.notices),
             np.array(self.times), np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references,
             self.world)
