@@ -71,7 +71,7 @@ from .refinement import (
     prove_refinement,
 )
 from .sensors import Lidar, WindGusts
-from .vehicle import Phase, VehicleParams, move_time, tracking_error_bound
+from .vehicle import Phase, VehicleParams, estimate_gain, move_time, tracking_error_bound
 
 __all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "UnsafeParameters",
            "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
@@ -272,7 +272,7 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     # The UAV's facts read neither obstacle parameter; a still obstacle of a quarter cell keeps prove_refinement's
     # (first) counterexample one of them. The obstacle facts of this world are added below.
     rp = RefinementParams.from_vehicle(vp, cell_size=c, obstacle_speed=0.0, obstacle_radius=c / 4, dims=dims)
-    rp = replace(rp, tracking_error=rp.tracking_error + allowance)
+    rp = replace(rp, tracking_error=rp.tracking_error + estimate_gain(vp) * allowance)
     proof = _prove(rp)
     uav = ("uav-in-swept-cells", "move-feasible")
     facts = [f for f in proof.facts if f[0].startswith(uav)]
