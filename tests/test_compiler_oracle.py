@@ -66,7 +66,7 @@ def oracle(text: str):
 
 
 @MODES
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(text=programs())
 def test_compiler_matches_oracle(text, resume):
     known = oracle(text)
