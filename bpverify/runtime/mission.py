@@ -277,7 +277,7 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     uav = ("uav-in-swept-cells", "move-feasible")
     facts = [f for f in proof.facts if f[0].startswith(uav)]
     cex = proof.counterexample
-    r, reserved = body_radius(plan, config), plan.options.body_radius
+    r, reserved = config.obstacle_radius, plan.options.body_radius
     for k, (kind, cells, speed) in enumerate(plan.obstacle_motion()):
         v = speed if config.obstacle_speed is None else config.obstacle_speed
         for name, ok, detail, found in obstacle_round_facts(k, c, reserved, v, period):
@@ -351,11 +351,6 @@ def _schedule_fact(plan, k: int, route, speed: float, radius: float, period: flo
               "; check the model for this period and radius (NavOptions.period, body_radius)")
     return name, False, detail, {"fact": name, "round": n, "period": period, "model_period": opts.period,
                                  "radius": radius, "model_radius": opts.body_radius, "speed": speed}
-
-
-def body_radius(plan, config: MissionConfig) -> float:
-    """The dynamic obstacles' radius in the flown world."""
-    return config.obstacle_radius
 
 
 def perception_margin(config: MissionConfig, dims: int) -> float:
@@ -519,7 +514,7 @@ class _Flight:
         rng_obs, rng_wind, rng_gps, self.rng_lidar, rng_fix, self.rng_track = (np.random.default_rng(s)
                                                                               for s in seeds)
         self.max_time = config.max_time if config.max_time is not None else (plan.battery + 10) * self.period
-        self.tracks = [ObstacleTrack(k, kind, cells, self.world, body_radius(plan, config),
+        self.tracks = [ObstacleTrack(k, kind, cells, self.world, config.obstacle_radius,
                                      speed if config.obstacle_speed is None else config.obstacle_speed,
                                      self.max_time + 2 * self.period, rng_obs)
                        for k, (kind, cells, speed) in enumerate(plan.obstacle_motion())]
@@ -541,7 +536,7 @@ class _Flight:
             for cell in self.world.hidden:
                 known[cell] = False
             self.tracker = ObstacleTracker(self.scanner.directions, known, self.world.cell_size,
-                                           body_radius(plan, config), [tr.speed for tr in self.tracks],
+                                           config.obstacle_radius, [tr.speed for tr in self.tracks],
                                            [tr.position(0.0) for tr in self.tracks], config.lidar_noise,
                                            perception_margin(config, self.world.dims))
         self.perceived = {"scans": 0, "max_error": 0.0, "max_age": 0.0, "unseen_rounds": 0}
