@@ -403,7 +403,6 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--format", choices=["text", "json"], default="text", help=FORMAT_HELP)
     pl.set_defaults(func=_cmd_plan)
     add_commands(sub)
-    _one_spelling(sub.choices)
     return p
 
 
@@ -412,42 +411,6 @@ CHECK_EPILOG = """exit codes:
   0  every model got what it declares (EXPECT; without EXPECT: verified)
   1  some model did not (a violation, or verified where violations were expected)
   2  an error, or an incomplete check (a limit such as --max-states or --max-seconds was reached)"""
-
-
-def _one_spelling(commands: dict[str, argparse.ArgumentParser]) -> None:
-    """`run` and `experiment` (bpverify.runtime.commands) spelled as the other commands: the model is the
-    first argument (``experiment --model`` stays as a deprecated spelling), files written with
-    ``-o/--output`` (``experiment --out`` likewise), and help for every option."""
-    x = commands["experiment"]
-    old = {a.option_strings[0]: a for a in x._actions if a.option_strings in (["--model"], ["--out"])}
-    default = old["--model"].default if "--model" in old else None
-    for action in old.values():  # the old spellings still work, unlisted
-        action.dest, action.default, action.help = f"{action.dest}_option", None, argparse.SUPPRESS
-    if "--model" in old:
-        x.add_argument("model_arg", nargs="?", default=default, metavar="MODEL",
-                       help="a navigation model with safety and avoidance parameters (default: the shipped "
-                            "models/nav_crossing.py)")
-    if "--out" in old:
-        x.add_argument("-o", "--output", dest="out", metavar="DIR",
-                       help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
-    for command in ("run", "experiment"):
-        for action in commands[command]._actions:
-            if action.dest == "format" and action.help is None:
-                action.help = FORMAT_HELP
-
-
-def _spelled(args: argparse.Namespace) -> argparse.Namespace:
-    """Resolve `_one_spelling`'s aliases: ``experiment --model M --out D`` is ``experiment M -o D`` (with a
-    warning)."""
-    if getattr(args, "command", None) == "experiment":
-        for old, new in (("--model", "the model first, bpverify experiment MODEL"), ("--out", "-o/--output")):
-            if getattr(args, f"{old[2:]}_option", None) is not None:
-                print(f"bpverify experiment: {old} is deprecated: give {new}", file=sys.stderr)
-        if hasattr(args, "model_arg"):
-            args.model = args.model_option or args.model_arg
-        if hasattr(args, "out_option"):
-            args.out = args.out or args.out_option
-    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -459,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
-        return args.func(_spelled(args))
+        return args.func(args)
     except KeyboardInterrupt:
         print("bpverify: interrupted", file=sys.stderr)
         return 130

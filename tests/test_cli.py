@@ -151,14 +151,15 @@ def test_check_help_lists_exit_codes_and_every_option_has_help():
 
 
 def test_old_spellings_of_experiment_still_parse(capsys):
-    from bpverify.cli import _spelled, build_parser
+    from bpverify.cli import build_parser
+    from bpverify.runtime.commands import experiment_args
 
     parse = build_parser().parse_args
-    new = _spelled(parse(["experiment", "m.py", "-o", "d"]))
-    old = _spelled(parse(["experiment", "--model", "m.py", "--out", "d"]))
+    new = experiment_args(parse(["experiment", "m.py", "-o", "d"]))
+    old = experiment_args(parse(["experiment", "--model", "m.py", "--out", "d"]))
     assert (new.model, new.out) == (old.model, old.out) == ("m.py", "d")
     assert "--model is deprecated" in capsys.readouterr().err
-    assert _spelled(parse(["experiment"])).model.endswith("nav_crossing.py")
+    assert experiment_args(parse(["experiment"])).model.endswith("nav_crossing.py")
 
 
 def test_junit(capsys):

@@ -24,7 +24,8 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_crossing.p
 if TYPE_CHECKING:
     from .mission import MissionConfig, MissionResult
 
-__all__ = ["add_commands", "config_from_args", "experiment_command", "format_run_text", "run_command"]
+__all__ = ["add_commands", "config_from_args", "experiment_args", "experiment_command", "format_run_text",
+           "run_command"]
 
 
 def _probability(text: str) -> float:
@@ -118,7 +119,8 @@ def add_commands(subparsers) -> None:
     r.add_argument("--seed", type=int, default=0, help="seeds the wind, sensors, roamers and faults (default 0)")
     r.add_argument("--record", metavar="FILE.jsonl", help="write the flight log, one JSON line per BP step")
     r.add_argument("--plot", metavar="FILE.png", help="draw the flight (needs the 'plot' extra)")
-    r.add_argument("--format", choices=["text", "json"], default="text")
+    r.add_argument("--format", choices=["text", "json"], default="text",
+                   help="text for people (default), json for programs")
     r.add_argument("--unverified", action="store_true", help="fly even without a passing check of the model")
     r.add_argument("--strategy", choices=STRATEGIES, default="priority",
                    help="the event selection strategy (default priority: the one liveness was verified for)")
@@ -157,8 +159,10 @@ def add_commands(subparsers) -> None:
                     "and avoidance b-threads (arm 'baseline', -p safety=false -p avoidance=false, flown unverified) "
                     "on the same seeds, which draw the gusts, sensor noise, lidar dropout and roamers. Exit code: 0 "
                     "done and the bp arm never collided, 1 a bp-arm collision, 2 an error.")
-    x.add_argument("--model", default=str(DEFAULT_MODEL), help="a navigation model with safety and avoidance "
-                   "parameters (default: the shipped models/nav_crossing.py)")
+    x.add_argument("model", nargs="?", default=None, metavar="MODEL",
+                   help="a navigation model with safety and avoidance parameters (default: the shipped "
+                        "models/nav_crossing.py)")
+    x.add_argument("--model", dest="model_option", default=None, help=argparse.SUPPRESS)  # the old spelling
     x.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter for both arms, as a JSON literal (repeatable)")
     x.add_argument("--runs", type=int, default=100, help="missions per arm (default 100)")
@@ -167,9 +171,11 @@ def add_commands(subparsers) -> None:
     x.add_argument("--faults", choices=sorted(FAULTS), default="moderate",
                    help="sensor and weather faults: moderate = 10%% lidar dropout, 0.1 m position noise, 2 m/s gusts "
                         "(default); strong = 30%%, 0.15 m, 2 m/s")
-    x.add_argument("--out", metavar="DIR",
-                   help="write runs.jsonl (one row per mission, as it ends) and experiment.json")
-    x.add_argument("--format", choices=["text", "json"], default="text")
+    x.add_argument("-o", "--output", dest="out", metavar="DIR",
+                   help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
+    x.add_argument("--out", dest="out_option", default=None, help=argparse.SUPPRESS)  # the old spelling
+    x.add_argument("--format", choices=["text", "json"], default="text",
+                   help="text for people (default), json for programs")
     x.set_defaults(func=experiment_command)
 
 
@@ -260,8 +266,20 @@ def run_command(args: argparse.Namespace) -> int:
     return 0 if result.outcome == "reached_goal" or result.accepted else 1
 
 
+def experiment_args(args: argparse.Namespace) -> argparse.Namespace:
+    """``experiment``'s arguments with the old spellings (``--model M``, ``--out D``) resolved, with a warning,
+    and the default model filled in."""
+    for old, new in (("model", "the model first, bpverify experiment MODEL"), ("out", "-o/--output")):
+        if getattr(args, f"{old}_option") is not None:
+            print(f"bpverify experiment: --{old} is deprecated: give {new}", file=sys.stderr)
+    args.model = args.model_option or args.model or str(DEFAULT_MODEL)
+    args.out = args.out or args.out_option
+    return args
+
+
 def experiment_command(args: argparse.Namespace) -> int:
     """``bpverify experiment``: 0 done with no collision in the bp arm, 1 a bp-arm collision, 2 an error."""
+    args = experiment_args(args)
     from .mission import MissionConfig
 
     try:
