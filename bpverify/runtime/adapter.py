@@ -39,7 +39,7 @@ from bpverify.errors import InvalidArgument
 from nav_bthreads.events import box
 
 from ..events import Event
-from .obstacles import MovingObstacle, settled_cell
+from .obstacles import MovingObstacle, cells_gap, settled_cell
 from .sensors import GPS, Barometer, Lidar, WindGusts
 from .vehicle import Phase, Vehicle, VehicleParams, error_loop, tracking_error_bound
 
@@ -221,17 +221,11 @@ class ObstacleTrack:
 
     def could_be(self, centre: np.ndarray, uncertainty: float, cell: Cell) -> bool:
         """Whether `settled` of some centre within `uncertainty` (m) of `centre` is `cell`."""
-        d, c, big = self.world.dims, self.world.cell_size, self.world.plan.options.body_radius
-
-        def gap(of: Cell) -> float:
-            lo = np.asarray(of, dtype=np.float64) * c
-            p = np.asarray(centre, dtype=np.float64)[:d]
-            g = np.maximum(np.maximum(lo - p, p - (lo + c)), 0.0)
-            return math.sqrt(float(g @ g))
-
+        c, big = self.world.cell_size, self.world.plan.options.body_radius
+        here = cells_gap(self.here, centre, c)
         if tuple(cell) == self.here:
-            return gap(self.here) < big + uncertainty
-        return gap(self.here) + uncertainty >= big and gap(cell) <= uncertainty
+            return here < big + uncertainty
+        return here + uncertainty >= big and cells_gap(cell, centre, c) <= uncertainty
 
     def deviate(self, t: float, towards: Sequence[int]) -> None:
         """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed."""

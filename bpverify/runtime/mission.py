@@ -62,6 +62,7 @@ from .adapter import (
 )
 from .engine import STRATEGIES, Engine, bits
 from .monitor import Alarm, Monitor
+from .obstacles import cells_gap
 from .perception import ObstacleTracker
 from .refinement import (
     RefinementParams,
@@ -257,10 +258,11 @@ def preflight(plan, config: MissionConfig) -> Preflight:
 
     Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the tracking error bound
     plus the estimation allowance of the position noise; per dynamic obstacle, at its world's speed (or
-    `MissionConfig.obstacle_speed`), `obstacle_round_facts`: ``obstacle-in-swept-cells(k)`` (its body stays
-    in its reported cell and the next within a period) and, for a patrol, ``obstacle-stays-bounded(k)``
-    (it leaves each cell of its route within the rounds the model lets it stay); ``takeoff-fits`` (the climb
-    ends within a period);
+    `MissionConfig.obstacle_speed`), `obstacle_round_facts`: ``obstacle-in-swept-cells(k)`` (a body of the
+    radius the model reserves stays in its reported cell and the next within a period), for a patrol
+    ``obstacle-schedule(k)`` (the flight's period and speed give the model's schedule), and
+    ``perception-margin(k)`` (the body's radius and the perception's error fit in the reserved radius);
+    ``takeoff-fits`` (the climb ends within a period);
     ``landing-leaves-the-level`` (the model forgets the UAV once it lands, but keeps its last cell clear for
     one more round with look-ahead 2: within that round the descent must take the UAV's ball below the
     obstacles' balls at the flight level).
@@ -420,8 +422,7 @@ class MissionResult:
     (`nav_bthreads.plan.NavOptions.accept`). ``perception`` (with lidar tracking): scans, the largest distance
     of a fresh track from its body, the longest an obstacle went unseen at a round's end, and how many
     reports came a period or more after the last sighting. ``top_speed`` and ``top_accel`` are the true
-    vehicle's largest, over
-    every integration step. ``notices`` are the faults handled without
+    vehicle's largest, over every integration step. ``notices`` are the faults handled without
     failing safe (time, kind, message): a GPS jump the lidar stands in for. The trace: ``times`` (N,),
     ``trajectory`` (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
     ``references`` (time, event, reference point) per UAV action.
@@ -786,11 +787,8 @@ class _Flight:
     def _within_reach(self, centre: np.ndarray, radius: float) -> bool:
         """Whether a ball at `centre` meets the cells the UAV may sweep this round or the next (within two
         cells of its cell)."""
-        c, d = self.world.cell_size, self.world.dims
-        lo = (np.asarray(self.cell, dtype=np.float64) - 2) * c
-        p = np.asarray(centre, dtype=np.float64)[:d]
-        gap = np.maximum(np.maximum(lo - p, p - (lo + 5 * c)), 0.0)
-        return math.sqrt(float(gap @ gap)) <= radius
+        corner = tuple(x - 2 for x in self.cell)
+        return cells_gap(corner, centre, self.world.cell_size, span=5) <= radius
 
     def _perceive(self) -> None:
         """A tracking scan (at the true position, of the true bodies, read from the estimate), and how far

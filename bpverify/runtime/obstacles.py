@@ -17,7 +17,7 @@ import numpy as np
 
 from bpverify.errors import InvalidArgument
 
-__all__ = ["MovingObstacle", "obstacle_arrays", "settled_cell"]
+__all__ = ["MovingObstacle", "cells_gap", "obstacle_arrays", "settled_cell"]
 
 
 def _number(name: str, value: float, positive: bool = True) -> float:
@@ -221,13 +221,22 @@ def settled_cell(here: Sequence[int], centre: Sequence[float], radius: float, ce
     >>> settled_cell((0, 0), (1.2, 0.5), 0.3, 1.0), settled_cell((0, 0), (1.31, 0.5), 0.3, 1.0)
     ((0, 0), (1, 0))
     """
-    d = len(here)
-    lo = np.asarray(here, dtype=np.float64) * cell_size
-    p = np.asarray(centre, dtype=np.float64)[:d]
-    gap = np.maximum(np.maximum(lo - p, p - (lo + cell_size)), 0.0)
-    if math.sqrt(float(gap @ gap)) < radius:
+    if cells_gap(here, centre, cell_size) < radius:
         return tuple(int(i) for i in here)
-    return tuple(int(i) for i in np.floor(p / cell_size))
+    return tuple(int(i) for i in np.floor(np.asarray(centre, dtype=np.float64)[:len(here)] / cell_size))
+
+
+def cells_gap(corner: Sequence[int], point: Sequence[float], cell_size: float, span: int = 1) -> float:
+    """Distance (m) from `point` to the box of `span` cells a side whose lowest cell is `corner` (0 inside),
+    over the cell's axes.
+
+    >>> cells_gap((0, 0), (1.3, 0.5), 1.0), cells_gap((0, 0), (1.3, 0.5), 1.0, span=2)
+    (0.30000000000000004, 0.0)
+    """
+    lo = np.asarray(corner, dtype=np.float64) * cell_size
+    p = np.asarray(point, dtype=np.float64)[:len(corner)]
+    gap = np.maximum(np.maximum(lo - p, p - (lo + span * cell_size)), 0.0)
+    return math.sqrt(float(gap @ gap))
 
 
 def obstacle_arrays(obstacles: Iterable[MovingObstacle], t: float) -> tuple[np.ndarray, np.ndarray]:
