@@ -57,7 +57,7 @@ class NavOptions:
     repulsion: float = 4.0  # eta in U = eta * (1/D - 1/rho)^2
     lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
     period: float = 2.0  # s: the control period the patrols' schedules are computed for (the preflight holds it)
-    body_radius: float = 0.25  # m: the dynamic obstacles' body radius the schedules assume
+    body_radius: float = 0.25  # m reserved for an obstacle's body and the perception's error (the schedules' radius)
     min_height: int = 1  # 3D worlds: lowest flight level outside take-off and landing
     fence: tuple[Cell, Cell] | None = None  # geofence: the lowest and highest corner of the allowed box
     corridor: int | None = None  # fly only within this Chebyshev distance of the global A* route; None: anywhere
