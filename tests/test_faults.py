@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
-from bpverify.runtime.adapter import NavWorld, PoseEstimator, ScanMatcher, estimation_allowance
+from bpverify.runtime.estimator import PoseEstimator, ScanMatcher, estimation_allowance
 from bpverify.runtime.mission import MissionConfig, fly, load_mission
 from bpverify.runtime.sensors import Lidar
+from bpverify.runtime.world import NavWorld
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
 HIDDEN_WORLD = '''"""A patrol, a roaming bird and a wall the map does not show. The bird may sit on the goal for as

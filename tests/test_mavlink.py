@@ -7,8 +7,10 @@ import pytest
 
 pytest.importorskip("pymavlink")
 
-from bpverify.runtime.adapter import NavWorld  # noqa: E402
-from bpverify.runtime.mavlink import (  # noqa: E402
+from bpverify.runtime.mission import MissionConfig, load_mission, vehicle_for  # noqa: E402
+from bpverify.runtime.world import NavWorld  # noqa: E402
+from bpverify.vehicles import Phase  # noqa: E402
+from bpverify.vehicles.mavlink import (  # noqa: E402
     MavlinkError,
     MavlinkVehicle,
     VehicleServer,
@@ -16,8 +18,7 @@ from bpverify.runtime.mavlink import (  # noqa: E402
     ned_to_world,
     world_to_ned,
 )
-from bpverify.runtime.mission import MissionConfig, load_mission, vehicle_for  # noqa: E402
-from bpverify.runtime.vehicle import Phase, VehicleParams  # noqa: E402
+from bpverify.vehicles.pointmass import VehicleParams  # noqa: E402
 
 WORLD = '''"""One patrol, for the MAVLink test."""
 from nav_bthreads.plan import NavOptions

@@ -17,7 +17,7 @@ from bpverify.runtime import mission as mission_module
 from bpverify.runtime.commands import add_commands
 from bpverify.runtime.mission import MissionConfig, UnsafeParameters, fly, load_mission
 from bpverify.runtime.monitor import record_verified
-from bpverify.runtime.vehicle import VehicleParams
+from bpverify.vehicles.pointmass import VehicleParams
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
 FIELDS = {"outcome", "navigation_time", "sim_time", "wall_time", "odometry", "min_clearance", "replans", "bp_steps",
@@ -76,15 +76,15 @@ def test_the_log_is_flushed_line_by_line(small, tmp_path):
     log = tmp_path / "crash.jsonl"
     script = textwrap.dedent(f"""
         import os
-        from bpverify.runtime import adapter
+        from bpverify.vehicles import simulated
         from bpverify.runtime.mission import fly, load_mission
-        original, calls = adapter.SimVehicle.advance, [0]
+        original, calls = simulated.SimVehicle.advance, [0]
         def advance(self, n):
             calls[0] += 1
             if calls[0] == 150:
                 os._exit(3)
             return original(self, n)
-        adapter.SimVehicle.advance = advance
+        simulated.SimVehicle.advance = advance
         fly(load_mission({str(small)!r}, {{}}), record={str(log)!r})
     """)
     done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)

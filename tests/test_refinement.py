@@ -10,7 +10,7 @@ import pytest
 from bpverify.errors import InvalidArgument
 from bpverify.runtime.refinement import RefinementParams, format_refinement, prove_refinement
 from bpverify.runtime.sensors import WindGusts
-from bpverify.runtime.vehicle import Vehicle, VehicleParams, move_time, tracking_error_bound
+from bpverify.vehicles.pointmass import Vehicle, VehicleParams, move_time, tracking_error_bound
 
 DEFAULT = RefinementParams.from_vehicle()
 

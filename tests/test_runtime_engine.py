@@ -213,7 +213,7 @@ def test_monitor_accepts_what_the_model_allows_and_names_what_broke(small_nav):
 
 
 def test_navigation_alarm_sentences(small_nav):
-    from bpverify.runtime.adapter import describe_event
+    from bpverify.runtime.world import describe_event
 
     engine = Engine(load_mission(small_nav, {}).program)
     monitor = Monitor(engine, describe_event)

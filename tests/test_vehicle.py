@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 from bpverify.errors import InvalidArgument
 from bpverify.runtime.sensors import WindGusts
-from bpverify.runtime.vehicle import Phase, Vehicle, VehicleParams, move_time, tracking_error_bound
+from bpverify.vehicles import Phase
+from bpverify.vehicles.pointmass import Vehicle, VehicleParams, move_time, tracking_error_bound
 
 P = VehicleParams()
 BOUND = tracking_error_bound(P)

@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING
 from bpverify.errors import BPError, ModelError
 
 from ..models import parse_params
+from ..vehicles.pointmass import VehicleParams
 from .engine import STRATEGIES
 from .experiment import BASELINE, FAULTS, Arm, check_arm, run_experiment
 from .monitor import require_verified
-from .vehicle import VehicleParams
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_crossing.py"
 

@@ -46,21 +46,11 @@ from nav_bthreads.events import TICK
 from ..events import Event
 from ..models import compile_model
 from ..program import CompiledProgram
-from .adapter import (
-    UAV_ACTIONS,
-    MapFix,
-    NavWorld,
-    ObstacleTrack,
-    PoseEstimator,
-    Samples,
-    ScanMatcher,
-    SimVehicle,
-    VehiclePort,
-    describe_event,
-    estimation_allowance,
-    fmt_cell,
-)
+from ..vehicles import Phase, Samples, VehiclePort
+from ..vehicles.pointmass import VehicleParams, estimate_gain, move_time, tracking_error_bound
+from ..vehicles.simulated import SimVehicle
 from .engine import STRATEGIES, Engine, bits
+from .estimator import MapFix, PoseEstimator, ScanMatcher, estimation_allowance
 from .monitor import Alarm, Monitor
 from .obstacles import cells_gap
 from .perception import ObstacleTracker
@@ -72,7 +62,7 @@ from .refinement import (
     prove_refinement,
 )
 from .sensors import Lidar, WindGusts
-from .vehicle import Phase, VehicleParams, estimate_gain, move_time, tracking_error_bound
+from .world import UAV_ACTIONS, NavWorld, ObstacleTrack, describe_event, fmt_cell
 
 __all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "UnsafeParameters",
            "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
@@ -481,7 +471,7 @@ def fly(mission: Mission, config: MissionConfig | None = None, record: str | os.
     """Fly `mission` and return what happened.
 
     `vehicle` is the vehicle to command (default: the simulated `SimVehicle` with `config`'s wind and GPS
-    faults; `bpverify.runtime.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
+    faults; `bpverify.vehicles.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
     (with `format_preflight`'s report) when the refinement is not proved, and `InvalidArgument` for faults
     that do not fit the world. `record` names a JSON Lines flight log.
     """

@@ -16,7 +16,7 @@ during every period,
 Then a discrete run in which the cells of (a) and the cells of (b) are disjoint at every step is a
 flight in which the bodies are disjoint at every instant. The vehicle enters only through two numbers:
 its distance from the segment between consecutive references is at most ``tracking_error``
-(`bpverify.runtime.vehicle.tracking_error_bound` proves it for `Vehicle`), and its reference profile is
+(`bpverify.vehicles.pointmass.tracking_error_bound` proves it for `Vehicle`), and its reference profile is
 time-optimal rest-to-rest under ``max_speed`` and ``max_accel``.
 
 Each fact is one z3 query over the reals (linear, or polynomial of degree 2, both decidable), asking for
@@ -44,7 +44,7 @@ import z3
 
 from bpverify.errors import InvalidArgument
 
-from .vehicle import VehicleParams, tracking_error_bound
+from ..vehicles.pointmass import VehicleParams, tracking_error_bound
 
 __all__ = ["RefinementParams", "RefinementResult", "format_refinement", "prove_refinement"]
 

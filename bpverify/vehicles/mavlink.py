@@ -26,9 +26,10 @@ import numpy as np
 
 from bpverify.errors import BPError, InvalidArgument
 
-from .adapter import NavWorld, Samples
-from .mission import Mission, MissionConfig, MissionResult, fly, vehicle_for
-from .vehicle import Phase, Vehicle, VehicleParams
+from ..runtime.mission import Mission, MissionConfig, MissionResult, fly, vehicle_for
+from ..runtime.world import NavWorld
+from .pointmass import Vehicle, VehicleParams
+from .port import Phase, Samples
 
 __all__ = ["MavlinkError", "MavlinkVehicle", "VehicleServer", "fly_mavlink", "ned_to_world", "world_to_ned"]
 

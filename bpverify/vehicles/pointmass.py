@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from enum import StrEnum
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -36,7 +35,9 @@ from numpy.typing import ArrayLike
 
 from bpverify.errors import InvalidArgument
 
-__all__ = ["Phase", "Vehicle", "VehicleParams", "error_loop", "estimate_gain", "move_time", "tracking_error_bound"]
+from .port import Phase
+
+__all__ = ["Vehicle", "VehicleParams", "error_loop", "estimate_gain", "move_time", "tracking_error_bound"]
 
 _TOUCHDOWN_MARGIN = 0.02  # m the landing reference goes below the ground beyond the tracking bound
 _SAME_REFERENCE = 1e-9  # m: references closer than this are the same reference
@@ -334,16 +335,6 @@ class _Segment:
             rest = te - tau
             s, v = self._length - a * rest * rest / 2, a * rest
         return self.start + s * self._unit, v * self._unit
-
-
-class Phase(StrEnum):
-    """Flight phase; the order is grounded -> taking_off -> flying -> landing -> landed."""
-
-    GROUNDED = "grounded"
-    TAKING_OFF = "taking_off"
-    FLYING = "flying"
-    LANDING = "landing"
-    LANDED = "landed"
 
 
 class Vehicle:

@@ -1,0 +1,58 @@
+"""The vehicle interface: what a mission commands and reads of a vehicle, whatever flies behind it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Protocol
+
+import numpy as np
+
+__all__ = ["Phase", "Samples", "VehiclePort"]
+
+
+class Phase(StrEnum):
+    """Flight phase; the order is grounded -> taking_off -> flying -> landing -> landed."""
+
+    GROUNDED = "grounded"
+    TAKING_OFF = "taking_off"
+    FLYING = "flying"
+    LANDING = "landing"
+    LANDED = "landed"
+
+
+@dataclass
+class Samples:
+    """What one stretch of flight produced, one row per integration step."""
+
+    t: np.ndarray  # (n,) s
+    truth: np.ndarray  # (n, 3) true position, m
+    estimate: np.ndarray  # (n, 3) the autopilot's estimate, m
+    airborne: np.ndarray  # (n,) bool
+    velocity: np.ndarray  # (n, 3) true velocity, m/s
+    acceleration: np.ndarray  # (n, 3) true acceleration over the step, m/s²
+    alarms: list[tuple[float, str, str]]  # (time, kind, message) of broken assumptions
+    notices: list[tuple[float, str, str]] = field(default_factory=list)  # (time, kind, message) of faults handled
+
+
+class VehiclePort(Protocol):
+    """What a mission commands and reads of a vehicle (`SimVehicle`, or a real one over MAVLink).
+
+    `time` is the mission clock (s, 0 at the start); `advance(n)` lets ``n`` integration steps of the
+    mission's ``sim_dt`` pass and returns what the vehicle did meanwhile.
+    """
+
+    @property
+    def time(self) -> float: ...
+    @property
+    def phase(self) -> Phase: ...
+    @property
+    def busy(self) -> bool: ...
+    @property
+    def odometry(self) -> float: ...
+    def truth(self) -> np.ndarray: ...
+    def estimate(self) -> np.ndarray: ...
+    def takeoff(self) -> None: ...
+    def land(self) -> None: ...
+    def goto(self, reference: np.ndarray) -> None: ...
+    def advance(self, n: int) -> Samples: ...

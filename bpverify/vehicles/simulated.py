@@ -1,0 +1,139 @@
+"""The simulated vehicle port: the point mass (the truth) in gusts, flown on its autopilot's position estimate.
+
+The estimator's corrections move the estimate only, eased in at the vehicle's ``estimate_slew``; the truth
+follows through the dynamics.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..runtime.estimator import PoseEstimator
+from ..runtime.sensors import WindGusts
+from .pointmass import Vehicle, VehicleParams, error_loop, tracking_error_bound
+from .port import Phase, Samples
+
+__all__ = ["SimVehicle"]
+
+AIRBORNE = (Phase.TAKING_OFF, Phase.FLYING, Phase.LANDING)
+
+
+@functools.lru_cache(maxsize=16)
+def _bound(params: VehicleParams) -> float:
+    return tracking_error_bound(params)
+
+
+class SimVehicle:
+    """The simulated vehicle port: `Vehicle` (the truth) in gusts, flown on its `PoseEstimator`'s estimate.
+
+    The estimator's error reaches the autopilot eased in at ``params.estimate_slew``: a correction moves the
+    estimate at most that fast, never the vehicle. The tracking monitor watches what an autopilot can see:
+    the estimate's offset from the reference, less the loop's known response to the estimate's own
+    corrections (`error_loop`), must stay within `tracking_error_bound` — what is left is the wind's and the
+    sampling's part, the one the bound covers.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    position : array_like
+        Start position on the ground (m).
+    estimator : PoseEstimator
+    wind : WindGusts, optional
+    """
+
+    def __init__(self, params: VehicleParams, position: Sequence[float], estimator: PoseEstimator,
+                 wind: WindGusts | None = None):
+        self.params = params
+        self.vehicle = Vehicle(params, position)
+        self.estimator = estimator
+        self.wind = wind
+        self.bound = _bound(params)
+        self._pending: np.ndarray | None = None
+        self._offset = estimator.error.copy()  # the estimation error the autopilot flies on
+        self._loop = error_loop(params.bandwidth, params.sim_dt)
+        self._response = np.zeros((2, 3))  # the loop's response to the estimation error, per axis
+        self._next_fix = 0.0
+        self._tracking_alarm = False
+
+    @property
+    def time(self) -> float:
+        return self.vehicle.time
+
+    @property
+    def phase(self) -> Phase:
+        return self.vehicle.phase
+
+    @property
+    def busy(self) -> bool:
+        return self.vehicle.busy
+
+    @property
+    def odometry(self) -> float:
+        return self.vehicle.odometry
+
+    def truth(self) -> np.ndarray:
+        return self.vehicle.position
+
+    def estimate(self) -> np.ndarray:
+        return self.vehicle.position + self._offset
+
+    def takeoff(self) -> None:
+        self.vehicle.takeoff()
+
+    def land(self) -> None:
+        self.vehicle.land(margin=self.estimator.allowance)
+
+    def goto(self, reference: np.ndarray) -> None:
+        """Track `reference` (m) from the next step on."""
+        self._pending = np.asarray(reference, dtype=np.float64)
+
+    def advance(self, n: int) -> Samples:
+        """Integrate `n` steps of ``sim_dt``."""
+        v, est, dt = self.vehicle, self.estimator, self.params.sim_dt
+        slew = self.params.estimate_slew * dt
+        ts = np.empty(n)
+        truth = np.empty((n, 3))
+        estimate = np.empty((n, 3))
+        velocity = np.empty((n, 3))
+        acceleration = np.empty((n, 3))
+        airborne = np.empty(n, dtype=bool)
+        alarms: list[tuple[float, str, str]] = []
+        notices: list[tuple[float, str, str]] = []
+        offset, response = self._offset, self._response
+        step, b = self._loop
+        for j in range(n):
+            gap = est.error - offset
+            norm = math.sqrt(float(gap @ gap))
+            if norm > 0:
+                offset = offset + (gap if norm <= slew else gap * (slew / norm))
+            wind = None if self.wind is None else self.wind.step(dt)
+            flying = v.phase == Phase.FLYING
+            integrated = v.phase in AIRBORNE
+            x = v.step(dt, self._pending, wind, offset)
+            response = step @ response + np.outer(b, offset) if integrated else np.zeros((2, 3))
+            if flying:  # the vehicle takes references only while flying: keep one sent during the climb
+                self._pending = None
+            t = v.time
+            phase = v.phase
+            seen = x + offset
+            if phase in (Phase.TAKING_OFF, Phase.FLYING):
+                err = float(np.linalg.norm(seen - v.reference - response[0] - offset))
+                if err > self.bound + 1e-9 and not self._tracking_alarm:
+                    self._tracking_alarm = True
+                    alarms.append((t, "tracking", f"tracking error {err:.4f} m (the estimate's offset from the "
+                                                  f"reference less the response to its corrections) exceeds the "
+                                                  f"proved bound {self.bound:.4f} m (wind beyond the vehicle's "
+                                                  f"max_gust {self.params.max_gust:g} m/s?)"))
+            if t >= self._next_fix - 1e-9:
+                self._next_fix += est.interval
+                report = est.update(t, x, phase in AIRBORNE)
+                if report is not None:
+                    (alarms if report[1] else notices).append((t, "gps", report[0]))
+            ts[j], truth[j], estimate[j], airborne[j] = t, x, seen, phase in AIRBORNE
+            velocity[j], acceleration[j] = v.velocity, v.acceleration
+        self._offset, self._response = offset, response
+        return Samples(ts, truth, estimate, airborne, velocity, acceleration, alarms, notices)
