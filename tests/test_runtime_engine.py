@@ -116,6 +116,33 @@ def test_costs_add_up_with_fsum_and_ties_go_to_the_smallest_event_string():
     assert set(bits(engine.selectable(s))) == kernel.selectable(s, "priority")
 
 
+def test_attribution_names_who_requests_and_who_blocks_each_requested_event():
+    x, y, z = Event("x"), Event("y"), Event("z")
+
+    @bthread
+    def asker():
+        yield sync(request=[x, y])
+        yield sync(request=[z])
+
+    @bthread
+    def guard():
+        yield sync(request=[y], block=[x, z])
+        yield sync(wait_for=[z])
+
+    @bthread
+    def watcher():
+        yield sync(wait_for=[x, y], block=[x])
+
+    program = compile_program(BProgram([asker(), guard(), watcher()], name="who"))
+    engine = Engine(program)
+    s = engine.initial
+    # written out by hand from the three b-threads above
+    assert engine.attribution(s) == {"x": {"requested_by": ["asker"], "blocked_by": ["guard", "watcher"]},
+                                     "y": {"requested_by": ["asker", "guard"], "blocked_by": []}}
+    s = engine.step(s, program.events.index("y"))
+    assert engine.attribution(s) == {"z": {"requested_by": ["asker"], "blocked_by": []}}
+
+
 def test_random_strategy_takes_enabled_system_events_reproducibly(small_nav):
     program = load_mission(small_nav, {}).program
     kernel = Kernel(program)

@@ -242,6 +242,19 @@ class Engine:
                 parts.append(f"{b.name} blocks {_few(ev, blocked, limit)}")
         return "; ".join(parts) or "nothing is requested"
 
+    def attribution(self, state: State) -> dict[str, dict[str, list[str]]]:
+        """Who requests and who blocks each requested event in `state`, by event string:
+        ``{"e": {"requested_by": [b-thread names], "blocked_by": [b-thread names]}}``."""
+        ev, bts = self.program.events, self.program.bthreads
+        req = self.requested(state)
+        out: dict[str, dict[str, list[str]]] = {ev[e]: {"requested_by": [], "blocked_by": []} for e in bits(req)}
+        for i, (b, s) in enumerate(zip(bts, state, strict=True)):
+            for e in bits(self._req[i][s]):
+                out[ev[e]]["requested_by"].append(b.name)
+            for e in bits(self._block[i][s] & req):
+                out[ev[e]]["blocked_by"].append(b.name)
+        return out
+
     def labels(self, state: State, which: tuple[int, ...] | None = None) -> dict[str, str]:
         """The state labels of the b-threads `which` (default all), by b-thread name."""
         ids = range(len(state)) if which is None else which

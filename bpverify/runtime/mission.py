@@ -534,8 +534,9 @@ class _Flight:
         matcher = ScanMatcher(self.world, self.lidar)
 
         def locate(t: float, truth: np.ndarray, estimate: np.ndarray) -> MapFix:
-            return matcher.match(estimate, self.lidar.scan(truth, self.world.occupied, self.world.cell_size,
-                                                           *self._bodies(t), rng_fix))
+            ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, *self._bodies(t), rng_fix)
+            self._log_scan(t, truth, self.lidar, ranges, "map")
+            return matcher.match(estimate, ranges)
 
         estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump, dims=self.world.dims,
                                   locate=locate)
@@ -581,12 +582,30 @@ class _Flight:
                             "bthreads": [b.name for b in self.mission.program.bthreads],
                             "cell_size": self.world.cell_size, "period": self.period,
                             "max_speed": self.vp.max_speed, "max_accel": self.vp.max_accel, "radius": self.vp.radius,
-                            "sim_dt": self.vp.sim_dt})
+                            "sim_dt": self.vp.sim_dt, "world": self._world_json()})
         outcome, reason = self._fly()
         result = self._result(outcome, reason, time.perf_counter() - wall)
         if self.log:
             self.log.write({"type": "end", **result.to_json()})
         return result
+
+    def _world_json(self) -> dict:
+        """The start row's map: grid, static obstacles (hidden ones included and listed), the flight's cells."""
+        w, plan = self.world, self.plan
+        return {"dims": w.dims, "shape": list(w.shape), "cell_size": w.cell_size, "altitude": w.altitude,
+                "occupied": np.argwhere(w.occupied).tolist(), "hidden": sorted(list(c) for c in w.hidden),
+                "start": list(plan.flight_start), "goal": list(plan.flight_goal), "home": list(plan.flight_home),
+                "obstacle_radius": self.config.obstacle_radius}
+
+    def _log_scan(self, t: float, origin: np.ndarray, lidar: Lidar, ranges: np.ndarray, sensor: str) -> None:
+        """A ``scan`` row: the horizontal line of a lidar scan taken at `origin` (null: no return)."""
+        if self.log:
+            n = lidar.n_rays
+            line = int(np.argmin(np.abs(lidar.directions[::n, 2])))  # the scan line nearest elevation 0
+            ring = ranges[line * n:(line + 1) * n]
+            self.log.write({"type": "scan", "t": round(t, 6), "sensor": sensor, "origin": _xyz(origin),
+                            "angle_min": 0.0, "angle_increment": 2 * math.pi / n, "range_max": lidar.max_range,
+                            "ranges": [None if not math.isfinite(r) else round(float(r), 3) for r in ring]})
 
     def _fly(self) -> tuple[str, str]:
         while self.alarm is None:
@@ -648,20 +667,25 @@ class _Flight:
 
     def _step(self, e: int, ev: Event, source: str) -> None:
         """Step the engine on `ev` and log it; a failed b-thread (possible only in unverified models) is an alarm."""
+        who = self.engine.attribution(self.state) if self.log else {}
         self.state = self.engine.step(self.state, e)
         self.bp_steps += 1
-        self._log_step(ev, source)
+        self._log_step(ev, source, who)
         failed = self.engine.failed(self.state)
         if failed is not None:
             self._raise("failure", f"b-thread {failed[0]} failed after {ev}: {failed[1]}", failed[0], str(ev))
 
-    def _log_step(self, ev: Event, source: str) -> None:
-        """One line per BP step: time, state, event, pose, the reference commanded (by `ev` if it is a UAV
+    def _log_step(self, ev: Event, source: str, who: dict) -> None:
+        """One line per BP step: time, state, event, who requested it and who blocked what was requested
+        (`Engine.attribution` of the state before), pose, the reference commanded (by `ev` if it is a UAV
         action), the obstacles and the hidden obstacles reported."""
         if self.log:
             t = self.port.time
             ref = self._target(ev)
-            self.log.write({"type": "step", "n": self.bp_steps, "t": round(t, 6), "event": str(ev), "source": source,
+            text = str(ev)
+            self.log.write({"type": "step", "n": self.bp_steps, "t": round(t, 6), "event": text, "source": source,
+                            "requested_by": who.get(text, {}).get("requested_by", []),
+                            "blocked": {e: w["blocked_by"] for e, w in who.items() if w["blocked_by"]},
                             "state": list(self.state), "pose": _xyz(self.port.estimate()),
                             "truth": _xyz(self.port.truth()), "reference": _xyz(self.reference if ref is None else ref),
                             "obstacles": [{"k": tr.k, "cell": list(tr.here), "position": _xyz(tr.position(t))}
@@ -789,6 +813,7 @@ class _Flight:
         centres, radii = self._bodies(t)
         ranges = self.scanner.scan(self.port.truth(), self.world.occupied, self.world.cell_size, centres, radii,
                                    self.rng_track)
+        self._log_scan(t, self.port.truth(), self.scanner, ranges, "tracking")
         self.tracker.update(t, self.port.estimate(), ranges)
         self.perceived["scans"] += 1
         for k, track in enumerate(self.tracker.tracks):
@@ -867,6 +892,7 @@ class _Flight:
     def _scan(self, t: float) -> None:
         truth = self.port.truth()
         ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, *self._bodies(t), self.rng_lidar)
+        self._log_scan(t, truth, self.lidar, ranges, "hidden")
         cells = self.lidar.detections(self.port.estimate(), ranges, self.world.cell_size, self.world.shape)
         self.detected |= cells & self.world.hidden
 
