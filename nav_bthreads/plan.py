@@ -220,15 +220,20 @@ class NavPlan:
     # -- the navigation b-thread's sync statements --------------------------------------------------
     def nav_sync(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
                  holding: bool) -> Sync:
-        """What the navigator requests at `cell`: every legal move (cost g + h), hover, and landing.
-
-        It waits for `nav_waits`. `target` None means "land now". Costs: a move c -> n costs step(c, n) + h(n); hovering
-        HOVER_COST + h(c); landing at the target 0, anywhere else DETOUR_LAND_COST (a fail-safe).
-        """
+        """What the navigator requests at `cell`: every action of `action_costs`, with those costs; it waits
+        for `nav_waits`."""
         key = (cell, target, known, trap, holding)
         s = self._syncs.get(key)
-        if s is not None:
-            return s
+        if s is None:
+            cost = self.action_costs(cell, target, known, trap, holding)
+            s = self._syncs[key] = sync(request=list(cost), wait_for=self.nav_waits, cost=cost)
+        return s
+
+    def action_costs(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
+                     holding: bool) -> dict[Event, float]:
+        """The planner's cost of every UAV action at `cell`: a move c -> n costs step(c, n) + h(n); hovering
+        HOVER_COST + h(c); landing at the target 0, anywhere else DETOUR_LAND_COST (a fail-safe). `target`
+        None means "land now"; `trap` cells are blocked (a replan out of a local minimum)."""
         cost: dict[Event, float] = {}
         if target is None:
             h = {cell: 0.0}
@@ -243,9 +248,7 @@ class NavPlan:
         base = 0.0 if math.isinf(here) else here
         cost[hover(cell)] = (0.0 if holding else HOVER_COST) + base
         cost[land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
-        s = sync(request=list(cost), wait_for=self.nav_waits, cost=cost)
-        self._syncs[key] = s
-        return s
+        return cost
 
     @cached_property
     def nav_waits(self) -> tuple[Event, ...]:

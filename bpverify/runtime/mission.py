@@ -33,7 +33,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -44,11 +44,12 @@ from bpverify.errors import BPError, InvalidArgument, ModelError
 from nav_bthreads.events import TICK
 
 from ..events import Event
-from ..models import compile_model
+from ..models import compile_model, load_bprogram
 from ..program import CompiledProgram
 from ..vehicles import Phase, Samples, VehiclePort
 from ..vehicles.pointmass import VehicleParams, estimate_gain, move_time, tracking_error_bound
 from ..vehicles.simulated import SimVehicle
+from .conventional import ConventionalEngine, ConventionalMonitor
 from .engine import STRATEGIES, Engine, bits
 from .estimator import MapFix, PoseEstimator, ScanMatcher, estimation_allowance
 from .monitor import Alarm, Monitor
@@ -184,7 +185,7 @@ class Mission:
     """A navigation model ready to fly: the compiled tables and the `NavPlan` they were compiled from."""
 
     path: str
-    program: CompiledProgram
+    program: CompiledProgram | None  # None: flown by the conventional navigator (`load_plan`)
     plan: Any  # nav_bthreads.plan.NavPlan
     params: dict
 
@@ -217,6 +218,21 @@ def load_mission(path: str | os.PathLike, params: dict | None = None,
                              f"(build it with nav_bthreads.program.navigation_program)")
         _LOADED[key] = Mission(str(path), model.program, plan, model.used)
     return _LOADED[key]
+
+
+def load_plan(path: str | os.PathLike, params: dict | None = None) -> Mission:
+    """A navigation model's plan without its compiled b-threads: what the conventional navigator
+    (`bpverify.runtime.conventional`) flies. Raises `ModelError` as `load_mission` does."""
+    from nav_bthreads.plan import NavPlan
+
+    p = Path(path)
+    if p.suffix == ".json" or not p.is_file():
+        raise ModelError(f"{p}: no navigation model file (.py)")
+    bprogram, _, used = load_bprogram(p, dict(params or {}))
+    plan = bprogram.meta.get("plan")
+    if not isinstance(plan, NavPlan):
+        raise ModelError(f"{p}: not a navigation model: its b-program has no NavPlan in meta['plan']")
+    return Mission(str(path), None, plan, used)
 
 
 # -- the refinement, before flying -------------------------------------------------------------------------
@@ -473,11 +489,12 @@ def fly(mission: Mission, config: MissionConfig | None = None, record: str | os.
     `vehicle` is the vehicle to command (default: the simulated `SimVehicle` with `config`'s wind and GPS
     faults; `bpverify.vehicles.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
     (with `format_preflight`'s report) when the refinement is not proved, and `InvalidArgument` for faults
-    that do not fit the world. `record` names a JSON Lines flight log.
+    that do not fit the world. `record` names a JSON Lines flight log. A mission without a compiled program
+    (`load_plan`) is flown by the conventional navigator, with no preflight and no model to monitor.
     """
     config = config or MissionConfig()
-    check = preflight(mission.plan, config)
-    if not check.ok:
+    check = preflight(mission.plan, config) if mission.program is not None else None
+    if check is not None and not check.ok:
         raise UnsafeParameters(f"{mission.path}: refusing to fly, the model is not proved to refine the flight "
                                f"for these parameters\n{format_preflight(check)}")
     flight = _Flight(mission, config, vehicle)
@@ -542,12 +559,18 @@ class _Flight:
                                   locate=locate)
         wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
         self.port: VehiclePort = vehicle or SimVehicle(vp, self.world.ground(plan.flight_start), estimator, wind)
-        self.engine = Engine(mission.program, config.strategy, config.seed)
-        self.monitor = Monitor(self.engine, describe_event)
-        objects = mission.program.event_objects
-        if objects is None:
-            raise ModelError(f"{mission.path}: the compiled program has no event objects to fly")
-        self.objects: tuple[Event, ...] = objects
+        self.modelled = mission.program is not None
+        if self.modelled:
+            self.engine = Engine(mission.program, config.strategy, config.seed)
+            self.monitor = Monitor(self.engine, describe_event)
+            objects = mission.program.event_objects
+            if objects is None:
+                raise ModelError(f"{mission.path}: the compiled program has no event objects to fly")
+        else:
+            self.engine = ConventionalEngine(plan)
+            self.monitor = ConventionalMonitor()
+            objects = self.engine.objects  # grows as the navigator names events
+        self.objects: Sequence[Event] = objects
         self.state = self.engine.initial
         self.cell = plan.flight_start  # the UAV's cell as the model knows it
         self.reference: np.ndarray | None = None
@@ -576,10 +599,12 @@ class _Flight:
     def run(self) -> MissionResult:
         wall = time.perf_counter()
         if self.log:
-            self.log.write({"type": "start", "model": self.mission.path, "name": self.mission.program.name,
-                            "fingerprint": self.mission.program.fingerprint(), "params": self.mission.params,
-                            "seed": self.config.seed, "strategy": self.config.strategy,
-                            "bthreads": [b.name for b in self.mission.program.bthreads],
+            program = self.mission.program
+            self.log.write({"type": "start", "model": self.mission.path,
+                            "name": program.name if program else "conventional",
+                            "fingerprint": program.fingerprint() if program else None, "params": self.mission.params,
+                            "seed": self.config.seed, "strategy": self.config.strategy if program else "conventional",
+                            "bthreads": [b.name for b in program.bthreads] if program else [],
                             "cell_size": self.world.cell_size, "period": self.period,
                             "max_speed": self.vp.max_speed, "max_accel": self.vp.max_accel, "radius": self.vp.radius,
                             "sim_dt": self.vp.sim_dt, "world": self._world_json()})
@@ -775,7 +800,7 @@ class _Flight:
         for t, kind, message in s.alarms:
             if self.alarm is None:
                 self._raise(kind, message, _ASSUMPTIONS[kind], time_=t)
-        if watch and self.alarm is None:
+        if watch and self.alarm is None and self.modelled:  # the model's assumptions about the obstacles
             t = float(s.t[-1])
             for tr, ob in zip(self.tracks, obstacles, strict=True):
                 if self.tracker is None:  # the ground truth

@@ -1,0 +1,172 @@
+"""The conventional navigator: the same navigation as one control loop in plain Python, no b-threads.
+
+It is the experiment's ``conventional`` arm — what a careful engineer writes without behavioral
+programming or model checking. It calls the planner of the b-threads with the same parameters
+(`NavPlan.action_costs`: f = g + h), adds the same potential field (`NavPlan.field_costs` of every obstacle
+where it was last seen), watches for local minima with the same stall rule and replans with the same
+`NavPlan.trap_cells`, returns home on the same battery threshold, and learns the hidden obstacles the lidar
+reports. Instead of the model's schedules it keeps clear of where each obstacle could be: it never takes
+an action that sweeps a cell within one cell of an obstacle's last reported cell or of the cell its last
+step points to (a constant-velocity prediction). When every action is unsafe it hovers.
+
+`ConventionalEngine` presents it to the mission loop through the interface the loop drives a compiled
+program's `Engine` by (choose, step, index); `ConventionalMonitor` accepts every world event, since there
+is no model whose assumptions the world could leave.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from nav_bthreads.events import BATTERY_LOW, TAKEOFF, land, replan, swept
+
+from ..events import Event
+from .monitor import Alarm
+
+__all__ = ["ConventionalEngine", "ConventionalMonitor"]
+
+class ConventionalEngine:
+    """The conventional navigator's loop, stepped by the mission one event at a time.
+
+    Parameters
+    ----------
+    plan : nav_bthreads.plan.NavPlan
+        The mission's plan: the world, the planner's tables and the options (field, stall rule, battery).
+    """
+
+    strategy = "conventional"
+    env_ids: tuple[int, ...] = ()
+
+    def __init__(self, plan: Any):
+        self.plan = plan
+        self.objects: list[Event] = []
+        self._ids: dict[str, int] = {}
+        self.cell = plan.flight_start
+        self.target = plan.flight_goal
+        self.known: frozenset = frozenset()
+        self.trap: frozenset = frozenset()
+        self.flying = False
+        self.battery = plan.battery
+        self.sent_home = False
+        self.best, self.stall = math.inf, 0
+        self.seen_at: dict[int, tuple] = {}  # obstacle k: its last reported cell
+        self.heading: dict[int, tuple] = {}  # obstacle k: its last step (cells)
+        self.hold = 0
+        self.initial = self._snapshot()
+
+    # -- the engine interface the mission loop drives ----------------------------------------------------
+    def index(self, event: str | Event) -> int:
+        """The id of `event` (its string or the event), registered on first sight."""
+        text = str(event)
+        i = self._ids.get(text)
+        if i is None:
+            i = self._ids[text] = len(self.objects)
+            self.objects.append(event if isinstance(event, Event) else Event(text))
+        return i
+
+    def choose(self, state: tuple) -> int | None:
+        """The next system event: a replan or the return home when due, else the safest cheapest action."""
+        if not self.flying:
+            return self.index(TAKEOFF)
+        if self.stall >= self.plan.options.stall_rounds:
+            return self.index(replan(self.cell))
+        if self.battery <= self.plan.low_threshold and not self.sent_home:
+            return self.index(BATTERY_LOW)
+        return self.index(self._action())
+
+    def step(self, state: tuple, e: int) -> tuple:
+        """Take event `e` (the loop's choice, or a world event) into the navigator's state."""
+        ev = self.objects[e]
+        plan = self.plan
+        if ev == TAKEOFF:
+            self.flying = True
+        elif ev.name in ("move", "hover"):
+            if ev.name == "move":
+                self.cell = tuple(ev.data[1])
+            self.hold = max(0, self.hold - 1)
+            self.battery -= 1
+            if plan.options.replan and not self.trap and self.target is not None:
+                here = plan.distances(self.target, self.known).get(self.cell, math.inf)
+                self.best, self.stall = (here, 0) if here < self.best - 1e-9 else (self.best, self.stall + 1)
+        elif ev.name == "replan":
+            self.trap, self.best, self.stall = plan.trap_cells(self.cell, self.target, self.known), math.inf, 0
+        elif ev == BATTERY_LOW:
+            self.sent_home, self.target, self.best, self.stall = True, plan.flight_home, math.inf, 0
+        elif ev.name == "seen":
+            self.known, self.best, self.stall = self.known | {tuple(ev.data[0])}, math.inf, 0
+        elif ev.name == "obstacle":
+            k, c = ev.data[0], tuple(ev.data[1])
+            if k in self.seen_at:
+                self.heading[k] = tuple(a - b for a, b in zip(c, self.seen_at[k], strict=True))
+            self.seen_at[k] = c
+        elif ev.name == "operator":
+            cmd = ev.data[0]
+            if cmd == "hold":
+                self.hold = plan.options.hold_rounds
+            elif cmd == "home" and self.target is not None:
+                self.target = plan.flight_home
+            elif cmd == "land":
+                self.target = None
+        return self._snapshot()
+
+    def failed(self, state: tuple) -> None:
+        return None
+
+    def attribution(self, state: tuple) -> dict:
+        return {}
+
+    def allowed_env(self, state: tuple) -> int:
+        return 0
+
+    def requested(self, state: tuple) -> int:
+        return 1
+
+    def describe(self, state: tuple, limit: int = 4) -> str:
+        return f"the conventional navigator at {self.cell}"
+
+    def labels(self, state: tuple, which: tuple[int, ...] | None = None) -> dict[str, str]:
+        return {}
+
+    # -- the navigation ------------------------------------------------------------------------------
+    def _action(self) -> Event:
+        plan = self.plan
+        if self.battery <= 1:  # the last unit: land where it is, as the battery b-thread forces
+            return land(self.cell)
+        cost = plan.action_costs(self.cell, self.target, self.known, self.trap, self.hold > 0)
+        for o in self.seen_at.values():
+            if plan.options.avoidance:
+                for ev, u in plan.field_costs(o).items():
+                    if ev in cost:
+                        cost[ev] += u
+        danger = self._danger()
+        safe = [ev for ev in cost if not swept(ev, plan.flight_start) & danger]
+        if not safe:
+            return next(ev for ev in cost if ev.name == "hover")
+        return min(safe, key=lambda ev: (cost[ev], str(ev)))
+
+    def _danger(self) -> frozenset:
+        """The cells within one cell of where each obstacle is and of where its last step points."""
+        plan = self.plan
+        out: set = set()
+        for k, c in self.seen_at.items():
+            step = self.heading.get(k, (0,) * len(c))
+            ahead = tuple(a + b for a, b in zip(c, step, strict=True))
+            out |= plan.around(c) | plan.around(ahead)
+        return frozenset(out)
+
+    def _snapshot(self) -> tuple:
+        """The state as logs and alarms show it (JSON-friendly)."""
+        return (list(self.cell), None if self.target is None else list(self.target), self.battery,
+                sorted(list(c) for c in self.known), self.stall)
+
+
+class ConventionalMonitor:
+    """No model, so nothing for the world to leave: every world event is accepted."""
+
+    def __init__(self) -> None:
+        self.alarms: list[Alarm] = []
+
+    def check(self, state: tuple, ev: Event, t: float) -> None:
+        return None
+
