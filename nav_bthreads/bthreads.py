@@ -16,7 +16,6 @@ from .events import (
     BATTERY_LOW,
     COMMANDS,
     LANDINGS,
-    MOVES,
     TAKEOFF,
     TICK,
     UAV_ACTIONS,
@@ -264,7 +263,7 @@ def lidar(plan: NavPlan):
         if due:
             found = found | {(yield sync(request=[seen(c) for c in due], block=UAV_ACTIONS)).data[0]}
             continue
-        e = yield sync(wait_for=MOVES | LANDINGS)
+        e = yield sync(wait_for=plan.departures(cell))
         if e.name == "land":
             return
         cell = e.data[1]

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
-from bpverify import Event, Memo, Sync, sync
+from bpverify import Event, EventSet, Memo, Sync, sync
 from bpverify.errors import InvalidArgument
 
 from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, seen
@@ -444,6 +444,15 @@ class NavPlan:
     def in_fence(self, c: Cell) -> bool:
         fence = self.options.fence
         return fence is None or all(lo <= x <= hi for x, lo, hi in zip(c, fence[0], fence[1], strict=True))
+
+    def departures(self, c: Cell) -> EventSet:
+        """The UAV's moves out of `c` and its landing at `c`: what can follow at `c` (the navigator moves and
+        lands only from its own cell)."""
+        key = ("departures", c)
+        if key not in self._syncs:
+            self._syncs[key] = EventSet(lambda e: e.name in ("land", "move") and e.data[0] == c,
+                                        f"departures-{c}")
+        return self._syncs[key]
 
     def due_sightings(self, cell: Cell, found: frozenset[Cell]) -> list[Cell]:
         """Hidden obstacles not yet reported within lidar range of `cell`."""

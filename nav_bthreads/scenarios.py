@@ -36,9 +36,10 @@ __all__ = ["SOURCES", "Scenario", "make_scenario", "movingai_maps"]
 SOURCES = ("random", "movingai")
 _MAPS = Path(__file__).resolve().parent / "maps"
 _TEST_MAPS = Path(__file__).resolve().parent.parent / "tests" / "data" / "movingai"
-_SPEEDS = (0.1, 0.4)  # m/s: the range the patrols' speeds are drawn from
+_SPEEDS = (0.08, 0.25)  # m/s: the patrols' speeds (at most (1 m - 2 x 0.25 m) / 2 s: the default model's bound)
 _PERIOD = 2.0  # s: the control period the patrols' laps are whole multiples of (NavOptions.period)
 _TRIES = 200
+_MIN_LINE = 4  # cells in a patrol's line: a shorter one in a corridor would bar it for good
 _LINES = {2: ((1, 0), (0, 1)), 3: ((1, 0, 0), (0, 1, 0))}  # the directions a patrol's line may take
 
 
@@ -160,7 +161,7 @@ def _draw(rng: np.random.Generator, seed: int, source: str, dims: int, size: int
             return None
         taken |= {n for c in patrol for n in _near(known, c, 1)}
         lap = 2.0 * (len(patrol) // 2)  # m: out and back along the line
-        laps = max(1, round(lap / (float(rng.uniform(*_SPEEDS)) * _PERIOD)))
+        laps = max(1, math.ceil(lap / (float(rng.uniform(*_SPEEDS)) * _PERIOD)))
         speeds.append(lap / (laps * _PERIOD))  # exactly: the schedule needs the lap a whole number of periods
         phase = int(rng.integers(len(patrol)))
         patrols.append(patrol[phase:] + patrol[:phase])
@@ -205,7 +206,7 @@ def _largest_part(grid: Grid, free: list[tuple[int, ...]]) -> list[tuple[int, ..
 
 def _patrol(rng: np.random.Generator, grid: Grid, route: tuple, taken: set) -> list[tuple[int, ...]] | None:
     """A cyclic patrol route across `route`: a straight line of free cells through one of its cells,
-    along an axis other than the route's there, up to 3 cells to each side (at least one in all), flown
+    along an axis other than the route's there, up to 4 cells to each side and `_MIN_LINE` in all, flown
     out and back; None if no crossing has room."""
     for i in rng.permutation(np.arange(2, len(route) - 2)):
         here = np.array(route[i])
@@ -217,13 +218,13 @@ def _patrol(rng: np.random.Generator, grid: Grid, route: tuple, taken: set) -> l
         sides = []
         for sign in (-1, 1):
             side = []
-            for k in range(1, int(rng.integers(1, 4)) + 1):
+            for k in range(1, int(rng.integers(2, 5)) + 1):
                 c = tuple(int(x) for x in here + sign * k * across)
                 if not grid.passable(c) or c in taken:
                     break
                 side.append(c)
             sides.append(side)
-        if sides[0] or sides[1]:
+        if len(sides[0]) + len(sides[1]) >= _MIN_LINE - 1:
             line = sides[0][::-1] + [route[i]] + sides[1]
             return line + line[-2:0:-1]
     return None

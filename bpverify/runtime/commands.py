@@ -1,25 +1,28 @@
 """``bpverify run`` (fly a verified navigation model in the simulator) and ``bpverify experiment`` (many
-missions per arm, with and without the b-threads), registered by `add_commands`."""
+scenarios, each checked and flown by the b-threads and by the conventional navigator), registered by
+`add_commands`."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import shlex
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from bpverify.errors import BPError, ModelError
 
+from .. import __version__
 from ..models import parse_params
 from ..vehicles.pointmass import VehicleParams
 from .engine import STRATEGIES
-from .experiment import BASELINE, FAULTS, Arm, check_arm, run_experiment
+from .experiment import ARMS, FAULTS, SCENARIO_MODEL, TABLE1, run_experiment
+from .experiment_report import format_markdown, format_text, write_plots
 from .monitor import require_verified
-
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_crossing.py"
 
 if TYPE_CHECKING:
     from .mission import MissionConfig, MissionResult
@@ -154,25 +157,35 @@ def add_commands(subparsers) -> None:
                    help="simulated seconds before a timeout (default: the battery's rounds and a margin)")
     r.set_defaults(func=run_command)
     x = subparsers.add_parser(
-        "experiment", help="fly many seeded missions with and without the b-threads and compare the arms",
-        description="Verify MODEL (arm 'bp'), then fly --runs missions of it and of its ablation without the safety "
-                    "and avoidance b-threads (arm 'baseline', -p safety=false -p avoidance=false, flown unverified) "
-                    "on the same seeds, which draw the gusts, sensor noise, lidar dropout and roamers. Exit code: 0 "
-                    "done and the bp arm never collided, 1 a bp-arm collision, 2 an error.")
+        "experiment", help="check and fly many seeded scenarios with the b-threads and with a conventional navigator",
+        description="Draw --runs seeded scenarios (random worlds from models/nav_scenario.py by default, or MODEL's "
+                    "world), verify each one (arm 'bp' flies only what passed its check) and fly it with the "
+                    "verified b-threads (arm 'bp') and with the same navigation written as one plain-Python loop "
+                    "(arm 'conventional'); --table1 adds the seed's 2 x 2 feasibility table. Rows are the same for "
+                    "any --jobs. Exit code: 0 done and the bp arm never collided, 1 a bp-arm collision, 2 an error.")
     x.add_argument("model", nargs="?", default=None, metavar="MODEL",
-                   help="a navigation model with safety and avoidance parameters (default: the shipped "
-                        "models/nav_crossing.py)")
+                   help="a navigation model (default: the shipped models/nav_scenario.py, a new random scenario "
+                        "per run)")
     x.add_argument("--model", dest="model_option", default=None, help=argparse.SUPPRESS)  # the old spelling
     x.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="a model() parameter for both arms, as a JSON literal (repeatable)")
-    x.add_argument("--runs", type=int, default=100, help="missions per arm (default 100)")
+                   help="a model() parameter for every scenario and arm, as a JSON literal (repeatable)")
+    x.add_argument("--runs", type=int, default=100, help="scenarios, each flown by every arm (default 100)")
     x.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: the cores)")
-    x.add_argument("--seed", type=int, default=0, help="the first run's seed (default 0)")
+    x.add_argument("--seed", type=int, default=0, help="the experiment's seed: scenario i is drawn from it and i, "
+                                                       "and flies with seed + i (default 0)")
     x.add_argument("--faults", choices=sorted(FAULTS), default="moderate",
                    help="sensor and weather faults: moderate = 10%% lidar dropout, 0.1 m position noise, 2 m/s gusts "
                         "(default); strong = 30%%, 0.15 m, 2 m/s")
+    x.add_argument("--table1", action="store_true",
+                   help="fly the seed's Table 1 arms too: with / without the safety and avoidance b-threads x with / "
+                        "without the moving obstacles (flown unchecked)")
+    x.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="local worker processes (default), or Ray tasks (the 'distributed' extra)")
+    x.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                   help="--engine ray: the cluster to join (default: a local Ray instance)")
     x.add_argument("-o", "--output", dest="out", metavar="DIR",
-                   help="write runs.jsonl (one row per mission, as it ends) and experiment.json into DIR")
+                   help="write runs.jsonl (one row per run, as each scenario ends), runs.csv, experiment.json, "
+                        "report.md, and the plots (with the 'plot' extra) into DIR")
     x.add_argument("--out", dest="out_option", default=None, help=argparse.SUPPRESS)  # the old spelling
     x.add_argument("--format", choices=["text", "json"], default="text",
                    help="text for people (default), json for programs")
@@ -272,7 +285,7 @@ def experiment_args(args: argparse.Namespace) -> argparse.Namespace:
     for old, new in (("model", "the model first, bpverify experiment MODEL"), ("out", "-o/--output")):
         if getattr(args, f"{old}_option") is not None:
             print(f"bpverify experiment: --{old} is deprecated: give {new}", file=sys.stderr)
-    args.model = args.model_option or args.model or str(DEFAULT_MODEL)
+    args.model = args.model_option or args.model or str(SCENARIO_MODEL)
     args.out = args.out or args.out_option
     return args
 
@@ -282,40 +295,47 @@ def experiment_command(args: argparse.Namespace) -> int:
     args = experiment_args(args)
     from .mission import MissionConfig
 
+    wall = time.perf_counter()
     try:
         params = parse_params(args.param)
-        arms = [Arm("bp", params), Arm("baseline", {**params, **BASELINE})]
-        if args.runs < 1 or args.jobs < 1:  # before the check of the bp arm, which takes a while
+        if args.runs < 1 or args.jobs < 1:
             raise ModelError(f"experiment: --runs and --jobs must be at least 1, got runs={args.runs}, "
                              f"jobs={args.jobs}")
-        check_arm(args.model, arms[0])
+        arms = ARMS + (tuple(a for a in TABLE1 if a != "nav+obstacles") if args.table1 else ())
         out = Path(args.out) if args.out else None
-        summaries = run_experiment(args.model, arms, args.runs, args.seed, args.jobs,
-                                   MissionConfig(**FAULTS[args.faults]), out, progress=sys.stderr.isatty())
+        rows, summary = run_experiment(args.model, args.runs, args.seed, args.jobs,
+                                       MissionConfig(**FAULTS[args.faults]), out, params, arms,
+                                       progress=sys.stderr.isatty(), engine=args.engine, address=args.address)
     except (BPError, OSError) as exc:
         return _error("experiment", exc)
-    report = {"model": args.model, "faults": args.faults, "seeds": [args.seed, args.seed + args.runs - 1],
-              "arms": [s.to_json() for s in summaries]}
+    if args.table1:  # the seed's "with navigation b-threads, with obstacles" cell is the bp arm
+        bp = next(a for a in summary["arms"] if a["name"] == "bp")
+        summary["arms"].append({**bp, "name": "nav+obstacles"})
+    report = {"version": __version__, "model": str(args.model), "runs": args.runs, "seed": args.seed,
+              "faults": args.faults, "jobs": args.jobs, "engine": args.engine,
+              "seconds": round(time.perf_counter() - wall, 3), "scenarios": scenario_summary(rows), **summary}
     if out is not None:
         (out / "experiment.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
-    if args.format == "json":
-        print(json.dumps(report, indent=1))
-    else:
-        print(format_experiment_text(report))
-    return 1 if summaries[0].collisions else 0
+        command = "bpverify experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        (out / "report.md").write_text(format_markdown(report, command) + "\n", encoding="utf-8")
+        write_plots(rows, out)
+    print(json.dumps(report, indent=1) if args.format == "json" else format_text(report))
+    return 1 if any(a["collisions"] for a in summary["arms"] if a["name"] == "bp") else 0
 
 
-def format_experiment_text(report: dict) -> str:
-    """The arms side by side."""
-    def f(x, unit=""):
-        return "—" if x is None else f"{x:.2f}{unit}"
-
-    lines = [f"{report['model']}: seeds {report['seeds'][0]}..{report['seeds'][1]}, {report['faults']} faults",
-             f"{'arm':<10}{'runs':>6}{'goal':>6}{'landed':>8}{'collisions':>11}{'failsafe':>9}{'timeouts':>9}"
-             f"{'nav time':>10}{'odometry':>10}{'sim time':>10}{'cpu':>7}"]
-    for a in report["arms"]:
-        lines.append(f"{a['name']:<10}{a['runs']:>6}{a['reached_goal']:>6}{a['landed']:>8}{a['collisions']:>11}"
-                     f"{a['failsafe']:>9}{a['timeouts']:>9}{f(a['mean_navigation_time'], ' s'):>10}"
-                     f"{f(a['mean_odometry'], ' m'):>10}"
-                     f"{f(a['mean_sim_time'], ' s'):>10}{f(a['mean_cpu_percent'], '%'):>7}")
-    return "\n".join(lines)
+def scenario_summary(rows: list[dict]) -> dict:
+    """What the scenarios were: how many, by map source and dimension, their obstacles, how many verified."""
+    seen = {}
+    for r in rows:
+        seen.setdefault(r["scenario_index"], r)
+    scen = [r["scenario"] for r in seen.values()]
+    sources: dict[str, int] = {}
+    dims: dict[str, int] = {}
+    for s in scen:
+        src = s["params"].get("source", s["map"])
+        sources[src] = sources.get(src, 0) + 1
+        d = str(len(s["shape"]))
+        dims[d] = dims.get(d, 0) + 1
+    return {"count": len(scen), "sources": sources, "dims": dims, "patrols": sum(s["patrols"] for s in scen),
+            "roamers": sum(s["roamers"] for s in scen), "hidden": sum(len(s["hidden"]) for s in scen),
+            "verified": sum(r["verdict"] == "verified" for r in rows if r["arm"] == "bp")}

@@ -1,140 +1,219 @@
-"""``bpverify experiment``: many seeded missions per arm, the seed paper's with/without-BP comparison.
+"""``bpverify experiment``: the seed paper's Table 2 (and Table 1), on seeded random scenarios.
 
-Arms are parameter sets of one navigation model: ``bp`` is the model as verified (checked in process
-before anything flies), ``baseline`` the same model without the safety and avoidance b-threads (``-p
-safety=false -p avoidance=false``: the planner's g + h alone, the seed's "without b-threads"), flown
-unverified. Every run of an arm uses seed ``seed + i``, which draws the wind gusts, the sensor noise and
-dropout and the roamers' moves; both arms fly the same seeds. Results stream to ``runs.jsonl`` (flushed per
-run) when an output folder is given.
+A run is one scenario flown by one arm. Scenario ``i`` of an experiment with seed ``s`` is drawn from
+``(s, i)`` alone (`scenario_params`): with the default model (models/nav_scenario.py) a random world
+(`nav_bthreads.scenarios`), with any other navigation model its own world under the given parameters.
+The flight's own seed (wind, sensor noise and dropout, roamers' walks) is ``s + i``, the same for every
+arm. Each scenario is verified before the ``bp`` arm flies it (the model checked in process under the
+runtime's priority strategy: deadlock, safety and liveness; check time is reported apart); a scenario that
+fails its check is not flown by ``bp`` — its row's outcome is ``unverified`` and its counterexample is
+saved — and counts against ``bp``'s successes, which are over all scenarios.
+
+Arms: ``bp``, the verified b-threads; ``conventional``, the same navigation as one plain-Python loop
+(`bpverify.runtime.conventional`), flown unchecked. With `table1`, the seed's 2 x 2 feasibility table:
+with / without the navigation b-threads that keep clear and avoid (``safety``, ``avoidance``) x with /
+without the moving obstacles, each flown unchecked. Rows are the same for any number of jobs and for Ray.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import multiprocessing
 import os
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from bpverify.errors import BPError, ModelError
 
 if TYPE_CHECKING:  # the simulator loads only when a mission flies
-    from .mission import Mission, MissionConfig
+    from .mission import MissionConfig
 
 
-__all__ = ["BASELINE", "FAULTS", "Arm", "ArmSummary", "check_arm", "run_experiment", "summarise"]
+__all__ = ["ARMS", "FAULTS", "OUTCOMES", "SCENARIO_MODEL", "TABLE1", "mean_interval", "run_experiment",
+           "scenario_params", "strip_timing", "summarise", "wilson", "write_csv"]
 
+SCENARIO_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_scenario.py"
 FAULTS = {  # the fault settings of the issue's fault tests: moderate is what a mission must still complete
     "none": {},
     "moderate": {"lidar_dropout": 0.1, "position_noise": 0.1, "gust": 2.0},
     "strong": {"lidar_dropout": 0.3, "position_noise": 0.15, "gust": 2.0},
 }
-BASELINE = {"safety": False, "avoidance": False}
+ARMS = ("bp", "conventional")
+TABLE1 = {  # arm: the model parameters that make it (the seed's Table 1)
+    "nav+obstacles": {},
+    "nav, no obstacles": {"obstacles": False},
+    "no nav+obstacles": {"safety": False, "avoidance": False},
+    "no nav, no obstacles": {"safety": False, "avoidance": False, "obstacles": False},
+}
+_SAMPLES = 12  # scenarios whose rows carry their trajectory and map for the plot
+OUTCOMES = ("reached_goal", "landed", "collision", "failsafe", "timeout", "unverified")
 
 
-@dataclass(frozen=True)
-class Arm:
-    """One arm: a name and the model parameters it flies."""
+def scenario_params(model: Path, params: dict, seed: int, i: int) -> dict:
+    """The model parameters of scenario `i`: for the scenario model, drawn from ``(seed, i)`` (a mix of
+    Moving AI crops and generated maps, 3D one time in five, 1-4 patrols, sometimes a roamer or a hidden
+    obstacle; the user's `params` override); for any other model, `params` as given."""
+    if model.resolve() != SCENARIO_MODEL:
+        return dict(params)
+    from nav_bthreads.scenarios import make_scenario
 
-    name: str
-    params: dict
-
-
-@dataclass(frozen=True)
-class ArmSummary:
-    """The per-arm figures of `bpverify experiment` (docs/SEMANTICS.md). Navigation time and odometry are
-    means over the runs that reached the goal (None if none did); ``landed`` counts landings elsewhere;
-    simulated time and CPU share are means over all runs."""
-
-    name: str
-    runs: int
-    reached_goal: int
-    landed: int
-    collisions: int
-    failsafe: int
-    timeouts: int
-    mean_navigation_time: float | None
-    mean_odometry: float | None
-    mean_sim_time: float | None
-    mean_cpu_percent: float | None
-
-    def to_json(self) -> dict:
-        def r(x):
-            return None if x is None else round(x, 4)
-
-        return {"name": self.name, "runs": self.runs, "reached_goal": self.reached_goal, "landed": self.landed,
-                "collisions": self.collisions,
-                "failsafe": self.failsafe, "timeouts": self.timeouts,
-                "mean_navigation_time": r(self.mean_navigation_time), "mean_odometry": r(self.mean_odometry),
-                "mean_sim_time": r(self.mean_sim_time), "mean_cpu_percent": r(self.mean_cpu_percent)}
+    for attempt in range(100):
+        rng = np.random.default_rng([seed, i, attempt])
+        dims = 3 if rng.random() < 0.2 else 2
+        drawn = {"seed": int(rng.integers(2**31)), "source": "random" if dims == 3 or rng.random() < 0.5
+                 else "movingai", "dims": dims, "size": 10 if dims == 3 else 12,
+                 "density": 0.15 if dims == 3 else 0.2, "movers": int(rng.integers(1, 3 if dims == 3 else 5)),
+                 "roamers": int(rng.random() < 0.2), "hidden": int(rng.random() < 0.3)}
+        drawn.update(params)
+        scenario = {k: v for k, v in drawn.items() if k in ("seed", "source", "dims", "size", "density", "movers",
+                                                          "roamers", "hidden")}
+        try:
+            make_scenario(**scenario)
+        except BPError:
+            continue
+        return drawn
+    raise ModelError(f"experiment: scenario {i} of seed {seed}: no parameters give a valid scenario")
 
 
-def _mean(xs: list[float]) -> float | None:
-    return math.fsum(xs) / len(xs) if xs else None
+def _describe(mission: Any, model: Path, params: dict) -> dict:
+    """A run row's ``scenario`` object: the parameters and the world flown."""
+    from nav_bthreads.planner import astar
+
+    plan = mission.plan
+    w = plan.world
+    best = astar(w.grid, plan.flight_start, plan.flight_goal)
+    return {"model": str(model), "params": params, "map": w.grid.name, "shape": list(w.grid.shape),
+            "start": list(w.start), "goal": list(w.goal), "patrols": len(w.patrols), "roamers": len(w.roamers),
+            "speeds": [round(v, 6) for v in w.speeds], "hidden": [list(c) for c in sorted(plan.hidden)],
+            "optimal_length": None if best is None else round(best.length * w.grid.cell_size, 6)}
 
 
-def summarise(name: str, rows: list[dict]) -> ArmSummary:
-    """The summary of one arm's run rows (``{"outcome", "navigation_time", "odometry", "sim_time",
-    "cpu_percent", ...}``)."""
-    goal = [r for r in rows if r["outcome"] == "reached_goal"]
-    count = {o: sum(r["outcome"] == o for r in rows)
-             for o in ("reached_goal", "landed", "collision", "failsafe", "timeout")}
-    return ArmSummary(name, len(rows), count["reached_goal"], count["landed"], count["collision"], count["failsafe"],
-                      count["timeout"], _mean([r["navigation_time"] for r in goal if r["navigation_time"] is not None]),
-                      _mean([r["odometry"] for r in goal]), _mean([r["sim_time"] for r in rows]),
-                      _mean([r["cpu_percent"] for r in rows]))
+def _run_scenario(task: tuple) -> list[dict]:
+    """Check scenario `i` and fly it with every arm: its rows, in arm order."""
+    from bpverify.check import CheckOptions, check_model
+
+    from .mission import UnsafeParameters, fly, load_mission, load_plan
+
+    model, i, params, arms, config, out = task
+    rows = []
+    for arm in arms:
+        arm_params = {**params, **TABLE1.get(arm, {})}
+        row: dict = {"arm": arm, "scenario_index": i, "seed": config.seed, "verdict": None, "check_seconds": None}
+        wall = time.perf_counter()
+        if arm == "bp":
+            result = check_model(model, arm_params, CheckOptions(strategy="priority"))
+            row["verdict"], row["check_seconds"] = result.verdict, round(time.perf_counter() - wall, 6)
+            if result.verdict != "verified" or not result.complete:
+                row.update(outcome="unverified", reason=result.message or result.verdict)
+                if out is not None:
+                    (out / "counterexamples").mkdir(parents=True, exist_ok=True)
+                    (out / "counterexamples" / f"scenario-{i}.json").write_text(
+                        json.dumps(result.to_json(), indent=1) + "\n", encoding="utf-8")
+                mission = load_plan(model, arm_params)
+                row["scenario"] = _describe(mission, model, arm_params)
+                rows.append(row)
+                continue
+            mission = load_mission(model, arm_params)
+        elif arm == "conventional":
+            mission = load_plan(model, arm_params)
+        else:
+            mission = load_mission(model, arm_params)
+        row["scenario"] = _describe(mission, model, arm_params)
+        try:
+            flown = fly(mission, config)
+        except UnsafeParameters as exc:  # the preflight refuses the vehicle, period and world: not flown
+            row.update(outcome="unverified", reason=str(exc).splitlines()[0])
+            rows.append(row)
+            continue
+        got = flown.to_json()
+        row.update({k: got[k] for k in ("outcome", "reason", "navigation_time", "sim_time", "wall_time", "odometry",
+                                        "min_clearance", "replans", "logic_seconds", "top_speed", "top_accel")})
+        row["alarms"] = got["monitor_alarms"]
+        if i < _SAMPLES:  # the trajectory plot's samples: the true path and the map, in cells
+            c = mission.plan.world.grid.cell_size
+            occ = mission.plan.world.grid.occupied
+            row["trajectory"] = np.round(flown.trajectory[::5, :2] / c, 2).tolist()
+            row["occupied"] = np.argwhere(occ if occ.ndim == 2 else occ.any(axis=2)).tolist()
+        best = row["scenario"]["optimal_length"]
+        row["path_ratio"] = (round(flown.odometry / _optimal_odometry(mission, best, config), 6)
+                             if best and flown.outcome == "reached_goal" else None)
+        rows.append(row)
+    return rows
 
 
-_MISSIONS: dict[str, Mission] = {}  # the arms' compiled missions, shared with forked workers
+def _optimal_odometry(mission: Any, length: float, config: MissionConfig) -> float:
+    """The least true path of a mission: the optimal route, the climb to its start and the descent at its goal."""
+    from .mission import vehicle_for
+
+    plan = mission.plan
+    climb = vehicle_for(plan, config.vehicle).takeoff_height
+    if plan.world.grid.dims == 2:
+        return length + 2 * climb
+    return length + climb + (plan.flight_goal[2] + 0.5) * plan.world.grid.cell_size
 
 
-def _fly_one(task: tuple[str, int, MissionConfig]) -> dict:
-    from .mission import fly
-
-    arm, seed, config = task
-    wall, cpu = time.perf_counter(), time.process_time()
-    result = fly(_MISSIONS[arm], replace(config, seed=seed))
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    return {"arm": arm, "seed": seed, **result.to_json(),
-            "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0}
+_RAY_TASK: Any = None
 
 
-def run_experiment(model: str | os.PathLike, arms: list[Arm], runs: int, seed: int = 0, jobs: int = 1,
-                   config: MissionConfig | None = None, out: Path | None = None,
-                   progress: bool = False) -> list[ArmSummary]:
-    """Fly `runs` missions per arm (seeds ``seed .. seed + runs - 1``) on `jobs` processes.
+def _ray_rows(tasks: list[tuple], address: str | None):
+    """The scenarios' rows from Ray tasks, in scenario order."""
+    global _RAY_TASK
+    from bpverify.explorer import distributed
 
-    Raises `BPError` (`ModelError` for a model or parameters that do not load) before anything flies.
-    With `out`, each run's row is appended to ``out/runs.jsonl`` as it finishes.
-    """
-    from .mission import MissionConfig, load_mission
+    distributed.connect(address, None)
+    import ray
+
+    if _RAY_TASK is None:
+        _RAY_TASK = ray.remote(_run_scenario)
+    refs = [_RAY_TASK.remote(t) for t in tasks]
+    for ref in refs:
+        yield ray.get(ref)
+
+
+def run_experiment(model: str | os.PathLike, runs: int, seed: int = 0, jobs: int = 1,
+                   config: MissionConfig | None = None, out: Path | None = None, params: dict | None = None,
+                   arms: tuple[str, ...] = ARMS, progress: bool = False, engine: str = "local",
+                   address: str | None = None) -> tuple[list[dict], dict]:
+    """Check and fly `runs` scenarios with every arm on `jobs` processes (or Ray tasks with ``engine="ray"``):
+    (every row in scenario and arm order, the summary of `summarise`). With `out`, rows stream to
+    ``out/runs.jsonl`` as each scenario ends (flushed), and ``runs.csv`` follows. Raises `BPError`
+    (`ModelError` for a model or parameters that do not load) before anything flies."""
+    from .mission import MissionConfig, load_plan
 
     if runs < 1 or jobs < 1:
         raise ModelError(f"experiment: --runs and --jobs must be at least 1, got runs={runs}, jobs={jobs}")
+    model = Path(model)
+    params = dict(params or {})
     config = config or MissionConfig()
-    _MISSIONS.clear()
-    for arm in arms:
-        _MISSIONS[arm.name] = load_mission(model, arm.params)
-    tasks = [(arm.name, seed + i, config) for arm in arms for i in range(runs)]
-    rows: dict[str, list[dict]] = {arm.name: [] for arm in arms}
-    log = None
+    load_plan(model, scenario_params(model, params, seed, 0))  # a model that does not load fails here, once
+    tasks = [(model, i, scenario_params(model, params, seed, i), arms, replace(config, seed=seed + i), out)
+             for i in range(runs)]
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        log = (out / "runs.jsonl").open("w", encoding="utf-8")
-    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else None
+    log = (out / "runs.jsonl").open("w", encoding="utf-8") if out is not None else None
+    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 and engine == "local" else None
+    rows: list[dict] = []
+    start = time.perf_counter()
     try:
-        results = pool.imap_unordered(_fly_one, tasks, chunksize=4) if pool else map(_fly_one, tasks)
-        for done, row in enumerate(results, 1):
-            rows[row["arm"]].append(row)
+        if engine == "ray":
+            results = _ray_rows(tasks, address)
+        else:
+            results = pool.imap(_run_scenario, tasks) if pool else map(_run_scenario, tasks)
+        for done, scenario_rows in enumerate(results, 1):
+            rows += scenario_rows
             if log:
-                log.write(json.dumps(row) + "\n")
+                for row in scenario_rows:
+                    log.write(json.dumps(row) + "\n")
                 log.flush()
             if progress:
-                print(f"\rexperiment: {done}/{len(tasks)} missions", end="", file=sys.stderr, flush=True)
+                _progress(done, runs, time.perf_counter() - start, rows)
     finally:
         if pool:
             pool.terminate()
@@ -142,22 +221,107 @@ def run_experiment(model: str | os.PathLike, arms: list[Arm], runs: int, seed: i
             log.close()
         if progress:
             print(file=sys.stderr)
-    for arm_rows in rows.values():
-        arm_rows.sort(key=lambda r: r["seed"])
-    return [summarise(arm.name, rows[arm.name]) for arm in arms]
+    if out is not None:
+        write_csv(rows, out / "runs.csv")
+    return rows, summarise(rows, arms)
 
 
-def check_arm(model: str | os.PathLike, arm: Arm) -> None:
-    """Verify an arm's model in process (recording the result like ``bpverify check``); `BPError` unless
-    it is verified."""
-    from bpverify.check import CheckOptions, check_model
+def _progress(done: int, total: int, seconds: float, rows: list[dict]) -> None:
+    width = 30
+    filled = width * done // total
+    bp = [r for r in rows if r["arm"] == "bp"]
+    goal = sum(r["outcome"] == "reached_goal" for r in bp)
+    eta = seconds / done * (total - done)
+    print(f"\rexperiment [{'#' * filled}{'.' * (width - filled)}] {done}/{total} scenarios, bp at the goal "
+          f"{goal}/{len(bp)}, {seconds:.0f} s, ~{eta:.0f} s left", end="", file=sys.stderr, flush=True)
 
-    from .monitor import record_verified
 
-    result = check_model(Path(model), arm.params, CheckOptions())
-    if result.program is None:
-        raise ModelError(result.message)
-    record_verified(result.program, result.to_json())
-    if result.verdict != "verified" or not result.complete:
-        raise BPError(f"{model}: the {arm.name} arm is not verified ({result.verdict}"
-                      f"{': ' + result.message if result.message else ''}); it will not fly")
+_CSV = ("arm", "scenario_index", "seed", "outcome", "verdict", "check_seconds", "navigation_time", "sim_time",
+        "wall_time", "logic_seconds", "odometry", "path_ratio", "min_clearance", "replans", "alarms")
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    """The rows as CSV, one line per run (the scenario's map, patrols and optimal length added)."""
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow([*_CSV, "map", "patrols", "roamers", "hidden", "optimal_length"])
+        for r in rows:
+            s = r["scenario"]
+            w.writerow([r.get(k) for k in _CSV] + [s["map"], s["patrols"], s["roamers"], len(s["hidden"]),
+                                                   s["optimal_length"]])
+
+
+# -- statistics ---------------------------------------------------------------------------------------------
+def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float] | None:
+    """The Wilson score 95 % interval of a proportion k / n (None for n = 0)."""
+    if n == 0:
+        return None
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mean_interval(xs: list[float]) -> dict | None:
+    """Mean, standard deviation and the t 95 % interval of the mean (None for no values)."""
+    from scipy import stats
+
+    if not xs:
+        return None
+    a = np.asarray(xs, dtype=np.float64)
+    m = float(a.mean())
+    if len(a) < 2:
+        return {"n": 1, "mean": round(m, 6), "sd": None, "ci95": None}
+    sd = float(a.std(ddof=1))
+    half = float(stats.t.ppf(0.975, len(a) - 1)) * sd / math.sqrt(len(a))
+    return {"n": len(a), "mean": round(m, 6), "sd": round(sd, 6), "ci95": [round(m - half, 6), round(m + half, 6)]}
+
+
+def summarise(rows: list[dict], arms: tuple[str, ...] = ARMS) -> dict:
+    """Per arm: outcome counts (Wilson intervals for reaching the goal and for collisions) and metric
+    means with t intervals (navigation time, odometry and path ratio over the runs that reached the goal;
+    the rest over the runs flown); between ``bp`` and ``conventional``: Fisher's exact test on reaching
+    the goal (over all scenarios) and Mann-Whitney U on navigation time and odometry."""
+    from scipy import stats
+
+    out: dict = {"arms": [], "tests": {}}
+    by_arm = {a: [r for r in rows if r["arm"] == a] for a in arms}
+    for a, rs in by_arm.items():
+        n = len(rs)
+        count = {o: sum(r["outcome"] == o for r in rs) for o in OUTCOMES}
+        goal = [r for r in rs if r["outcome"] == "reached_goal"]
+        flown = [r for r in rs if r["outcome"] != "unverified"]
+
+        def values(key, among):
+            return [r[key] for r in among if r.get(key) is not None]
+
+        arm = {"name": a, "runs": n, **{o if o != "collision" else "collisions": count[o] for o in OUTCOMES},
+               "timeouts": count["timeout"], "goal_ci95": wilson(count["reached_goal"], n),
+               "collision_ci95": wilson(count["collision"], n)}
+        del arm["timeout"]
+        for key, among in (("navigation_time", goal), ("odometry", goal), ("path_ratio", goal),
+                           ("sim_time", flown), ("wall_time", flown), ("logic_seconds", flown),
+                           ("min_clearance", flown), ("replans", flown), ("alarms", flown), ("check_seconds", rs)):
+            arm[key] = mean_interval(values(key, among))
+        arm["mean_navigation_time"] = arm["navigation_time"]["mean"] if arm["navigation_time"] else None
+        arm["mean_odometry"] = arm["odometry"]["mean"] if arm["odometry"] else None
+        out["arms"].append(arm)
+    if "bp" in by_arm and "conventional" in by_arm and by_arm["bp"] and by_arm["conventional"]:
+        b, c = by_arm["bp"], by_arm["conventional"]
+        kb, kc = (sum(r["outcome"] == "reached_goal" for r in x) for x in (b, c))
+        odds, p = stats.fisher_exact([[kb, len(b) - kb], [kc, len(c) - kc]])
+        out["tests"]["fisher_goal"] = {"bp": [kb, len(b)], "conventional": [kc, len(c)],
+                                       "odds_ratio": None if not math.isfinite(odds) else round(float(odds), 6),
+                                       "p": round(float(p), 6)}
+        for key in ("navigation_time", "odometry"):
+            xb = [r[key] for r in b if r["outcome"] == "reached_goal" and r.get(key) is not None]
+            xc = [r[key] for r in c if r["outcome"] == "reached_goal" and r.get(key) is not None]
+            if xb and xc:
+                u, p = stats.mannwhitneyu(xb, xc, alternative="two-sided")
+                out["tests"][f"mannwhitney_{key}"] = {"u": float(u), "p": round(float(p), 6), "n": [len(xb), len(xc)]}
+    return out
+
+
+def strip_timing(rows: list[dict]) -> list[dict]:
+    """The rows without what depends on the machine (wall and CPU times): what any --jobs must reproduce."""
+    return [{k: v for k, v in r.items() if k not in ("wall_time", "logic_seconds", "check_seconds")} for r in rows]

@@ -431,7 +431,9 @@ class MissionResult:
     vehicle's largest, over every integration step. ``notices`` are the faults handled without
     failing safe (time, kind, message): a GPS jump the lidar stands in for. The trace: ``times`` (N,),
     ``trajectory`` (N, 3) true positions, ``obstacle_tracks`` (K, N, 3), one sample per check interval, and
-    ``references`` (time, event, reference point) per UAV action.
+    ``references`` (time, event, reference point) per UAV action. ``logic_seconds`` is the CPU time the
+    navigation logic took: choosing and taking events (the compiled program's engine, or the conventional
+    navigator).
     """
 
     outcome: str
@@ -460,6 +462,7 @@ class MissionResult:
     obstacle_tracks: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)), repr=False)
     references: list[tuple[float, str, list[float]]] = field(default_factory=list, repr=False)
     world: NavWorld | None = field(default=None, repr=False)
+    logic_seconds: float = 0.0
 
     @property
     def monitor_alarms(self) -> int:
@@ -476,6 +479,7 @@ class MissionResult:
                 "landing_site": self.landing_site, "sent_to": self.sent_to,
                 "accepted": self.accepted, "collision": self.collision,
                 "top_speed": r(self.top_speed), "top_accel": r(self.top_accel), "perception": self.perception,
+                "logic_seconds": r(self.logic_seconds),
                 "alarms": [a.to_json() for a in self.alarms],
                 "notices": [{"time": round(t, 6), "kind": k, "message": m} for t, k, m in self.notices],
                 "seed": self.seed, "model": self.model}
@@ -579,6 +583,7 @@ class _Flight:
         self.sent_to = "goal"
         self.ending: str | None = None  # the NavOptions.accept ending the mission logic was sent to
         self.bp_steps = self.replans = 0
+        self.logic = 0.0  # CPU seconds in the navigation logic
         self.alarm: Alarm | None = None
         self.notices: list[tuple[float, str, str]] = []
         self.collision: dict | None = None
@@ -636,7 +641,7 @@ class _Flight:
         while self.alarm is None:
             if self.port.time >= self.max_time:
                 return "timeout", f"no landing within {self.max_time:g} s"
-            e = self.engine.choose(self.state)
+            e = self._choose()
             if e is None:
                 self._stuck()
                 break
@@ -656,6 +661,12 @@ class _Flight:
             if self.alarm is None:
                 self._end_of_round()
         return self._failsafe()
+
+    def _choose(self) -> int | None:
+        cpu = time.process_time()
+        e = self.engine.choose(self.state)
+        self.logic += time.process_time() - cpu
+        return e
 
     def _stuck(self) -> None:
         """No system event is enabled: the model waits for the world, or is deadlocked (unverified)."""
@@ -693,7 +704,9 @@ class _Flight:
     def _step(self, e: int, ev: Event, source: str) -> None:
         """Step the engine on `ev` and log it; a failed b-thread (possible only in unverified models) is an alarm."""
         who = self.engine.attribution(self.state) if self.log else {}
+        cpu = time.process_time()
         self.state = self.engine.step(self.state, e)
+        self.logic += time.process_time() - cpu
         self.bp_steps += 1
         self._log_step(ev, source, who)
         failed = self.engine.failed(self.state)
@@ -857,14 +870,14 @@ class _Flight:
             self._raise("timing", f"the vehicle had not reached {fmt_cell(self.cell)} when the control period ended",
                         "every UAV action ends within its control period")
             return
-        e = self.engine.choose(self.state)
+        e = self._choose()
         while e is not None and self.objects[e] != TICK and self.objects[e].name not in UAV_ACTIONS:
             self._step(e, self.objects[e], "system")  # a system event the strategy takes first (a replan)
             if self.alarm is None:
                 self._other_system_event(self.objects[e])
             if self.alarm is not None:
                 return
-            e = self.engine.choose(self.state)
+            e = self._choose()
         if e is not None and self.objects[e] == TICK:  # the round's clock, before the world's steps
             self._step(e, TICK, "system")
         for tr in self.tracks:
@@ -1047,4 +1060,4 @@ class _Flight:
             None if self.tracker is None else {k: round(v, 6) for k, v in self.perceived.items()}, self.config.seed,
             self.mission.path, list(self.notices),
             np.array(self.times), np.array(self.trajectory).reshape(len(self.times), 3), tracks, self.references,
-            self.world)
+            self.world, self.logic)
