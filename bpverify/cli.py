@@ -242,7 +242,11 @@ def _cmd_recheck(args) -> int:
 
 def _cmd_export(args) -> int:
     from .lts_json import program_to_json
+    from .runtime.rosexport import FLIGHT_FORMATS
 
+    if args.model.endswith(".jsonl") or args.to in FLIGHT_FORMATS:
+        return _export_flight(args)
+    args.to = args.to or "json"
     deadline = deadline_after(args.max_seconds)
     progress = Progress(args.model) if sys.stderr.isatty() else None
     options = {"step_seconds": args.max_step_seconds, "deadline": deadline}
@@ -275,6 +279,31 @@ def _cmd_export(args) -> int:
     else:
         print(text)
     return 0
+
+
+def _export_flight(args) -> int:
+    """``export RUN.jsonl --to mcap|rosbag1|rosbag2``: a flight log as ROS messages (docs/ROS.md)."""
+    from .runtime.rosexport import FLIGHT_FORMATS, export_flight
+
+    flight = "|".join(FLIGHT_FORMATS)
+    model_only = [o for o, given in (("-p", args.param), ("--product", args.product), ("--trace", args.trace),
+                                     ("--max-states", args.max_states)) if given]
+    if not args.model.endswith(".jsonl"):
+        error = f"{args.model}: --to {args.to} exports a flight log (RUN.jsonl of `bpverify run --record`)"
+    elif args.to not in FLIGHT_FORMATS:
+        error = f"{args.model}: a flight log exports --to {flight}" + (f", not {args.to}" if args.to else "")
+    elif model_only:
+        error = f"{args.model}: {', '.join(model_only)}: for models, not flight logs"
+    else:
+        try:
+            s = export_flight(args.model, args.to, args.output)
+        except BPError as exc:
+            error = str(exc)
+        else:
+            print(f"{s.path}: {s.messages:,} messages on {s.topics} topics")
+            return 0
+    print(f"bpverify export: {error}", file=sys.stderr)
+    return 2
 
 
 def _graph_text(args, program) -> str:
@@ -370,13 +399,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_check)
 
     e = sub.add_parser("export", help="write a model as bpverify-lts/1 JSON, Promela for SPIN, or a graph (dot, "
-                       "GraphML) of its b-threads or product")
-    e.add_argument("model", help="a model file (.py defining model(), .json)")
+                       "GraphML) of its b-threads or product; or a flight log as MCAP or a ROS bag")
+    e.add_argument("model", help="a model file (.py defining model(), .json), or a flight log (.jsonl, from "
+                                 "run --record)")
     e.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a model() parameter, as a JSON literal (repeatable)")
-    e.add_argument("--to", choices=["json", "promela", "dot", "graphml"], default="json",
+    e.add_argument("--to", choices=["json", "promela", "dot", "graphml", "mcap", "rosbag1", "rosbag2"], default=None,
                    help="json: the bpverify-lts/1 tables (default); promela: for SPIN; dot, graphml: graphs, one "
-                        "cluster (dot) or component (graphml) per b-thread")
+                        "cluster (dot) or component (graphml) per b-thread; a flight log: mcap (ROS 2 messages, "
+                        "for Foxglove), rosbag1 (.bag, for Rviz), rosbag2 (a directory), needing the 'ros' extra")
     e.add_argument("--product", action="store_true",
                    help="dot, graphml: the reachable product (every enabled event) instead of the b-threads")
     e.add_argument("--max-states", type=_positive(int), default=None, metavar="N",
@@ -385,7 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dot, graphml: highlight a counterexample of this `check --format json` report")
     e.add_argument("--violation", default="0", metavar="N|KIND",
                    help="which of the report's violations: its index from 0 (default 0) or the first of a kind")
-    e.add_argument("-o", "--output", default=None, help="file to write (default: standard output)")
+    e.add_argument("-o", "--output", default=None, help="file to write (default: standard output; a flight log: "
+                                                        "RUN.mcap, RUN.bag or the directory RUN_rosbag2)")
     e.add_argument("--max-seconds", type=_positive(float), default=None, metavar="S",
                    help="seconds for importing, model() and compiling")
     e.add_argument("--max-step-seconds", type=_positive(float), default=STEP_SECONDS, metavar="S",

@@ -28,15 +28,16 @@ Before flying, `preflight` proves that the discrete model refines the flight for
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -64,8 +65,8 @@ from .refinement import (
 from .sensors import Lidar, WindGusts
 from .world import UAV_ACTIONS, NavWorld, ObstacleTrack, describe_event, fmt_cell
 
-__all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "UnsafeParameters",
-           "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
+__all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "RowSink",
+           "UnsafeParameters", "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
 
 OUTCOMES = ("reached_goal", "landed", "failsafe", "collision", "timeout")
 _TICK = 0.1  # s between the checks of the continuous assumptions (and the tracking scans)
@@ -375,6 +376,31 @@ def format_preflight(p: Preflight) -> str:
 
 
 # -- the flight log ------------------------------------------------------------------------------------------
+class RowSink(Protocol):
+    """Where a flight's rows go as they are made: the JSON Lines `FlightLog`, the ROS bridge
+    (`bpverify.runtime.rosbridge.RosBridge`). A sink must not change the rows it is given."""
+
+    def write(self, obj: dict) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _Rows:
+    """Every row to each sink, in order."""
+
+    def __init__(self, sinks: Sequence[RowSink]):
+        self.sinks = list(sinks)
+
+    def write(self, obj: dict) -> None:
+        for sink in self.sinks:
+            sink.write(obj)
+
+    def close(self) -> None:
+        with contextlib.ExitStack() as stack:  # every sink closed, whichever fails
+            for sink in self.sinks:
+                stack.callback(sink.close)
+
+
 class FlightLog:
     """A JSON Lines flight log, one object a line, each flushed as it is written (crash-safe)."""
 
@@ -467,13 +493,14 @@ class MissionResult:
 
 # -- the flight ------------------------------------------------------------------------------------------------
 def fly(mission: Mission, config: MissionConfig | None = None, record: str | os.PathLike | None = None,
-        vehicle: VehiclePort | None = None) -> MissionResult:
+        vehicle: VehiclePort | None = None, sinks: Sequence[RowSink] = ()) -> MissionResult:
     """Fly `mission` and return what happened.
 
     `vehicle` is the vehicle to command (default: the simulated `SimVehicle` with `config`'s wind and GPS
     faults; `bpverify.vehicles.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
     (with `format_preflight`'s report) when the refinement is not proved, and `InvalidArgument` for faults
-    that do not fit the world. `record` names a JSON Lines flight log.
+    that do not fit the world. `record` names a JSON Lines flight log; `sinks` get the same rows as they are
+    made (after the log), and are closed when the flight ends.
     """
     config = config or MissionConfig()
     check = preflight(mission.plan, config)
@@ -481,13 +508,14 @@ def fly(mission: Mission, config: MissionConfig | None = None, record: str | os.
         raise UnsafeParameters(f"{mission.path}: refusing to fly, the model is not proved to refine the flight "
                                f"for these parameters\n{format_preflight(check)}")
     flight = _Flight(mission, config, vehicle)
-    log = FlightLog(record) if record is not None else None
-    flight.log = log
+    rows = _Rows(sinks)
     try:
+        if record is not None:
+            rows.sinks.insert(0, FlightLog(record))
+        flight.log = rows if rows.sinks else None
         return flight.run()
     finally:
-        if log is not None:
-            log.close()
+        rows.close()
 
 
 class _Flight:
@@ -561,7 +589,7 @@ class _Flight:
         self.collision: dict | None = None
         self.min_clearance = math.inf
         self.top_speed = self.top_accel = 0.0  # the true vehicle's, over every sample
-        self.log: FlightLog | None = None
+        self.log: RowSink | None = None
         self.times: list[float] = []
         self.trajectory: list[np.ndarray] = []
         self.obstacle_tracks: list[np.ndarray] = []
