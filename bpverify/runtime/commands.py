@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bpverify.errors import BPError, ModelError
+from bpverify.errors import BPError, InvalidArgument, ModelError
 
 from ..models import parse_params
 from ..vehicles.pointmass import VehicleParams
@@ -152,6 +152,14 @@ def add_commands(subparsers) -> None:
                         "speed the model's schedules do not cover)")
     w.add_argument("--max-time", type=_positive, default=None, metavar="S",
                    help="simulated seconds before a timeout (default: the battery's rounds and a margin)")
+    ros = r.add_argument_group("ROS 1 (docs/ROS.md)")
+    ros.add_argument("--ros", action="store_true",
+                     help="publish the flight on ROS topics as it flies (the topics of export --to rosbag1, and "
+                          "/clock); needs rospy and a running roscore")
+    ros.add_argument("--ros-master", metavar="URI", default=None,
+                     help="--ros: the ROS master (default $ROS_MASTER_URI, else http://localhost:11311)")
+    ros.add_argument("--ros-speed", type=_metres, default=1.0, metavar="X",
+                     help="--ros: publish at X times real time (default 1; 0: as fast as the simulation runs)")
     r.set_defaults(func=run_command)
     x = subparsers.add_parser(
         "experiment", help="fly many seeded missions with and without the b-threads and compare the arms",
@@ -236,6 +244,8 @@ def run_command(args: argparse.Namespace) -> int:
 
     try:
         config = config_from_args(args)
+        if not args.ros and (args.ros_master is not None or args.ros_speed != 1.0):
+            raise InvalidArgument("--ros-master and --ros-speed go with --ros")
         if args.plot:
             from .plot import require_matplotlib
 
@@ -252,7 +262,12 @@ def run_command(args: argparse.Namespace) -> int:
                   file=sys.stderr)
         else:
             require_verified(mission.program, args.model)
-        result = fly(mission, config, record=args.record)
+        sinks = []
+        if args.ros:
+            from .rosbridge import RosBridge
+
+            sinks.append(RosBridge(args.ros_master, args.ros_speed))
+        result = fly(mission, config, record=args.record, sinks=sinks)
         if args.plot:
             from .plot import plot_mission
 
