@@ -3,18 +3,21 @@
 `python3 ros_listener.py TOPIC... ` subscribes to every TOPIC with `rospy.AnyMsg`, decodes each message with
 the classes genpy generates from the definition its publisher sent (nothing of bpverify or rosbags), and prints
 one JSON line per message: topic, type, the MD5 sum declared and the one genpy computes, the fields. It prints
-`ready` once subscribed and ends at the `end` row on /bp/mission, or after 60 s.
+`ready` once subscribed and ends half a second after the last message that followed the `end` row on /bp/mission (or
+after 60 s).
 """
 
 import json
 import math
 import sys
 import threading
+import time
 
 import genpy
 import genpy.dynamic
 import rospy
 
+QUIET = 0.5  # s without a message, after the end row, before it ends
 
 def plain(x):
     if isinstance(x, genpy.Message):
@@ -32,8 +35,10 @@ def main() -> None:
     done = threading.Event()
     classes = {}
     lock = threading.Lock()
+    last = [time.monotonic()]
 
     def received(msg, topic):
+        last[0] = time.monotonic()
         h = msg._connection_header
         key = (h["type"], h["md5sum"])
         with lock:
@@ -51,6 +56,8 @@ def main() -> None:
         rospy.Subscriber(topic, rospy.AnyMsg, received, callback_args=topic)
     print("ready", flush=True)
     done.wait(60)
+    while time.monotonic() - last[0] < QUIET:  # each topic has its own connection: let the others catch up
+        time.sleep(0.05)
     rospy.signal_shutdown("done")
 
 

@@ -30,7 +30,7 @@ __all__ = ["DIST_PACKAGES", "RosBridge", "import_rospy"]
 
 DIST_PACKAGES = Path("/usr/lib/python3/dist-packages")
 LATCHED = ("/world/obstacles", "/bp/mission")  # what a late subscriber (Rviz opened mid-flight) needs at once
-CONNECT_GRACE = 1.0  # s for the subscribers already running to connect to the new topics
+CONNECT_TIMEOUT = 3.0  # s at most for the subscribers already running to connect to the new topics
 
 
 def import_rospy() -> Any:
@@ -55,15 +55,14 @@ class RosBridge:
 
     def __init__(self, master: str | None = None, speed: float = 1.0):
         require_ros()
-        if master is not None:
-            os.environ["ROS_MASTER_URI"] = master
-        master = os.environ.setdefault("ROS_MASTER_URI", "http://localhost:11311")
         rospy = self._rospy = import_rospy()
         import genpy
         import rosgraph
 
+        master = master or os.environ.get("ROS_MASTER_URI") or "http://localhost:11311"
         if not rosgraph.is_master_online(master):
             raise InvalidArgument(f"--ros: no ROS master at {master} (start roscore, or give --ros-master URI)")
+        os.environ["ROS_MASTER_URI"] = master  # where rospy looks for it
         rospy.init_node("bpverify", anonymous=True, disable_signals=True)
         self.encoder, self.converter, self.speed = Encoder(1), RowConverter(), speed
         self.classes: dict[str, type] = {}
@@ -72,8 +71,17 @@ class RosBridge:
             warnings.simplefilter("ignore", SyntaxWarning)
             for topic, msgtype in {**TOPICS, "/clock": "rosgraph_msgs/msg/Clock"}.items():
                 self.publishers[topic] = rospy.Publisher(topic, self._class(genpy, msgtype), latch=topic in LATCHED)
-        time.sleep(CONNECT_GRACE)
+        self._connect(rosgraph.Master(rospy.get_name()))
         self.wall0: float | None = None
+
+    def _connect(self, master) -> None:
+        """Wait (`CONNECT_TIMEOUT` at most) until every subscriber the master knows of has connected."""
+        me = self._rospy.get_name()
+        _, subscribed, _ = master.getSystemState()
+        want = {topic: sum(node != me for node in nodes) for topic, nodes in subscribed if topic in self.publishers}
+        end = time.monotonic() + CONNECT_TIMEOUT
+        while time.monotonic() < end and any(self.publishers[t].get_num_connections() < n for t, n in want.items()):
+            time.sleep(0.02)
 
     def _class(self, genpy, msgtype: str) -> type:
         """A rospy message class carrying bytes already serialized, declared as the ROS 1 type `msgtype`."""
