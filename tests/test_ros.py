@@ -216,6 +216,28 @@ def test_mcap_of_a_hand_made_log_is_its_rows(hand_log, tmp_path, capsys):
         (0, [1.5]), (ns(1.0), [1.5, 1.6, 2.0]), (ns(1.5), [1.5, 1.6, 2.0])]  # every 1 s, poses 0.1 s apart, the end
 
 
+def test_a_flight_as_mcap_decodes_from_its_schemas_with_mcap_ros2(flight, tmp_path, capsys):
+    """mcap-ros2-support parses the ros2msg schema text (what Foxglove reads) and decodes the CDR on its own."""
+    decoder = pytest.importorskip("mcap_ros2.decoder")
+    log, rows = flight
+    export(log, "mcap", tmp_path / "f.mcap", capsys)
+    with open(tmp_path / "f.mcap", "rb") as f:
+        decoded = [(c.topic, m) for _, c, _, m in make_reader(f, decoder_factories=[decoder.DecoderFactory()])
+                   .iter_decoded_messages(log_time_order=False)]
+    assert Counter(t for t, _ in decoded) == expected_counts(rows)
+    samples = [r for r in rows if r["type"] == "sample"]
+    assert [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for t, m in decoded if t == "/uav/pose"] == [
+        r["truth"] for r in samples]
+    assert [[m.twist.linear.x, m.twist.linear.y] for t, m in decoded if t == "/uav/velocity"] == [
+        r["velocity"][:2] for r in samples]
+    scans = [r for r in rows if r["type"] == "scan" and r["sensor"] == "hidden"]
+    assert [list(m.ranges) for t, m in decoded if t == "/uav/scan/hidden"] == [
+        [math.inf if x is None else f32(x) for x in r["ranges"]] for r in scans]
+    scenes = [m for t, m in decoded if t == "/world/obstacles"]
+    seen = [[(p.x, p.y) for k in m.markers if k.ns == "seen" for p in k.points] for m in scenes]
+    assert seen[0] == [] and seen[-1] == [(3.5, 1.5)]  # the hidden cell (3,1), once reported
+
+
 # -- rosbag2, read with SQLite; rosbag1, read with rosbags' reader, decoded by hand -----------------------------
 def test_rosbag2_read_with_sqlite_is_the_rows(hand_log, tmp_path, capsys):
     export(hand_log, "rosbag2", tmp_path / "bag2", capsys)
