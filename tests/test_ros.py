@@ -353,12 +353,18 @@ def test_export_without_the_extra_names_it(hand_log, tmp_path, monkeypatch, caps
 def test_ros_options_without_rospy_or_ros_are_one_line(small, monkeypatch, capsys):
     assert main(["run", str(small), "--unverified", "--ros-speed", "3"]) == 2
     assert "--ros-master and --ros-speed go with --ros" in capsys.readouterr().err
+    if debian_has("rospy"):  # a master that does not answer: an error before compiling (apart: sys.path)
+        code = subprocess.run([sys.executable, "-c", "import sys; from bpverify.cli import main; sys.exit(main())",
+                               "run", str(small), "--ros", "--ros-master", f"http://127.0.0.1:{free_port()}"],
+                              cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert code.returncode == 2 and code.stderr.count("\n") == 1
+        assert code.stderr.startswith("bpverify run: --ros: no ROS master at http://127.0.0.1:")
     monkeypatch.setitem(sys.modules, "rospy", None)
     monkeypatch.setattr(rosbridge, "DIST_PACKAGES", Path("/nonexistent"))
     assert main(["run", str(small), "--unverified", "--ros"]) == 2
     err = capsys.readouterr().err
     assert "--ros needs rospy (ROS 1): on Debian, apt-get install python3-rospy ros-core" in err
-    assert err.count("\n") == 2  # the warning of --unverified, and the error
+    assert err.count("\n") == 1
 
 
 # -- the live bridge -------------------------------------------------------------------------------------------

@@ -251,6 +251,11 @@ def run_command(args: argparse.Namespace) -> int:
 
             require_matplotlib()
         params = parse_params(args.param)
+        sinks = []
+        if args.ros:  # before compiling: no master, or no rospy, is an error at once
+            from .rosbridge import RosBridge
+
+            sinks.append(RosBridge(args.ros_master, args.ros_speed))
         progress = Progress(args.model) if sys.stderr.isatty() else None
         try:
             mission = load_mission(args.model, params, progress.compiling if progress else None)
@@ -262,11 +267,6 @@ def run_command(args: argparse.Namespace) -> int:
                   file=sys.stderr)
         else:
             require_verified(mission.program, args.model)
-        sinks = []
-        if args.ros:
-            from .rosbridge import RosBridge
-
-            sinks.append(RosBridge(args.ros_master, args.ros_speed))
         result = fly(mission, config, record=args.record, sinks=sinks)
         if args.plot:
             from .plot import plot_mission

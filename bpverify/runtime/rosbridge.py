@@ -23,8 +23,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from ..errors import BPError, InvalidArgument
-from .rosexport import TOPICS, Encoder, RosMessage, RowConverter, require_ros
+from ..errors import InvalidArgument
+from .rosexport import TOPICS, Encoder, RosMessage, RosUnavailable, RowConverter, require_ros, ros_time
 
 __all__ = ["DIST_PACKAGES", "RosBridge", "import_rospy"]
 
@@ -34,7 +34,7 @@ CONNECT_TIMEOUT = 3.0  # s at most for the subscribers already running to connec
 
 
 def import_rospy() -> Any:
-    """rospy, from the path or from Debian's packages (see the module's docstring); `BPError` if neither."""
+    """rospy, from the path or from Debian's packages (see the module's docstring); `RosUnavailable` if neither."""
     try:
         import rospy
     except ImportError:
@@ -44,8 +44,8 @@ def import_rospy() -> Any:
         try:
             import rospy
         except ImportError as exc:
-            raise BPError(f"--ros needs rospy (ROS 1): on Debian, apt-get install python3-rospy ros-core; else a "
-                          f"ROS 1 install on PYTHONPATH ({exc})") from None
+            raise RosUnavailable(f"--ros needs rospy (ROS 1): on Debian, apt-get install python3-rospy ros-core; "
+                                 f"else a ROS 1 install on PYTHONPATH ({exc})") from None
     return rospy
 
 
@@ -60,7 +60,11 @@ class RosBridge:
         import rosgraph
 
         master = master or os.environ.get("ROS_MASTER_URI") or "http://localhost:11311"
-        if not rosgraph.is_master_online(master):
+        try:
+            online = rosgraph.is_master_online(master)
+        except ValueError as exc:  # not an http URI
+            raise InvalidArgument(f"--ros: {exc}") from None
+        if not online:
             raise InvalidArgument(f"--ros: no ROS master at {master} (start roscore, or give --ros-master URI)")
         os.environ["ROS_MASTER_URI"] = master  # where rospy looks for it
         rospy.init_node("bpverify", anonymous=True, disable_signals=True)
@@ -88,8 +92,8 @@ class RosBridge:
         if msgtype not in self.classes:
             text, md5 = self.encoder.definition(msgtype)
 
-            def serialize(self, buff):
-                buff.write(self.data)
+            def serialize(msg, buff):
+                buff.write(msg.data)
 
             self.classes[msgtype] = type(msgtype.rsplit("/", 1)[-1], (genpy.Message,), {
                 "__slots__": ("data",), "_slot_types": ("bytes",), "_type": self.encoder.name(msgtype),
@@ -102,8 +106,7 @@ class RosBridge:
         messages = self.converter.feed(row)
         if row["type"] == "sample":
             ns = messages[0].stamp
-            messages.insert(0, RosMessage("/clock", "rosgraph_msgs/msg/Clock", ns, {"clock": {
-                "sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}}))
+            messages.insert(0, RosMessage("/clock", "rosgraph_msgs/msg/Clock", ns, {"clock": ros_time(ns)}))
         for m in messages:
             self._wait(m.stamp)
             self.publishers[m.topic].publish(self.classes[m.msgtype](data=self.encoder.encode(m)))

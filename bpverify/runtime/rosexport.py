@@ -24,7 +24,7 @@ from .. import __version__
 from ..errors import BPError, InvalidArgument
 
 __all__ = ["FLIGHT_FORMATS", "TOPICS", "Encoder", "ExportSummary", "RosMessage", "RosUnavailable", "RowConverter",
-           "convert", "export_flight", "read_log", "require_ros"]
+           "convert", "export_flight", "read_log", "require_ros", "ros_time"]
 
 FLIGHT_FORMATS = ("mcap", "rosbag1", "rosbag2")
 FRAME, UAV_FRAME, LIDAR_FRAME = "map", "uav", "lidar"
@@ -52,7 +52,7 @@ _COLOURS = {"static": (0.55, 0.55, 0.55, 1.0), "hidden": (1.0, 0.55, 0.0, 0.5), 
 
 
 class RosUnavailable(BPError):
-    """The ``ros`` extra (rosbags, mcap) is not installed."""
+    """A ROS library is missing: the ``ros`` extra (rosbags, mcap), or rospy for ``run --ros``."""
 
 
 def require_ros() -> None:
@@ -79,7 +79,8 @@ def _ns(t: float) -> int:
     return round(t * 1e9)
 
 
-def _stamp(ns: int) -> dict:
+def ros_time(ns: int) -> dict:
+    """The fields of a ``builtin_interfaces/Time`` (ROS 1: ``time``) of `ns` nanoseconds."""
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
 
 
@@ -121,7 +122,7 @@ class RowConverter:
         return handler(row) if handler else []
 
     def _header(self, ns: int, frame: str = FRAME) -> dict:
-        return {"stamp": _stamp(ns), "frame_id": frame}
+        return {"stamp": ros_time(ns), "frame_id": frame}
 
     def _string(self, topic: str, ns: int, row: dict) -> RosMessage:
         return RosMessage(topic, TOPICS[topic], ns, {"data": json.dumps(row, separators=(",", ":"))})
