@@ -381,7 +381,8 @@ def _write_rosbag1(messages: list[RosMessage], path: Path) -> None:
 
 
 def _write_rosbag2(messages: list[RosMessage], path: Path) -> None:
-    """A rosbag2 directory (metadata version 8, one SQLite file: what ROS 2 Humble records by default)."""
+    """A rosbag2 directory: metadata version 8 (the oldest rosbags writes), one SQLite file (ROS 2's storage
+    before Iron)."""
     from rosbags.rosbag2 import Writer, WriterError
 
     enc = Encoder(2)
