@@ -5,9 +5,11 @@ programming or model checking. It calls the planner of the b-threads with the sa
 (`NavPlan.action_costs`: f = g + h), adds the same potential field (`NavPlan.field_costs` of every obstacle
 where it was last seen), watches for local minima with the same stall rule and replans with the same
 `NavPlan.trap_cells`, returns home on the same battery threshold, and learns the hidden obstacles the lidar
-reports. Instead of the model's schedules it keeps clear of where each obstacle could be: it never takes
-an action that sweeps a cell within one cell of an obstacle's last reported cell or of the cell its last
-step points to (a constant-velocity prediction). When every action is unsafe it hovers.
+reports. Instead of the model's schedules it keeps clear of where each obstacle could be: it sees each
+obstacle's position at the end of a round (from the same perception as the b-threads) and never takes an
+action that sweeps a cell the obstacle's body could reach within the next control period at its speed
+(`observe`); it lands only at its target (or on its last unit of battery). When every action is unsafe it
+takes the one that keeps farthest from the obstacles.
 
 `ConventionalEngine` presents it to the mission loop through the interface the loop drives a compiled
 program's `Engine` by (choose, step, index); `ConventionalMonitor` accepts every world event, since there
@@ -19,10 +21,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from nav_bthreads.events import BATTERY_LOW, TAKEOFF, land, replan, swept
+from nav_bthreads.plan import DETOUR_LAND_COST
 
 from ..events import Event
 from .monitor import Alarm
+from .obstacles import cells_gap
 
 __all__ = ["ConventionalEngine", "ConventionalMonitor"]
 
@@ -50,8 +56,8 @@ class ConventionalEngine:
         self.battery = plan.battery
         self.sent_home = False
         self.best, self.stall = math.inf, 0
-        self.seen_at: dict[int, tuple] = {}  # obstacle k: its last reported cell
-        self.heading: dict[int, tuple] = {}  # obstacle k: its last step (cells)
+        self.seen_at: dict[int, tuple] = {}  # obstacle k: its last reported cell (for the field)
+        self.bodies: dict[int, tuple[np.ndarray, float]] = {}  # obstacle k: where it was seen, how far it reaches
         self.hold = 0
         self.initial = self._snapshot()
 
@@ -96,10 +102,7 @@ class ConventionalEngine:
         elif ev.name == "seen":
             self.known, self.best, self.stall = self.known | {tuple(ev.data[0])}, math.inf, 0
         elif ev.name == "obstacle":
-            k, c = ev.data[0], tuple(ev.data[1])
-            if k in self.seen_at:
-                self.heading[k] = tuple(a - b for a, b in zip(c, self.seen_at[k], strict=True))
-            self.seen_at[k] = c
+            self.seen_at[ev.data[0]] = tuple(ev.data[1])
         elif ev.name == "operator":
             cmd = ev.data[0]
             if cmd == "hold":
@@ -109,6 +112,10 @@ class ConventionalEngine:
             elif cmd == "land":
                 self.target = None
         return self._snapshot()
+
+    def observe(self, k: int, position: np.ndarray, reach: float) -> None:
+        """Obstacle k was seen at `position` (m); within the next period its body may come `reach` (m) from it."""
+        self.bodies[k] = (np.asarray(position, dtype=np.float64), float(reach))
 
     def failed(self, state: tuple) -> None:
         return None
@@ -139,21 +146,19 @@ class ConventionalEngine:
                 for ev, u in plan.field_costs(o).items():
                     if ev in cost:
                         cost[ev] += u
-        danger = self._danger()
-        safe = [ev for ev in cost if not swept(ev, plan.flight_start) & danger]
-        if not safe:
-            return next(ev for ev in cost if ev.name == "hover")
+        flyable = [ev for ev in cost if ev.name != "land" or cost[ev] < DETOUR_LAND_COST]  # lands at its target
+        room = {ev: self._room(swept(ev, plan.flight_start)) for ev in flyable}
+        safe = [ev for ev in flyable if room[ev] > 0]
+        if not safe:  # every action may meet an obstacle: the one that keeps farthest from them
+            return max(flyable, key=lambda ev: (room[ev], -cost[ev], str(ev)))
         return min(safe, key=lambda ev: (cost[ev], str(ev)))
 
-    def _danger(self) -> frozenset:
-        """The cells within one cell of where each obstacle is and of where its last step points."""
-        plan = self.plan
-        out: set = set()
-        for k, c in self.seen_at.items():
-            step = self.heading.get(k, (0,) * len(c))
-            ahead = tuple(a + b for a, b in zip(c, step, strict=True))
-            out |= plan.around(c) | plan.around(ahead)
-        return frozenset(out)
+    def _room(self, cells: frozenset) -> float:
+        """How far (m) `cells` stay beyond what any obstacle's body could reach within the next period (<= 0:
+        it could enter one of them)."""
+        size = self.plan.world.grid.cell_size
+        return min((cells_gap(c, p, size) - reach for p, reach in self.bodies.values() for c in cells),
+                   default=math.inf)
 
     def _snapshot(self) -> tuple:
         """The state as logs and alarms show it (JSON-friendly)."""

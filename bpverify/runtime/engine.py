@@ -39,6 +39,7 @@ import numpy as np
 
 from bpverify.errors import InvalidArgument
 
+from ..events import Event
 from ..program import CompiledProgram
 
 __all__ = ["STRATEGIES", "Engine", "State", "bits"]
@@ -135,9 +136,9 @@ class Engine:
         self._index = tables.index
 
     # -- the semantics ---------------------------------------------------------------------------------
-    def index(self, event: str) -> int | None:
-        """The index of the event whose string is `event`, None if it is not in the alphabet."""
-        return self._index.get(event)
+    def index(self, event: str | Event) -> int | None:
+        """The index of `event` (or of the event whose string it is), None if it is not in the alphabet."""
+        return self._index.get(str(event))
 
     def enabled(self, state: State) -> int:
         """The enabled events as a bitmask: requested by some b-thread, blocked by none (none if failed)."""

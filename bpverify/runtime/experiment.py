@@ -68,7 +68,7 @@ def scenario_params(model: Path, params: dict, seed: int, i: int) -> dict:
         rng = np.random.default_rng([seed, i, attempt])
         dims = 3 if rng.random() < 0.2 else 2
         drawn = {"seed": int(rng.integers(2**31)), "source": "random" if dims == 3 or rng.random() < 0.5
-                 else "movingai", "dims": dims, "size": 10 if dims == 3 else 12,
+                 else "movingai", "dims": dims, "size": 8 if dims == 3 else 12,
                  "density": 0.15 if dims == 3 else 0.2, "movers": int(rng.integers(1, 3 if dims == 3 else 5)),
                  "roamers": int(rng.random() < 0.2), "hidden": int(rng.random() < 0.3)}
         drawn.update(params)

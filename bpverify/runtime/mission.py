@@ -910,6 +910,8 @@ class _Flight:
             self._step(e, TICK, "system")
         for tr in self.tracks:
             cell = self._observed_cell(tr, t)
+            if not self.modelled:  # the conventional navigator reads the position itself
+                self.engine.observe(tr.k, *self._observed_body(tr, t))
             if not self._world_event(Event("obstacle", (tr.k, cell)), t):
                 return
             tr.report(cell)
@@ -933,6 +935,14 @@ class _Flight:
         self.perceived["unseen_rounds"] += age >= self.period
         expected = tr.options()
         return next((c for c in expected if tr.could_be(track.centre, u, c)), tr.settled(track.centre))
+
+    def _observed_body(self, tr: ObstacleTrack, t: float) -> tuple[np.ndarray, float]:
+        """Where obstacle `tr` is seen at `t` (ground truth, or its lidar track) and how far from there its body
+        can reach within a period: its speed, its radius, the track's uncertainty and a 0.05 m margin."""
+        if self.tracker is None:
+            return tr.position(t), tr.speed * self.period + tr.radius + 0.05
+        track = self.tracker.tracks[tr.k]
+        return track.centre, tr.speed * self.period + tr.radius + self.tracker.uncertainty(tr.k, t) + 0.05
 
     def _sense(self, t: float) -> bool:
         """Scan; report hidden obstacles found within the model's lidar range (rescanning while one in range
@@ -968,7 +978,7 @@ class _Flight:
         if alarm is not None:
             self._alarm(alarm)
             return False
-        self._step(self.engine.index(str(ev)), ev, "world")
+        self._step(self.engine.index(ev), ev, "world")
         self._count(ev)
         return self.alarm is None
 
