@@ -29,7 +29,7 @@ def results(capsys, *argv):
 
 def test_models_directory_passes(capsys):
     code, res = results(capsys, "check", str(MODELS))
-    assert code == 0 and all(r["expected"] for r in res) and len(res) == 15
+    assert code == 0 and all(r["expected"] for r in res) and len(res) == 16
     assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5", "nav-crossing",
                                          "nav-berlin-32", "two-taps"}
 
@@ -159,7 +159,7 @@ def test_old_spellings_of_experiment_still_parse(capsys):
     old = experiment_args(parse(["experiment", "--model", "m.py", "--out", "d"]))
     assert (new.model, new.out) == (old.model, old.out) == ("m.py", "d")
     assert "--model is deprecated" in capsys.readouterr().err
-    assert experiment_args(parse(["experiment"])).model.endswith("nav_crossing.py")
+    assert experiment_args(parse(["experiment"])).model.endswith("nav_scenario.py")
 
 
 def test_junit(capsys):

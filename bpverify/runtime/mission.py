@@ -70,6 +70,7 @@ __all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult",
            "UnsafeParameters", "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
 
 OUTCOMES = ("reached_goal", "landed", "failsafe", "collision", "timeout")
+_TOUCH = 1e-6  # m: a body this close to a cell's edge touches it (the clock's rounding decides no more)
 _TICK = 0.1  # s between the checks of the continuous assumptions (and the tracking scans)
 _TRACKING_RAYS = 720  # a tracking scan's rays per line (0.5 degrees: a 0.24 m body at 8 m spans 3 or more)
 _REPLANS = frozenset({"replan", "seen", "battery_low", "operator('home')", "operator('land')"})
@@ -926,8 +927,9 @@ class _Flight:
         """What the world reports of obstacle `tr` at the end of a round: from the ground truth, or from its
         lidar track — the cell the model expects when the track, within its uncertainty, is consistent with
         it, else the track's own (which the monitor then refuses)."""
-        if self.tracker is None:
-            return tr.settled(tr.position(t))
+        if self.tracker is None:  # a body touching a cell's edge is either side of it: the model's side
+            pos = tr.position(t)
+            return next((c for c in tr.options() if tr.could_be(pos, _TOUCH, c)), tr.settled(pos))
         track = self.tracker.tracks[tr.k]
         u = self.tracker.uncertainty(tr.k, t)
         age = t - track.seen
