@@ -1,4 +1,5 @@
-"""The command line: ``bpverify check | export | plan | run | experiment``. Only this module prints."""
+"""The command line: ``bpverify check | recheck | export | plan | run | experiment | view | replay``. Only this
+module prints."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from .explorer.certificate import write_certificate
 from .limits import STEP_SECONDS, TimeLimit, Watchdog, deadline_after
 from .models import find_models, load_model, parse_params
 from .report import format_json, format_junit, format_text
+from .runtime import view
 from .runtime.commands import add_commands
 from .runtime.monitor import record_verified
 from .sarif import format_sarif
@@ -403,6 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--format", choices=["text", "json"], default="text", help=FORMAT_HELP)
     pl.set_defaults(func=_cmd_plan)
     add_commands(sub)
+    view.add_command(sub)
     return p
 
 

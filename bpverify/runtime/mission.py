@@ -749,6 +749,9 @@ class _Flight:
             for j in range(len(s.t)):
                 self.log.write({"type": "sample", "t": round(float(s.t[j]), 6), "truth": _xyz(s.truth[j]),
                                 "velocity": _xyz(s.velocity[j]), "estimate": _xyz(s.estimate[j])})
+            if self.tracks:  # the bodies once per check interval (10 Hz), for viewers
+                self.log.write({"type": "obstacles", "t": round(float(s.t[-1]), 6),
+                                "positions": [_xyz(p) for p in obstacles[:, -1]]})
         self.times.append(float(s.t[-1]))
         self.trajectory.append(s.truth[-1])
         self.obstacle_tracks.append(obstacles[:, -1] if len(self.tracks) else np.zeros((0, 3)))
