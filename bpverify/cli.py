@@ -20,7 +20,7 @@ from .explorer.certificate import write_certificate
 from .limits import STEP_SECONDS, TimeLimit, Watchdog, deadline_after
 from .models import find_models, load_model, parse_params
 from .report import format_json, format_junit, format_text
-from .runtime import view
+from .runtime import replay, view
 from .runtime.commands import add_commands
 from .runtime.monitor import record_verified
 from .sarif import format_sarif
@@ -406,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=_cmd_plan)
     add_commands(sub)
     view.add_command(sub)
+    replay.add_command(sub)
     return p
 
 
