@@ -70,6 +70,19 @@ def test_command(folder, monkeypatch, capsys, line, shown):
     assert SECONDS.sub("S", out).splitlines() == [SECONDS.sub("S", s) for s in shown]
 
 
+def test_what_the_tutorial_says_of_the_flights(folder, monkeypatch, capsys):
+    """The flight log, plot and page exist; the replayed counterexample's events are the report's trace."""
+    import json
+
+    monkeypatch.chdir(folder)
+    for line, _ in commands():
+        run_line(folder, line, capsys)
+    assert (folder / "flight.png").stat().st_size > 1000 and "<canvas" in (folder / "flight.html").read_text()
+    trace = json.loads((folder / "broken.json").read_text())["results"][0]["violations"][0]["trace"]
+    rows = [json.loads(r) for r in (folder / "crash" / "flight.jsonl").read_text().splitlines()]
+    assert [r["event"] for r in rows if r["type"] == "step"] == trace[:7] and rows[-1]["outcome"] == "collision"
+
+
 def test_what_the_tutorial_says_of_the_drawings(folder, monkeypatch, capsys):
     """deadlock.dot: the check's 12 states and 20 transitions, the two steps of the trace in red; tools.graphml:
     three states per robot, five per tool."""
