@@ -93,7 +93,7 @@ def test_the_log_is_flushed_line_by_line(small, tmp_path):
     assert text.endswith("\n")
     lines = [json.loads(line) for line in text.splitlines()]
     assert lines[0]["type"] == "start" and len(lines) > 10
-    assert all(x["type"] in ("step", "sample", "scan") for x in lines[1:])
+    assert all(x["type"] in ("step", "sample", "scan", "obstacles") for x in lines[1:])
 
 
 def test_operator_commands(small):

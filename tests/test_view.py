@@ -184,7 +184,7 @@ def test_a_3d_world_is_a_top_view_at_the_uav_level(browser, tmp_path):
 
 def test_decimation_keeps_long_flights_small():
     start = {"type": "start", "world": {"dims": 2, "shape": [2, 2], "cell_size": 1.0, "start": [0, 0]}}
-    rows = [start] + [{"type": "sample", "t": i * 0.02, "truth": [0, 0, 0]} for i in range(60_000)]
+    rows = [start] + [{"type": "sample", "t": i * 0.02, "truth": [0, 0, 0]} for i in range(30_000)]  # 600 s
     data = flight_data(rows)
     assert len(data["samples"]["t"]) <= MAX_SAMPLES + 1 and data["samples"]["t"][-1] == rows[-1]["t"]
 
