@@ -195,3 +195,15 @@ def test_cli_json_matches_vector(cluster, capsys):
         [(c, [{k: r[k] for k in keep} for r in rs]) for c, rs in runs][1]
     assert runs[1][1][0]["passes"][0]["engine"] == "ray"
     assert distributed.workers() == 2
+
+
+@needs_ray
+def test_experiment_on_ray_tasks_gives_the_local_rows(cluster):
+    """`bpverify experiment --engine ray`: the scenarios as Ray tasks, the same rows as one local process."""
+    from bpverify.runtime.experiment import SCENARIO_MODEL, run_experiment, strip_timing
+    from bpverify.runtime.mission import MissionConfig
+
+    small = {"dims": 2, "size": 10, "movers": 1}
+    rows = [run_experiment(SCENARIO_MODEL, 3, seed=4, jobs=1, config=MissionConfig(position_noise=0.1),
+                           params=small, engine=engine)[0] for engine in ("local", "ray")]
+    assert strip_timing(rows[0]) == strip_timing(rows[1]) and len(rows[0]) == 6

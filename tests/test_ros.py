@@ -146,7 +146,7 @@ def expected_counts(rows: list[dict]) -> Counter:
                  "/uav/estimate": sum(r["type"] == "sample" and r["estimate"] is not None for r in rows),
                  "/tf": kinds["sample"] + kinds["scan"], "/uav/path": paths + 1, "/bp/events": kinds["step"],
                  "/uav/reference": sum(r["type"] == "step" and r["reference"] is not None for r in rows),
-                 "/world/obstacles": 1 + kinds["step"], "/bp/mission": 2,
+                 "/world/obstacles": 1 + kinds["step"], "/world/moving": kinds["obstacles"], "/bp/mission": 2,
                  "/bp/alarms": sum(kinds[k] for k in ("alarm", "failsafe", "collision", "notice"))})
     c.update(f"/uav/scan/{r['sensor']}" for r in rows if r["type"] == "scan")
     return +c

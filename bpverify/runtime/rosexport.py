@@ -38,6 +38,7 @@ TOPICS = {  # topic: ROS 2 type name
     "/uav/reference": "visualization_msgs/msg/MarkerArray",
     **{f"/uav/scan/{s}": "sensor_msgs/msg/LaserScan" for s in SENSORS},
     "/world/obstacles": "visualization_msgs/msg/MarkerArray",
+    "/world/moving": "visualization_msgs/msg/MarkerArray",
     "/bp/events": "std_msgs/msg/String",
     "/bp/alarms": "std_msgs/msg/String",
     "/bp/mission": "std_msgs/msg/String",
@@ -118,7 +119,7 @@ class RowConverter:
         if kind in _ALARMS:
             return [self._string("/bp/alarms", _ns(self.t if t is None else float(t)), row)]
         handler = {"start": self._start, "sample": self._sample, "step": self._step, "scan": self._scan,
-                   "end": self._end}.get(kind)
+                   "obstacles": self._moving, "end": self._end}.get(kind)
         return handler(row) if handler else []
 
     def _header(self, ns: int, frame: str = FRAME) -> dict:
@@ -173,6 +174,12 @@ class RowConverter:
         moving = [(int(o["k"]), o["position"]) for o in row["obstacles"] if o.get("position") is not None]
         out.append(self._obstacles(ns, moving, [tuple(c) for c in row["seen"]]))
         return out
+
+    def _moving(self, row: dict) -> list[RosMessage]:
+        """The moving bodies alone, at the log's 10 Hz ``obstacles`` rows (the scene follows the BP steps)."""
+        ns, d = _ns(row["t"]), 2 * self.world["radius"]
+        markers = [self._marker(ns, "moving", k, "SPHERE", p, (d, d, d)) for k, p in enumerate(row["positions"])]
+        return [RosMessage("/world/moving", TOPICS["/world/moving"], ns, {"markers": markers})]
 
     def _scan(self, row: dict) -> list[RosMessage]:
         ns = _ns(row["t"])
