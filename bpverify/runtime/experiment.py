@@ -101,7 +101,8 @@ def _run_scenario(task: tuple) -> list[dict]:
 
     from .mission import UnsafeParameters, fly, load_mission, load_plan
 
-    model, i, params, arms, config, out = task
+    model, i, seed, user, arms, config, out = task
+    params = scenario_params(model, user, seed, i)
     rows = []
     for arm in arms:
         arm_params = {**params, **TABLE1.get(arm, {})}
@@ -193,8 +194,7 @@ def run_experiment(model: str | os.PathLike, runs: int, seed: int = 0, jobs: int
     params = dict(params or {})
     config = config or MissionConfig()
     load_plan(model, scenario_params(model, params, seed, 0))  # a model that does not load fails here, once
-    tasks = [(model, i, scenario_params(model, params, seed, i), arms, replace(config, seed=seed + i), out)
-             for i in range(runs)]
+    tasks = [(model, i, seed, params, arms, replace(config, seed=seed + i), out) for i in range(runs)]
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     log = (out / "runs.jsonl").open("w", encoding="utf-8") if out is not None else None
