@@ -149,8 +149,9 @@ class ConventionalEngine:
         flyable = [ev for ev in cost if ev.name != "land" or cost[ev] < DETOUR_LAND_COST]  # lands at its target
         room = {ev: self._room(swept(ev, plan.flight_start)) for ev in flyable}
         safe = [ev for ev in flyable if room[ev] > 0]
-        if not safe:  # every action may meet an obstacle: the one that keeps farthest from them
-            return max(flyable, key=lambda ev: (room[ev], -cost[ev], str(ev)))
+        if not safe:  # every action may meet an obstacle: the one that keeps farthest, then ends farthest
+            return max(flyable, key=lambda ev: (room[ev], self._room(frozenset({tuple(ev.data[-1])})), -cost[ev],
+                                                str(ev)))
         return min(safe, key=lambda ev: (cost[ev], str(ev)))
 
     def _room(self, cells: frozenset) -> float:
