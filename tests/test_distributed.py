@@ -39,10 +39,10 @@ from philosophers import philosophers_json  # noqa: E402
 
 EXPECTED = json.loads((CONFORMANCE / "expected.json").read_text())
 CASES = [(name, exp) for name, e in EXPECTED.items() for exp in (e if isinstance(e, list) else [e])]
-# The shipped models whose every pass explores in a few seconds here (nav_crossing, nav_trap and nav_berlin
-# take 2-10 s each on Ray, one level at a time: docs/DISTRIBUTED.md has them).
+# The shipped models whose every pass explores in a few seconds here (nav_crossing, nav_trap, nav_berlin and
+# nav_scenario take 2-10 s each on Ray, one level at a time: docs/DISTRIBUTED.md has them).
 MODELS = [p for p in find_models([str(ROOT / "models")])
-          if p.stem not in ("nav_crossing", "nav_trap", "nav_berlin")]
+          if p.stem not in ("nav_crossing", "nav_trap", "nav_berlin", "nav_scenario")]
 RANDOM = settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
 
 

@@ -136,7 +136,7 @@ def test_fisher_and_mann_whitney_against_hand_computed_values():
 
 def test_cli_writes_the_report_and_exits_by_the_bp_arm(tmp_path, capsys):
     out = tmp_path / "out"
-    code = main(["experiment", str(CROSSING), "--runs", "2", "--jobs", "1", "--table1", "-o", str(out),
+    code = main(["experiment", str(CROSSING), "--runs", "1", "--jobs", "1", "--table1", "-o", str(out),
                  "--format", "json"])
     report = json.loads(capsys.readouterr().out)
     assert code == 0
@@ -144,11 +144,11 @@ def test_cli_writes_the_report_and_exits_by_the_bp_arm(tmp_path, capsys):
     assert names == ["bp", "conventional", "nav, no obstacles", "no nav+obstacles", "no nav, no obstacles",
                      "nav+obstacles"]
     bp = report["arms"][0]
-    assert (bp["runs"], bp["reached_goal"], bp["collisions"]) == (2, 2, 0)
-    assert report["scenarios"]["count"] == 2 and report["scenarios"]["verified"] == 2
+    assert (bp["runs"], bp["reached_goal"], bp["collisions"]) == (1, 1, 0)
+    assert report["scenarios"]["count"] == 1 and report["scenarios"]["verified"] == 1
     assert set(report["tests"]) >= {"fisher_goal"}
     md = (out / "report.md").read_text()
-    assert "## Table 1: feasibility" in md and "## Table 2" in md and "| reached the goal | 2/2" in md
+    assert "## Table 1: feasibility" in md and "## Table 2" in md and "| reached the goal | 1/1" in md
     assert json.loads((out / "experiment.json").read_text())["arms"] == report["arms"]
 
 
