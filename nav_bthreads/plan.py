@@ -455,9 +455,13 @@ class NavPlan:
         return self._syncs[key]
 
     def due_sightings(self, cell: Cell, found: frozenset[Cell]) -> list[Cell]:
-        """Hidden obstacles not yet reported within lidar range of `cell`."""
+        """Hidden obstacles not yet reported within lidar range of `cell` that the lidar can see from there:
+        not walled off by the static cells between (every cell of their box but the two ends blocked, as a
+        diagonal neighbour behind two blocked corners is)."""
         r = self.options.lidar_range
-        return [h for h in sorted(self.hidden - found) if max(abs(a - b) for a, b in zip(h, cell, strict=True)) <= r]
+        occupied = self.world.grid.occupied
+        return [h for h in sorted(self.hidden - found) if max(abs(a - b) for a, b in zip(h, cell, strict=True)) <= r
+                and (len(between := box(cell, h) - {cell, h}) == 0 or not all(occupied[c] for c in between))]
 
     def around(self, t: Cell) -> frozenset[Cell]:
         """The cells within one step of `t` (Chebyshev distance 1), `t` included."""

@@ -567,10 +567,14 @@ class _Flight:
         self.pending_deviations = sorted(config.deviations, key=lambda d: d[1])
         self.pending_operator = sorted(config.operator, key=lambda o: o[1])
         self.lidar = Lidar(config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout)
+        # 3D: scan lines up and down too, for bodies (to 40 degrees) and hidden obstacles (to 80: the cells right
+        # above and below) on the levels around the UAV
+        beams = (0.0,) if self.world.dims == 2 else tuple(np.radians(np.arange(-40, 41, 10)))
+        self.searcher = self.lidar if self.world.dims == 2 else Lidar(
+            config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout,
+            elevations=tuple(np.radians(np.arange(-80, 81, 20))))
         self.tracker: ObstacleTracker | None = None
         if config.perception == "lidar" and self.tracks:
-            # 3D: scan lines up and down, for obstacles on the other levels
-            beams = (0.0,) if self.world.dims == 2 else tuple(np.radians(np.arange(-40, 41, 10)))
             self.scanner = Lidar(_TRACKING_RAYS, config.lidar_range, config.lidar_noise, config.lidar_dropout,
                                  elevations=beams)
             known = self.world.occupied.copy()
@@ -590,6 +594,7 @@ class _Flight:
 
         estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump, dims=self.world.dims,
                                   locate=locate)
+        self.allowance = estimator.allowance  # how far the estimate may err: how deep a return is read
         wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
         self.port: VehiclePort = vehicle or SimVehicle(vp, self.world.ground(plan.flight_start), estimator, wind)
         self.modelled = mission.program is not None
@@ -972,9 +977,11 @@ class _Flight:
 
     def _scan(self, t: float) -> None:
         truth = self.port.truth()
-        ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, *self._bodies(t), self.rng_lidar)
-        self._log_scan(t, truth, self.lidar, ranges, "hidden")
-        cells = self.lidar.detections(self.port.estimate(), ranges, self.world.cell_size, self.world.shape)
+        ranges = self.searcher.scan(truth, self.world.occupied, self.world.cell_size, *self._bodies(t),
+                                    self.rng_lidar)
+        self._log_scan(t, truth, self.searcher, ranges, "hidden")
+        cells = self.searcher.detections(self.port.estimate(), ranges, self.world.cell_size, self.world.shape,
+                                         self.allowance)
         self.detected |= cells & self.world.hidden
 
     def _world_event(self, ev: Event, t: float) -> bool:

@@ -254,8 +254,9 @@ class Lidar:
         return ranges
 
     def detections(self, pos: ArrayLike, ranges: ArrayLike, cell_size: float,
-                   shape: Sequence[int]) -> set[tuple[int, ...]]:
-        """The grid cells a scan saw blocked: the cell just beyond each finite return.
+                   shape: Sequence[int], depth: float = 0.0) -> set[tuple[int, ...]]:
+        """The grid cells a scan saw blocked: the cell just beyond each finite return (`depth` m beyond it: for
+        a scan read from an estimate `pos` that may err by that much).
 
         Parameters
         ----------
@@ -282,7 +283,7 @@ class Lidar:
         if dims.shape not in ((2,), (3,)):
             raise InvalidArgument(f"shape must be the grid's 2 or 3 sizes, got shape={shape!r}")
         seen = np.isfinite(r) & (r <= self.max_range)
-        reach = r[seen] + 1e-6 * cell  # step over the boundary into the cell that returned the ray
+        reach = r[seen] + 1e-6 * cell + depth  # step over the boundary into the cell that returned the ray
         points = origin[None, : len(dims)] + reach[:, None] * self.directions[seen, : len(dims)]
         idx = np.floor(points / cell).astype(np.int64)
         idx = idx[np.all((idx >= 0) & (idx < dims), axis=1)]
