@@ -139,6 +139,18 @@ def test_detections_are_the_blocked_cells_the_scan_hit():
     assert part and all(occ[c] for c in part if c[0] == 20) and all(c[0] in (19, 20) for c in part)
 
 
+def test_detections_read_from_an_estimate_step_as_deep_as_it_may_err():
+    occ = np.zeros((5, 5), dtype=bool)
+    occ[2, 3] = True  # the cell north of the lidar's, whose face is the line y = 3, 0.5 m away
+    lidar = Lidar(36, max_range=5.0)
+    truth, estimate = (2.5, 2.5, 1.0), (2.5, 2.42, 1.0)  # the estimate 0.08 m south of the truth
+    ranges = lidar.cast(truth, occ, 1.0)
+    # read from the estimate, the returns fall 0.08 m short of the face: inside the lidar's own free cell
+    assert lidar.detections(estimate, ranges, 1.0, occ.shape) == {(2, 2)}
+    # 0.09 m deeper, the rays within 27 degrees of the face's normal (0.09 cos(a) > 0.08) reach into it
+    assert (2, 3) in lidar.detections(estimate, ranges, 1.0, occ.shape, depth=0.09)
+
+
 def test_scan_of_360_rays_on_a_64x64_grid(record_property):
     rng = np.random.default_rng(0)
     occ = rng.random((64, 64)) < 0.2
