@@ -47,8 +47,9 @@ from ..events import Event
 from ..models import compile_model
 from ..program import CompiledProgram
 from ..vehicles import Phase, Samples, VehiclePort
-from ..vehicles.pointmass import VehicleParams, estimate_gain, move_time, tracking_error_bound
-from ..vehicles.simulated import SimVehicle
+from ..vehicles.envelope import AIRFRAMES, VEHICLE_MODELS, Envelope, envelope
+from ..vehicles.factory import make_vehicle
+from ..vehicles.pointmass import VehicleParams, move_time
 from .engine import STRATEGIES, Engine, bits
 from .estimator import MapFix, PoseEstimator, ScanMatcher, estimation_allowance
 from .monitor import Alarm, Monitor
@@ -86,6 +87,11 @@ class MissionConfig:
     seed : int
         Seeds every random choice (roamers' walks, wind, sensor noise, the ``random`` strategy).
     vehicle : VehicleParams
+    vehicle_model : str
+        What flies: ``"point"`` (the project's point mass, `SimVehicle`) or ``"rotorpy"`` (RotorPy's quadrotor
+        and SE(3) controller, `bpverify.vehicles.rotorpy`; the optional ``rotorpy`` extra).
+    airframe : str
+        RotorPy's parameter set: ``"hummingbird"`` (default) or ``"crazyflie"``.
     strategy : str
         ``"priority"`` (the verified one) or ``"random"``.
     obstacle_radius : float
@@ -120,6 +126,8 @@ class MissionConfig:
 
     seed: int = 0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
+    vehicle_model: str = "point"
+    airframe: str = "hummingbird"
     strategy: str = "priority"
     obstacle_radius: float = 0.12
     perception: str = "truth"
@@ -139,6 +147,11 @@ class MissionConfig:
     def __post_init__(self):
         if not isinstance(self.vehicle, VehicleParams):
             raise InvalidArgument(f"vehicle must be a VehicleParams, got vehicle={self.vehicle!r}")
+        if self.vehicle_model not in VEHICLE_MODELS:
+            raise InvalidArgument(f"vehicle_model must be one of {', '.join(VEHICLE_MODELS)}, got "
+                                  f"vehicle_model={self.vehicle_model!r}")
+        if self.airframe not in AIRFRAMES:
+            raise InvalidArgument(f"airframe must be one of {', '.join(AIRFRAMES)}, got airframe={self.airframe!r}")
         if self.strategy not in STRATEGIES:
             raise InvalidArgument(f"strategy must be one of {STRATEGIES}, got strategy={self.strategy!r}")
         _number("lidar_range", self.lidar_range, positive=True)
@@ -246,8 +259,9 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     """Prove, for the vehicle, the cell size and the obstacles of `config`, that the discrete model refines
     the flight.
 
-    Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the tracking error bound
-    plus the estimation allowance of the position noise; per dynamic obstacle, at its world's speed (or
+    Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the vehicle's tracking error
+    bound (`Envelope`: computed for the point mass, measured for RotorPy, whose facts say the flight is inside
+    the measurement) plus the estimation allowance of the position noise; per dynamic obstacle, at its world's speed (or
     `MissionConfig.obstacle_speed`), `obstacle_round_facts`: ``obstacle-in-swept-cells(k)`` (a body of the
     radius the model reserves stays in its reported cell and the next within a period), for a patrol
     ``obstacle-schedule(k)`` (the flight's period and speed give the model's schedule), and
@@ -261,14 +275,18 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     grid = plan.world.grid
     c, dims, period = grid.cell_size, grid.dims, vp.control_period
     allowance = estimation_allowance(config.position_noise, dims)
+    env = envelope(config.vehicle_model, vp, config.airframe, c, dims)
+    facts = list(env.facts)
+    cex = next(({"fact": name, "detail": detail} for name, ok, detail in facts if not ok), None)
     # The UAV's facts read neither obstacle parameter; a still obstacle of a quarter cell keeps prove_refinement's
     # (first) counterexample one of them. The obstacle facts of this world are added below.
     rp = RefinementParams.from_vehicle(vp, cell_size=c, obstacle_speed=0.0, obstacle_radius=c / 4, dims=dims)
-    rp = replace(rp, tracking_error=rp.tracking_error + estimate_gain(vp) * allowance)
-    proof = _prove(rp)
-    uav = ("uav-in-swept-cells", "move-feasible")
-    facts = [f for f in proof.facts if f[0].startswith(uav)]
-    cex = proof.counterexample
+    if math.isfinite(env.tracking_error):
+        rp = replace(rp, tracking_error=env.tracking_error + env.estimate_gain * allowance)
+        proof = _prove(rp)
+        uav = ("uav-in-swept-cells", "move-feasible")
+        facts += [f for f in proof.facts if f[0].startswith(uav)]
+        cex = cex or proof.counterexample
     r, reserved = config.obstacle_radius, plan.options.body_radius
     for k, (kind, cells, speed) in enumerate(plan.obstacle_motion()):
         v = speed if config.obstacle_speed is None else config.obstacle_speed
@@ -297,7 +315,7 @@ def preflight(plan, config: MissionConfig) -> Preflight:
                                              f"control period {period:g} s"))
         cex = cex or {"fact": "takeoff-fits", "climb_time": climb, "period": period}
     lookahead = plan.options.lookahead
-    drop = vp.radius + r + tracking_error_bound(vp)
+    drop = vp.radius + r + env.tracking_error
     descent = _descent_time(vp, drop)
     if lookahead >= 2 and descent <= period:
         facts.append(("landing-leaves-the-level", True,
@@ -310,9 +328,9 @@ def preflight(plan, config: MissionConfig) -> Preflight:
         facts.append(("landing-leaves-the-level", False, why))
         cex = cex or {"fact": "landing-leaves-the-level", "descent": drop, "descent_time": descent,
                       "period": period, "lookahead": lookahead}
-    notes = [f"tracking error {rp.tracking_error:.4g} m = the vehicle's bound {tracking_error_bound(vp):.4g} m in "
-             f"gusts up to {vp.max_gust:g} m/s + estimation allowance {allowance:.4g} m "
-             f"(position noise {config.position_noise:g} m)",
+    notes = [f"tracking error {rp.tracking_error:.4g} m = the {env.model} vehicle's bound {env.tracking_error:.4g} m "
+             f"in gusts up to {vp.max_gust:g} m/s ({env.source}) + {env.estimate_gain:.4g} x the estimation allowance "
+             f"{allowance:.4g} m (position noise {config.position_noise:g} m)",
              "the obstacles fly at their world's speeds; each is reported in a cell until its body has left it "
              "(obstacle-in-swept-cells), and the track monitor alarms when a body strays from its modelled step"]
     return Preflight(all(ok for _, ok, _ in facts), facts, cex, rp, notes)
@@ -540,7 +558,11 @@ class _Flight:
         estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump, dims=self.world.dims,
                                   locate=locate)
         wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
-        self.port: VehiclePort = vehicle or SimVehicle(vp, self.world.ground(plan.flight_start), estimator, wind)
+        self.envelope: Envelope = envelope(config.vehicle_model, vp, config.airframe, self.world.cell_size,
+                                           self.world.dims)
+        self.port: VehiclePort = vehicle or make_vehicle(config.vehicle_model, vp, self.world.ground(plan.flight_start),
+                                                         estimator, wind, config.airframe, self.world.cell_size,
+                                                         self.world.dims)
         self.engine = Engine(mission.program, config.strategy, config.seed)
         self.monitor = Monitor(self.engine, describe_event)
         objects = mission.program.event_objects
@@ -580,8 +602,10 @@ class _Flight:
                             "seed": self.config.seed, "strategy": self.config.strategy,
                             "bthreads": [b.name for b in self.mission.program.bthreads],
                             "cell_size": self.world.cell_size, "period": self.period,
-                            "max_speed": self.vp.max_speed, "max_accel": self.vp.max_accel, "radius": self.vp.radius,
-                            "sim_dt": self.vp.sim_dt})
+                            "max_speed": self.envelope.max_speed, "max_accel": self.envelope.max_accel,
+                            "radius": self.vp.radius, "sim_dt": self.vp.sim_dt, "vehicle": self.config.vehicle_model,
+                            **({"airframe": self.config.airframe, "sample_dt": self.envelope.sample_dt}
+                               if self.config.vehicle_model != "point" else {})})
         outcome, reason = self._fly()
         result = self._result(outcome, reason, time.perf_counter() - wall)
         if self.log:
