@@ -13,9 +13,16 @@ Every shipped navigation model flies, with its defaults, under each fault class:
 
 For each mission the true state is read at every integration step (`MissionResult.top_speed`,
 ``top_accel``), the clearance between the bodies is measured on the truth, and a collision is the bodies
-meeting. The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the missions over processes.
+meeting. ``tracking unnoticed`` counts missions whose true position, sampled at every check (10 Hz), strayed
+from the segment between its last two references further than the preflight's tracking error before any
+alarm. The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the missions over processes.
+
+``--vehicle rotorpy`` flies RotorPy's quadrotor (``--airframe``) with its airframe's rating
+(`bpverify.runtime.commands.vehicle_params`), in gusts up to the gust it is rated for instead of 2 m/s;
+``--deviation-step`` diverts the obstacles every that many seconds instead of every second.
 
     PYTHONPATH=. python benchmarks/fault_sweep.py [--seeds 8] [--jobs 2] [--out docs/FAULTS.md]
+    PYTHONPATH=. python benchmarks/fault_sweep.py --vehicle rotorpy --seeds 2 --deviation-step 2 --jobs 2
 """
 
 from __future__ import annotations
@@ -31,7 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bpverify.runtime.mission import MissionConfig, UnsafeParameters, fly, load_mission
+from bpverify.runtime.commands import vehicle_params
+from bpverify.runtime.estimator import estimation_allowance
+from bpverify.runtime.mission import MissionConfig, MissionResult, UnsafeParameters, fly, load_mission, vehicle_for
+from bpverify.vehicles.envelope import AIRFRAMES, VEHICLE_MODELS, envelope
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ["nav_crossing", "nav_trap", "nav_tower", "nav_berlin"]
@@ -39,41 +49,79 @@ BASE = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
 JUMPS = (0.1, 0.3, 0.5, 0.8, 1.0, 1.5)
 
 
-def missions(seeds: int) -> list[tuple[str, str, dict]]:
+def vehicle(name: str, model: str, airframe: str) -> dict:
+    """The MissionConfig keywords of the vehicle and the weather for model file `name`: the point mass in the
+    base faults, or a RotorPy airframe with its rating, in gusts up to the gust it is rated for."""
+    mission = load_mission(ROOT / "models" / f"{name}.py")
+    vp = vehicle_params(model, airframe, mission.plan.world.grid.dims)
+    return dict(BASE, vehicle=vp, vehicle_model=model, airframe=airframe,
+                gust=BASE["gust"] if model == "point" else vp.max_gust)
+
+
+def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1
+             ) -> list[tuple[str, str, dict]]:
     """(model, fault class, MissionConfig keywords) of every mission of the sweep."""
     out = []
     for name in MODELS:
         mission = load_mission(ROOT / "models" / f"{name}.py")
-        calm = fly(mission, MissionConfig(seed=0, **BASE))
+        base = vehicle(name, model, airframe)
+        calm = fly(mission, MissionConfig(seed=0, **base))
         span = max(1, int(calm.sim_time))
         obstacles = len(mission.plan.obstacle_routes())
         for seed in range(seeds):
-            out.append((name, "calm", dict(seed=seed, **BASE)))
-            out.append((name, "lidar", dict(seed=seed, perception="lidar", **BASE)))
+            out.append((name, "calm", dict(seed=seed, **base)))
+            out.append((name, "lidar", dict(seed=seed, perception="lidar", **base)))
             rng = np.random.default_rng([seed, len(name)])
             for size in JUMPS:
                 angle = float(rng.uniform(0, 2 * math.pi))
                 at = float(rng.uniform(1.0, span))
                 out.append((name, "gps-jump", dict(seed=seed, gps_jump=(at, (size * math.cos(angle),
-                                                                            size * math.sin(angle))), **BASE)))
+                                                                            size * math.sin(angle))), **base)))
         for k in range(obstacles):
-            for at in range(span + 1):
-                out.append((name, "deviation", dict(seed=at, deviations=((k, float(at), None),), **BASE)))
+            for at in range(0, span + 1, step):
+                out.append((name, "deviation", dict(seed=at, deviations=((k, float(at), None),), **base)))
     return out
+
+
+def off_reference(r: MissionResult) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled times of flight after the first reference and the true position's distance (m) from the
+    segment between the two references it flew between then (the first starts on the ground below)."""
+    times = np.array([t for t, _, _ in r.references])
+    points = [np.array(p, dtype=np.float64) for _, _, p in r.references]
+    points.insert(0, points[0] * (1, 1, 0))
+    keep = r.times >= times[0] if len(times) else np.zeros(len(r.times), dtype=bool)
+    ts, out = r.times[keep], []
+    for t, x in zip(ts, r.trajectory[keep], strict=True):
+        i = int(np.searchsorted(times, t, side="right"))  # points[i] is the reference commanded last
+        a, b = points[i - 1], points[i]
+        ab = b - a
+        u = 0.0 if not ab.any() else min(1.0, max(0.0, float((x - a) @ ab) / float(ab @ ab)))
+        out.append(float(np.linalg.norm(x - a - u * ab)))
+    return ts, np.array(out)
 
 
 def _fly(job: tuple[str, str, dict]) -> dict:
     name, fault, kw = job
     mission = load_mission(ROOT / "models" / f"{name}.py")
+    config = MissionConfig(**kw)
     try:
-        r = fly(mission, MissionConfig(**kw))
+        r = fly(mission, config)
     except UnsafeParameters:
         return {"model": name, "fault": fault, "outcome": "refused", "collision": False, "speed": 0.0,
-                "accel": 0.0, "clearance": None, "sim": 0.0, "wall": 0.0, "over": False}
-    vp = MissionConfig().vehicle
+                "accel": 0.0, "clearance": None, "sim": 0.0, "wall": 0.0, "over": False, "unnoticed": False,
+                "off": 0.0}
+    grid = mission.plan.world.grid
+    env = envelope(config.vehicle_model, vehicle_for(mission.plan, config.vehicle), config.airframe,
+                   grid.cell_size, grid.dims)
+    proof = env.tracking_error + env.estimate_gain * estimation_allowance(config.position_noise, grid.dims)
+    ts, off = off_reference(r)
+    first_alarm = min((a.time for a in r.alarms), default=math.inf)
+    over = ts[off > proof + 1e-9]
     return {"model": name, "fault": fault, "outcome": r.outcome, "collision": r.collision is not None,
             "speed": r.top_speed, "accel": r.top_accel, "clearance": r.min_clearance, "sim": r.sim_time,
-            "wall": r.wall_time, "over": r.top_speed > vp.max_speed or r.top_accel > vp.max_accel}
+            "wall": r.wall_time, "over": r.top_speed > env.max_speed or r.top_accel > env.max_accel,
+            "unnoticed": bool(len(over)) and float(over[0]) < first_alarm - 1e-9,
+            "off": float(off.max()) if len(off) else 0.0}
 
 
 def table(rows: list[dict]) -> str:
@@ -82,25 +130,28 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         groups[(r["model"], r["fault"])].append(r)
     lines = ["| model | faults | missions | reached goal | fail-safe | other | collisions | limits exceeded | "
-             "top true speed (m/s) | top true accel (m/s²) | min clearance (m) | sim s / wall s |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "tracking unnoticed | top true speed (m/s) | top true accel (m/s²) | largest off reference (m) | "
+             "min clearance (m) | sim s / wall s |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for (model, fault), rs in sorted(groups.items()):
         goal = sum(r["outcome"] == "reached_goal" for r in rs)
         safe = sum(r["outcome"] == "failsafe" for r in rs)
         clear = [r["clearance"] for r in rs if r["clearance"] is not None]
         if not clear:  # every mission refused by the preflight
-            lines.append(f"| {model} | {fault} | {len(rs)} | refused by the preflight | | | 0 | 0 | | | | |")
+            lines.append(f"| {model} | {fault} | {len(rs)} | refused by the preflight | | | 0 | 0 | 0 | | | | | |")
             continue
         rate = sum(r["sim"] for r in rs) / max(sum(r["wall"] for r in rs), 1e-9)
         lines.append(f"| {model} | {fault} | {len(rs)} | {goal} | {safe} | {len(rs) - goal - safe} | "
                      f"{sum(r['collision'] for r in rs)} | {sum(r['over'] for r in rs)} | "
+                     f"{sum(r['unnoticed'] for r in rs)} | "
                      f"{max(r['speed'] for r in rs):.3f} | {max(r['accel'] for r in rs):.3f} | "
-                     f"{min(clear):.3f} | {rate:.0f}x |")
+                     f"{max(r['off'] for r in rs):.3f} | {min(clear):.3f} | {rate:.0f}x |")
     total = len(rows)
     lines.append(f"| **all** | | **{total}** | {sum(r['outcome'] == 'reached_goal' for r in rows)} | "
                  f"{sum(r['outcome'] == 'failsafe' for r in rows)} | | **{sum(r['collision'] for r in rows)}** | "
-                 f"**{sum(r['over'] for r in rows)}** | {max(r['speed'] for r in rows):.3f} | "
-                 f"{max(r['accel'] for r in rows):.3f} | "
+                 f"**{sum(r['over'] for r in rows)}** | **{sum(r['unnoticed'] for r in rows)}** | "
+                 f"{max(r['speed'] for r in rows):.3f} | {max(r['accel'] for r in rows):.3f} | "
+                 f"{max(r['off'] for r in rows):.3f} | "
                  f"{min(r['clearance'] for r in rows if r['clearance'] is not None):.3f} | |")
     return "\n".join(lines)
 
@@ -110,22 +161,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=8, help="seeds per model for the calm and GPS-jump classes")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", type=Path, help="write the table (markdown) here too")
+    ap.add_argument("--vehicle", choices=VEHICLE_MODELS, default="point", help="what flies (default point)")
+    ap.add_argument("--airframe", choices=AIRFRAMES, default="hummingbird", help="RotorPy's parameter set")
+    ap.add_argument("--deviation-step", type=int, default=1, metavar="S",
+                    help="divert the obstacles every S seconds of the flight (default 1)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    jobs = missions(args.seeds)
+    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step)
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         rows = []
-        for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8), 1):
+        for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8 if args.vehicle == "point" else 1), 1):
             rows.append(row)
-            if sys.stderr.isatty() and n % 50 == 0:
-                print(f"\r{n}/{len(jobs)} missions", end="", file=sys.stderr, flush=True)
+            if n % 50 == 0 or (args.vehicle != "point" and n % 10 == 0):
+                print(f"{n}/{len(jobs)} missions, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     load = os.getloadavg()[0]
     text = table(rows) + (f"\n\n{len(rows)} missions in {time.perf_counter() - t0:.0f} s with {args.jobs} processes "
                           f"(load average {load:.1f} at the end).\n")
     print(text)
     if args.out:
         args.out.write_text(text)
-    return 1 if any(r["collision"] or r["over"] for r in rows) else 0
+    return 1 if any(r["collision"] or r["over"] or r["unnoticed"] for r in rows) else 0
 
 
 if __name__ == "__main__":

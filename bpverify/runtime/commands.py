@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from bpverify.errors import BPError, ModelError
 
 from ..models import parse_params
+from ..vehicles.envelope import AIRFRAMES, VEHICLE_MODELS
 from ..vehicles.pointmass import VehicleParams
 from .engine import STRATEGIES
 from .experiment import BASELINE, FAULTS, Arm, check_arm, run_experiment
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
     from .mission import MissionConfig, MissionResult
 
 __all__ = ["add_commands", "config_from_args", "experiment_args", "experiment_command", "format_run_text",
-           "run_command"]
+           "run_command", "vehicle_params"]
 
 
 def _probability(text: str) -> float:
@@ -139,11 +140,20 @@ def add_commands(subparsers) -> None:
     f.add_argument("--operator", type=_operator, action="append", default=[], metavar="CMD@T",
                    help="operator command hold, home or land at T s (needs a model with -p operator=true)")
     w = r.add_argument_group("vehicle and world")
+    _vehicle_options(w)
     w.add_argument("--control-period", type=_positive, default=None, metavar="S",
                    help="seconds per BP round (default 2)")
     w.add_argument("--uav-radius", type=_positive, default=None, metavar="M", help="the UAV's radius (default 0.3)")
     w.add_argument("--climb-rate", type=_positive, default=None, metavar="M/S",
                    help="the take-off's climb rate (default 1; the climb must fit in a control period)")
+    w.add_argument("--max-speed", type=_positive, default=None, metavar="M/S",
+                   help="the vehicle's speed limit, which sets the reference profile's (default 3; RotorPy: its "
+                        "airframe's rating)")
+    w.add_argument("--max-accel", type=_positive, default=None, metavar="M/S2",
+                   help="the vehicle's acceleration limit, likewise (default 6; RotorPy: its airframe's rating)")
+    w.add_argument("--max-gust", type=_metres, default=None, metavar="M/S",
+                   help="the gust the proof is declared for (default 2; RotorPy: its airframe's rating); --gust "
+                        "above it is a fault the monitor must catch")
     w.add_argument("--obstacle-radius", type=_positive, default=0.12, metavar="M",
                    help="the dynamic obstacles' radius (default 0.12; with the perception's error it must fit in "
                         "the model's NavOptions.body_radius, 0.25)")
@@ -176,21 +186,45 @@ def add_commands(subparsers) -> None:
     x.add_argument("--out", dest="out_option", default=None, help=argparse.SUPPRESS)  # the old spelling
     x.add_argument("--format", choices=["text", "json"], default="text",
                    help="text for people (default), json for programs")
+    _vehicle_options(x)
     x.set_defaults(func=experiment_command)
 
 
-def config_from_args(args: argparse.Namespace) -> MissionConfig:
-    """The `MissionConfig` of parsed ``bpverify run`` arguments."""
+def _vehicle_options(group) -> None:
+    """``--vehicle`` and ``--airframe``, for ``run`` and ``experiment``."""
+    group.add_argument("--vehicle", choices=VEHICLE_MODELS, default="point",
+                       help="what flies: the project's point mass (default) or RotorPy's quadrotor and SE(3) "
+                            "controller (the 'rotorpy' extra)")
+    group.add_argument("--airframe", choices=AIRFRAMES, default="hummingbird",
+                       help="RotorPy's parameter set (default hummingbird)")
+
+
+def vehicle_params(vehicle: str, airframe: str, dims: int) -> VehicleParams:
+    """The default `VehicleParams` of a vehicle in a `dims`-D world: the point mass's defaults, or a RotorPy
+    airframe's rating (a profile and a declared gust inside its measured sweep)."""
+    if vehicle == "rotorpy":
+        from ..vehicles.rotorpy import airframe as measured
+
+        return VehicleParams(**measured(airframe).rated.get(dims, {}))
+    return VehicleParams()
+
+
+def config_from_args(args: argparse.Namespace, dims: int = 2) -> MissionConfig:
+    """The `MissionConfig` of parsed ``bpverify run`` arguments, for a `dims`-D world."""
     from .mission import MissionConfig
 
-    vehicle = VehicleParams()
+    vehicle = vehicle_params(args.vehicle, args.airframe, dims)
+    given = {k: getattr(args, k) for k in ("max_speed", "max_accel", "max_gust") if getattr(args, k) is not None}
+    if given:
+        vehicle = replace(vehicle, **given)
     if args.control_period is not None:
         vehicle = replace(vehicle, control_period=args.control_period)
     if args.uav_radius is not None:
         vehicle = replace(vehicle, radius=args.uav_radius)
     if args.climb_rate is not None:
         vehicle = replace(vehicle, climb_rate=args.climb_rate)
-    return MissionConfig(seed=args.seed, vehicle=vehicle, strategy=args.strategy,
+    return MissionConfig(seed=args.seed, vehicle=vehicle, vehicle_model=args.vehicle, airframe=args.airframe,
+                         strategy=args.strategy,
                          obstacle_radius=args.obstacle_radius, obstacle_speed=args.obstacle_speed,
                          lidar_noise=args.lidar_noise,
                          lidar_dropout=args.lidar_dropout, position_noise=args.position_noise, gust=args.gust,
@@ -235,7 +269,10 @@ def run_command(args: argparse.Namespace) -> int:
     from .mission import fly, load_mission  # the simulator loads only when a mission flies
 
     try:
-        config = config_from_args(args)
+        if args.vehicle == "rotorpy":
+            from ..vehicles.rotorpy import require_rotorpy
+
+            require_rotorpy()
         if args.plot:
             from .plot import require_matplotlib
 
@@ -247,6 +284,7 @@ def run_command(args: argparse.Namespace) -> int:
         finally:
             if progress:
                 progress.done()
+        config = config_from_args(args, mission.plan.world.grid.dims)
         if args.unverified:
             print(f"bpverify run: warning: flying {args.model} without checking that it was verified",
                   file=sys.stderr)
@@ -280,7 +318,7 @@ def experiment_args(args: argparse.Namespace) -> argparse.Namespace:
 def experiment_command(args: argparse.Namespace) -> int:
     """``bpverify experiment``: 0 done with no collision in the bp arm, 1 a bp-arm collision, 2 an error."""
     args = experiment_args(args)
-    from .mission import MissionConfig
+    from .mission import MissionConfig, load_mission
 
     try:
         params = parse_params(args.param)
@@ -290,8 +328,11 @@ def experiment_command(args: argparse.Namespace) -> int:
                              f"jobs={args.jobs}")
         check_arm(args.model, arms[0])
         out = Path(args.out) if args.out else None
-        summaries = run_experiment(args.model, arms, args.runs, args.seed, args.jobs,
-                                   MissionConfig(**FAULTS[args.faults]), out, progress=sys.stderr.isatty())
+        dims = load_mission(args.model, params).plan.world.grid.dims
+        config = MissionConfig(**FAULTS[args.faults], vehicle=vehicle_params(args.vehicle, args.airframe, dims),
+                               vehicle_model=args.vehicle, airframe=args.airframe)
+        summaries = run_experiment(args.model, arms, args.runs, args.seed, args.jobs, config, out,
+                                   progress=sys.stderr.isatty())
     except (BPError, OSError) as exc:
         return _error("experiment", exc)
     report = {"model": args.model, "faults": args.faults, "seeds": [args.seed, args.seed + args.runs - 1],

@@ -7,7 +7,8 @@ controller as position, velocity and acceleration feedforward with the yaw held,
 (`PHYSICS_DT`). The controller sees the truth's velocity and attitude (its inertial sensors) and the
 *estimate* of the position; the estimator's corrections reach it eased in at ``estimate_slew``, as for
 `SimVehicle`. The wind (`WindGusts`) enters RotorPy's aerodynamics as the air's velocity. Every physics step
-is one `Samples` row of RotorPy's own state.
+is one `Samples` row of RotorPy's own state (its acceleration the velocity's change over the step, except a
+step that ends on the ground, whose change is the ground's reaction: 0 there).
 
 No closed form bounds this loop's tracking error: `benchmarks/rotorpy_tracking.py` measures it for each
 airframe over a sweep of moves, gusts and constant winds, and `MEASURED` keeps the result with its margin.
@@ -96,12 +97,40 @@ class Airframe:
         return top, worst
 
 
-# Measured by benchmarks/rotorpy_tracking.py (docs/ROTORPY.md has the sweep and the command).
+# Measured by `PYTHONPATH=. nice python benchmarks/rotorpy_tracking.py --jobs 2` (docs/ROTORPY.md): per world
+# kind, profile and wind, the largest at or below that wind (calm flights, steady winds from 8 directions, gusts).
+_HUMMINGBIRD = (
+    Sweep(2, 1.0, 1.8, 2.0, 0.0, 0.0754, 1.695, 2.898),
+    Sweep(2, 1.0, 1.8, 2.0, 0.5, 0.0991, 1.701, 2.95),
+    Sweep(2, 1.0, 1.8, 2.0, 1.0, 0.1398, 1.707, 3.035),
+    Sweep(2, 1.0, 1.8, 2.0, 2.0, 0.2295, 1.734, 3.788),
+    Sweep(3, 1.5, 2.3, 3.5, 0.0, 0.1353, 2.432, 5.041),
+    Sweep(3, 1.5, 2.3, 3.5, 0.5, 0.1581, 2.432, 5.177),
+    Sweep(3, 1.5, 2.3, 3.5, 1.0, 0.2028, 2.437, 5.318),
+    Sweep(3, 1.5, 2.3, 3.5, 2.0, 1.1086, 4.938, 45.152),  # a descending body diagonal in 2 m/s: control lost
+)
+_CRAZYFLIE = (
+    Sweep(2, 1.0, 1.8, 2.0, 0.0, 0.1351, 1.919, 3.95),
+    Sweep(2, 1.0, 1.8, 2.0, 0.5, 0.1437, 1.919, 3.952),
+    Sweep(2, 1.0, 1.8, 2.0, 1.0, 0.1624, 1.919, 3.954),
+    Sweep(2, 1.0, 1.8, 2.0, 2.0, 0.2, 1.919, 3.957),
+    Sweep(3, 1.5, 2.3, 3.5, 0.0, 0.2464, 2.792, 6.532),
+    Sweep(3, 1.5, 2.3, 3.5, 0.5, 0.2551, 2.792, 6.533),
+    Sweep(3, 1.5, 2.3, 3.5, 1.0, 0.2747, 2.792, 6.558),
+    Sweep(3, 1.5, 2.3, 3.5, 2.0, 0.3139, 2.792, 6.608),
+)
+# The ratings: profiles inside the sweep that fit the shipped worlds' moves in a 2 s period, gusts up to 0.5 m/s,
+# and a radius that holds the airframe (the Hummingbird's 0.27 m arms and rotors: 0.28 m leaves the 1 m cells
+# room for its bound and 0.1 m GPS noise; the point mass's 0.3 m does not).
 MEASURED: dict[str, Airframe] = {
     "hummingbird": Airframe("hummingbird", "rotorpy.vehicles.hummingbird_params", extent=0.27,
-                            rated=dict(max_speed=2.0, max_accel=2.6, max_gust=0.5), sweeps=()),
+                            rated={2: dict(max_speed=2.0, max_accel=2.6, max_gust=0.5, radius=0.28),
+                                   3: dict(max_speed=2.5, max_accel=4.4, max_gust=0.5)},
+                            sweeps=_HUMMINGBIRD),
     "crazyflie": Airframe("crazyflie", "rotorpy.vehicles.crazyflie_params", extent=0.066,
-                          rated=dict(max_speed=2.0, max_accel=2.6, max_gust=0.5), sweeps=()),
+                          rated={2: dict(max_speed=2.0, max_accel=2.6, max_gust=0.5, radius=0.1),
+                                 3: dict(max_speed=2.5, max_accel=4.4, max_gust=0.5, radius=0.1)},
+                          sweeps=_CRAZYFLIE),
 }
 
 
@@ -398,7 +427,9 @@ class RotorPyVehicle:
                 if report is not None:
                     (alarms if report[1] else notices).append((self._t, "gps", report[0]))
             ts[j], truth[j], estimate[j], airborne[j] = self._t, x, x + offset, self._phase in AIRBORNE
-            velocity[j], acceleration[j] = v_new, (v_new - v_old) / dt
+            # a step that ends on the ground: its velocity change is the ground's reaction (touch-down), not
+            # the vehicle's own acceleration, which the row reports
+            velocity[j], acceleration[j] = v_new, (v_new - v_old) / dt if x[2] > _ON_GROUND else np.zeros(3)
         self._offset, self._response = offset, response
         return Samples(ts, truth, estimate, airborne, velocity, acceleration, alarms, notices)
 
