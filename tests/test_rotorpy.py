@@ -17,7 +17,7 @@ import pytest
 from helpers import ROOT, SMALL_NAV_MODEL
 
 from bpverify.cli import main
-from bpverify.errors import BPError
+from bpverify.errors import BPError, ModelError
 from bpverify.runtime.commands import vehicle_params
 from bpverify.runtime.estimator import PoseEstimator
 from bpverify.runtime.mission import MissionConfig, fly, load_mission, preflight
@@ -158,3 +158,21 @@ def test_a_bad_vehicle_is_a_clear_error(tiny, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["run", str(tiny), "--vehicle", "jet"])
     assert exc.value.code == 2
+
+
+def test_experiment_threads_the_vehicle_through(tiny, monkeypatch):
+    """``experiment --vehicle rotorpy`` hands run_experiment a MissionConfig of the RotorPy vehicle, rated."""
+    from bpverify.runtime import commands
+
+    seen = {}
+
+    def stub(*args, **kw):
+        seen["config"] = args[5]
+        raise ModelError("stub: nothing flown")
+
+    monkeypatch.setattr(commands, "check_arm", lambda model, arm: None)
+    monkeypatch.setattr(commands, "run_experiment", stub)
+    assert main(["experiment", str(tiny), "--vehicle", "rotorpy", "--airframe", "crazyflie", "--runs", "1"]) == 2
+    config = seen["config"]
+    assert (config.vehicle_model, config.airframe) == ("rotorpy", "crazyflie")
+    assert config.vehicle == vehicle_params("rotorpy", "crazyflie", 2) and config.vehicle.radius == 0.1
