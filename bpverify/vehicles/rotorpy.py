@@ -141,8 +141,8 @@ def airframe(name: str) -> Airframe:
     return MEASURED[name]
 
 
-def require_rotorpy():
-    """Import RotorPy's multirotor and controller, or raise `BPError` naming the extra."""
+def require_rotorpy() -> tuple[type, type]:
+    """Import RotorPy's `Multirotor` and `SE3Control`, or raise `BPError` naming the extra."""
     try:
         from rotorpy.controllers.quadrotor_control import SE3Control
         from rotorpy.vehicles.multirotor import Multirotor
@@ -304,6 +304,10 @@ class RotorPyVehicle:
         self._multirotor = multirotor(quad, self._state, control_abstraction="cmd_motor_speeds", aero=True,
                                       enable_ground=True)
         self._controller = se3(quad)
+        if not (np.allclose(self._controller.kp_pos, _KP) and np.allclose(self._controller.kd_pos, _KD)):
+            raise BPError(f"this RotorPy's SE3Control gains (kp_pos {self._controller.kp_pos}, kd_pos "
+                          f"{self._controller.kd_pos}) are not the ones the tracking bound was measured with "
+                          f"({_KP}, {_KD}): run benchmarks/rotorpy_tracking.py again")
         self.estimator, self.wind = estimator, wind
         self.bound = self.envelope.tracking_error
         self._reference = _Reference(p, params.plan_speed, params.plan_accel)
