@@ -488,8 +488,9 @@ def fly(mission: Mission, config: MissionConfig | None = None, record: str | os.
         vehicle: VehiclePort | None = None) -> MissionResult:
     """Fly `mission` and return what happened.
 
-    `vehicle` is the vehicle to command (default: the simulated `SimVehicle` with `config`'s wind and GPS
-    faults; `bpverify.vehicles.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
+    `vehicle` is the vehicle to command (default: the simulated one `config.vehicle_model` names, the point
+    mass's `SimVehicle` or RotorPy's `RotorPyVehicle`, with `config`'s wind and GPS faults;
+    `bpverify.vehicles.mavlink.MavlinkVehicle` flies one over MAVLink). Raises `UnsafeParameters`
     (with `format_preflight`'s report) when the refinement is not proved, and `InvalidArgument` for faults
     that do not fit the world. `record` names a JSON Lines flight log.
     """
