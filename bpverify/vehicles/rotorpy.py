@@ -176,9 +176,11 @@ def se3_error_loop(kp: float, kd: float, dt: float) -> tuple[np.ndarray, np.ndar
     return step, b
 
 
+@functools.lru_cache(maxsize=8)
 def _estimate_gain(kp: float, kd: float, dt: float) -> float:
     """L1 norm of the impulse response from the estimation error to the true position error of the linear
-    loop: how much of an estimation error bounded by E reaches the truth."""
+    loop (the total variation of its step response): how much of an estimation error bounded by E reaches
+    the truth."""
     step, b = se3_error_loop(kp, kd, dt)
     # o is a held step input; the response to its increments: sum |e_k - e_{k-1}| of the step response
     x, prev, total = np.zeros(2), 0.0, 0.0
