@@ -152,7 +152,7 @@ def test_beyond_its_wind_the_monitor_fails_safe(rotorpy, tiny):
 
 
 def test_a_bad_vehicle_is_a_clear_error(tiny, capsys):
-    assert main(["run", str(tiny), "--vehicle", "rotorpy", "--max-accel", "0.1", "--unverified"]) == 2
+    assert main(["run", str(tiny), "--max-accel", "0.1", "--unverified"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("bpverify run: ") and "max_accel=0.1" in err and "Traceback" not in err
     with pytest.raises(SystemExit) as exc:
