@@ -18,7 +18,8 @@ from bpverify.errors import BPError, InvalidArgument, ModelError
 
 from .. import __version__
 from ..models import parse_params
-from ..vehicles.pointmass import VehicleParams
+from ..vehicles.envelope import AIRFRAMES, VEHICLE_MODELS
+from ..vehicles.factory import vehicle_params
 from .engine import STRATEGIES
 from .experiment import ARMS, FAULTS, SCENARIO_MODEL, TABLE1, run_experiment
 from .experiment_report import format_markdown, format_text, write_plots
@@ -142,11 +143,20 @@ def add_commands(subparsers) -> None:
     f.add_argument("--operator", type=_operator, action="append", default=[], metavar="CMD@T",
                    help="operator command hold, home or land at T s (needs a model with -p operator=true)")
     w = r.add_argument_group("vehicle and world")
+    _vehicle_options(w)
     w.add_argument("--control-period", type=_positive, default=None, metavar="S",
                    help="seconds per BP round (default 2)")
     w.add_argument("--uav-radius", type=_positive, default=None, metavar="M", help="the UAV's radius (default 0.3)")
     w.add_argument("--climb-rate", type=_positive, default=None, metavar="M/S",
                    help="the take-off's climb rate (default 1; the climb must fit in a control period)")
+    w.add_argument("--max-speed", type=_positive, default=None, metavar="M/S",
+                   help="the vehicle's speed limit, which sets the reference profile's (default 3; RotorPy: its "
+                        "airframe's rating)")
+    w.add_argument("--max-accel", type=_positive, default=None, metavar="M/S2",
+                   help="the vehicle's acceleration limit, likewise (default 6; RotorPy: its airframe's rating)")
+    w.add_argument("--max-gust", type=_metres, default=None, metavar="M/S",
+                   help="the gust the proof is declared for (default 2; RotorPy: its airframe's rating); --gust "
+                        "above it is a fault the monitor must catch")
     w.add_argument("--obstacle-radius", type=_positive, default=0.12, metavar="M",
                    help="the dynamic obstacles' radius (default 0.12; with the perception's error it must fit in "
                         "the model's NavOptions.body_radius, 0.25)")
@@ -197,21 +207,35 @@ def add_commands(subparsers) -> None:
     x.add_argument("--out", dest="out_option", default=None, help=argparse.SUPPRESS)  # the old spelling
     x.add_argument("--format", choices=["text", "json"], default="text",
                    help="text for people (default), json for programs")
+    _vehicle_options(x)
     x.set_defaults(func=experiment_command)
 
 
-def config_from_args(args: argparse.Namespace) -> MissionConfig:
-    """The `MissionConfig` of parsed ``bpverify run`` arguments."""
+def _vehicle_options(group) -> None:
+    """``--vehicle`` and ``--airframe``, for ``run`` and ``experiment``."""
+    group.add_argument("--vehicle", choices=VEHICLE_MODELS, default="point",
+                       help="what flies: the project's point mass (default) or RotorPy's quadrotor and SE(3) "
+                            "controller (the 'rotorpy' extra)")
+    group.add_argument("--airframe", choices=AIRFRAMES, default="hummingbird",
+                       help="RotorPy's parameter set (default hummingbird)")
+
+
+def config_from_args(args: argparse.Namespace, dims: int = 2) -> MissionConfig:
+    """The `MissionConfig` of parsed ``bpverify run`` arguments, for a `dims`-D world."""
     from .mission import MissionConfig
 
-    vehicle = VehicleParams()
+    vehicle = vehicle_params(args.vehicle, args.airframe, dims)
+    given = {k: getattr(args, k) for k in ("max_speed", "max_accel", "max_gust") if getattr(args, k) is not None}
+    if given:
+        vehicle = replace(vehicle, **given)
     if args.control_period is not None:
         vehicle = replace(vehicle, control_period=args.control_period)
     if args.uav_radius is not None:
         vehicle = replace(vehicle, radius=args.uav_radius)
     if args.climb_rate is not None:
         vehicle = replace(vehicle, climb_rate=args.climb_rate)
-    return MissionConfig(seed=args.seed, vehicle=vehicle, strategy=args.strategy,
+    return MissionConfig(seed=args.seed, vehicle=vehicle, vehicle_model=args.vehicle, airframe=args.airframe,
+                         strategy=args.strategy,
                          obstacle_radius=args.obstacle_radius, obstacle_speed=args.obstacle_speed,
                          lidar_noise=args.lidar_noise,
                          lidar_dropout=args.lidar_dropout, position_noise=args.position_noise, gust=args.gust,
@@ -259,6 +283,10 @@ def run_command(args: argparse.Namespace) -> int:
         config = config_from_args(args)
         if not args.ros and (args.ros_master is not None or args.ros_speed != 1.0):
             raise InvalidArgument("--ros-master and --ros-speed go with --ros")
+        if args.vehicle == "rotorpy":
+            from ..vehicles.rotorpy import require_rotorpy
+
+            require_rotorpy()
         if args.plot:
             from .plot import require_matplotlib
 
@@ -275,6 +303,7 @@ def run_command(args: argparse.Namespace) -> int:
         finally:
             if progress:
                 progress.done()
+        config = config_from_args(args, mission.plan.world.grid.dims)
         if args.unverified:
             print(f"bpverify run: warning: flying {args.model} without checking that it was verified",
                   file=sys.stderr)
@@ -318,8 +347,8 @@ def experiment_command(args: argparse.Namespace) -> int:
                              f"jobs={args.jobs}")
         arms = ARMS + (tuple(a for a in TABLE1 if a != "nav+obstacles") if args.table1 else ())
         out = Path(args.out) if args.out else None
-        rows, summary = run_experiment(args.model, args.runs, args.seed, args.jobs,
-                                       MissionConfig(**FAULTS[args.faults]), out, params, arms,
+        config = MissionConfig(**FAULTS[args.faults], vehicle_model=args.vehicle, airframe=args.airframe)
+        rows, summary = run_experiment(args.model, args.runs, args.seed, args.jobs, config, out, params, arms,
                                        progress=sys.stderr.isatty(), engine=args.engine, address=args.address)
     except (BPError, OSError) as exc:
         return _error("experiment", exc)

@@ -99,10 +99,14 @@ def _run_scenario(task: tuple) -> list[dict]:
     """Check scenario `i` and fly it with every arm: its rows, in arm order."""
     from bpverify.check import CheckOptions, check_model
 
+    from ..vehicles.factory import vehicle_params
     from .mission import UnsafeParameters, fly, load_mission, load_plan
 
     model, i, seed, user, arms, config, out = task
     params = scenario_params(model, user, seed, i)
+    if config.vehicle_model != "point":  # an airframe's rating depends on the world's dimension
+        dims = load_plan(model, params).plan.world.grid.dims
+        config = replace(config, vehicle=vehicle_params(config.vehicle_model, config.airframe, dims))
     rows = []
     for arm in arms:
         arm_params = {**params, **TABLE1.get(arm, {})}
