@@ -161,18 +161,18 @@ def test_a_bad_vehicle_is_a_clear_error(tiny, capsys):
 
 
 def test_experiment_threads_the_vehicle_through(tiny, monkeypatch):
-    """``experiment --vehicle rotorpy`` hands run_experiment a MissionConfig of the RotorPy vehicle, rated."""
-    from bpverify.runtime import commands
+    """``experiment --vehicle rotorpy`` flies each scenario with the RotorPy airframe rated for its world."""
+    from bpverify.runtime import mission
 
     seen = {}
 
-    def stub(*args, **kw):
-        seen["config"] = args[5]
+    def stub(m, config, *args, **kw):
+        seen["config"] = config
         raise ModelError("stub: nothing flown")
 
-    monkeypatch.setattr(commands, "check_arm", lambda model, arm: None)
-    monkeypatch.setattr(commands, "run_experiment", stub)
-    assert main(["experiment", str(tiny), "--vehicle", "rotorpy", "--airframe", "crazyflie", "--runs", "1"]) == 2
+    monkeypatch.setattr(mission, "fly", stub)
+    assert main(["experiment", str(tiny), "--vehicle", "rotorpy", "--airframe", "crazyflie", "--runs", "1",
+                 "--jobs", "1"]) == 2
     config = seen["config"]
     assert (config.vehicle_model, config.airframe) == ("rotorpy", "crazyflie")
     assert config.vehicle == vehicle_params("rotorpy", "crazyflie", 2) and config.vehicle.radius == 0.1
