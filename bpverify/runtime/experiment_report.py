@@ -127,14 +127,18 @@ def write_plots(rows: list[dict], folder: Path) -> list[Path]:
     if sample:
         fig = Figure(figsize=(12, 9))
         FigureCanvasAgg(fig)
-        for ax, r in zip(fig.subplots(3, 4).ravel(), sample, strict=False):
+        axes = fig.subplots(3, 4).ravel()
+        for ax in axes[len(sample):]:
+            ax.axis("off")
+        for ax, r in zip(axes, sample, strict=False):
             occ = np.zeros(r["scenario"]["shape"][:2], dtype=bool)
             for c in r["occupied"]:
                 occ[c[0], c[1]] = True
             ax.imshow(occ.T, origin="lower", cmap="Greys", extent=(0, occ.shape[0], 0, occ.shape[1]))
             path = np.asarray(r["trajectory"])
             ax.plot(path[:, 0], path[:, 1], "b-", lw=1)
-            g = r["scenario"]["goal"]
+            g, st = r["scenario"]["goal"], r["scenario"]["start"]
+            ax.plot(st[0] + 0.5, st[1] + 0.5, "bo", ms=5)
             ax.plot(g[0] + 0.5, g[1] + 0.5, "g*", ms=10)
             ax.set_title(f"scenario {r['scenario_index']}: {r['outcome']}", fontsize=8)
             ax.set_xticks([])
