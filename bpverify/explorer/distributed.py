@@ -268,10 +268,12 @@ class _Pool:
 _POOL = _Pool()
 
 
-def connect(address: str | None = None, n_workers: int | None = None) -> bool:
+def connect(address: str | None = None, n_workers: int | None = None, shards: bool = True) -> bool:
     """Connect to Ray (`address`: "auto", HOST:PORT, or None for a private local instance; an initialised
     Ray is used as it is) and start `n_workers` workers (default: one per CPU of the cluster; a local
-    instance gets that many CPUs). Whether this call connected (the caller then owns it: `shutdown`)."""
+    instance gets that many CPUs). With ``shards=False`` no workers are kept (they hold a CPU each): the
+    cluster is left to plain tasks (`bpverify experiment --engine ray`). Whether this call connected (the
+    caller then owns it: `shutdown`)."""
     ray = _ray()
     connected = not ray.is_initialized()
     if connected:
@@ -306,7 +308,9 @@ def connect(address: str | None = None, n_workers: int | None = None) -> bool:
         if connected:
             shutdown()
         raise BPError(f"--workers {n}: the Ray cluster has {cpus} CPU(s), one per worker")
-    if len(_POOL.actors) != n:
+    if not shards:
+        _drop_actors()
+    elif len(_POOL.actors) != n:
         _drop_actors()
         actor = ray.remote(num_cpus=1)(_Shard)
         _POOL.actors = [actor.options(scheduling_strategy="SPREAD").remote(i, n) for i in range(n)]

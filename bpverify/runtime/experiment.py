@@ -172,7 +172,7 @@ def _ray_rows(tasks: list[tuple], address: str | None):
     global _RAY_TASK
     from bpverify.explorer import distributed
 
-    distributed.connect(address, None)
+    distributed.connect(address, None, shards=False)
     import ray
 
     if _RAY_TASK is None:
