@@ -21,7 +21,7 @@ from ..models import parse_params
 from ..vehicles.envelope import AIRFRAMES, VEHICLE_MODELS
 from ..vehicles.factory import vehicle_params
 from .engine import STRATEGIES
-from .experiment import ARMS, FAULTS, SCENARIO_MODEL, TABLE1, run_experiment
+from .experiment import ARMS, FAULTS, SCENARIO_MODEL, TABLE1, run_experiment, scenario_summary
 from .experiment_report import format_markdown, format_text, write_plots
 from .monitor import require_verified
 
@@ -108,7 +108,7 @@ def _operator(text: str) -> tuple[str, float]:
 
 
 def add_commands(subparsers) -> None:
-    """Register ``run`` on the `subparsers` of ``bpverify``'s argument parser."""
+    """Register ``run`` and ``experiment`` on the `subparsers` of ``bpverify``'s argument parser."""
     r = subparsers.add_parser(
         "run", help="fly a verified navigation model in the simulator (exit 0 at the goal, 1 otherwise, 2 error)",
         description="Fly MODEL's compiled tables in the kinematic UAV simulation, every event from the world checked "
@@ -365,21 +365,3 @@ def experiment_command(args: argparse.Namespace) -> int:
         write_plots(rows, out)
     print(json.dumps(report, indent=1) if args.format == "json" else format_text(report))
     return 1 if any(a["collisions"] for a in summary["arms"] if a["name"] == "bp") else 0
-
-
-def scenario_summary(rows: list[dict]) -> dict:
-    """What the scenarios were: how many, by map source and dimension, their obstacles, how many verified."""
-    seen = {}
-    for r in rows:
-        seen.setdefault(r["scenario_index"], r)
-    scen = [r["scenario"] for r in seen.values()]
-    sources: dict[str, int] = {}
-    dims: dict[str, int] = {}
-    for s in scen:
-        src = s["params"].get("source", s["map"])
-        sources[src] = sources.get(src, 0) + 1
-        d = str(len(s["shape"]))
-        dims[d] = dims.get(d, 0) + 1
-    return {"count": len(scen), "sources": sources, "dims": dims, "patrols": sum(s["patrols"] for s in scen),
-            "roamers": sum(s["roamers"] for s in scen), "hidden": sum(len(s["hidden"]) for s in scen),
-            "verified": sum(r["verdict"] == "verified" for r in rows if r["arm"] == "bp")}

@@ -37,7 +37,7 @@ if TYPE_CHECKING:  # the simulator loads only when a mission flies
 
 
 __all__ = ["ARMS", "FAULTS", "OUTCOMES", "SCENARIO_MODEL", "TABLE1", "mean_interval", "run_experiment",
-           "scenario_params", "strip_timing", "summarise", "wilson", "write_csv"]
+           "scenario_params", "scenario_summary", "strip_timing", "summarise", "wilson", "write_csv"]
 
 SCENARIO_MODEL = Path(__file__).resolve().parents[2] / "models" / "nav_scenario.py"
 FAULTS = {  # the fault settings of the issue's fault tests: moderate is what a mission must still complete
@@ -253,6 +253,24 @@ def write_csv(rows: list[dict], path: Path) -> None:
             s = r["scenario"]
             w.writerow([r.get(k) for k in _CSV] + [s["map"], s["patrols"], s["roamers"], len(s["hidden"]),
                                                    s["optimal_length"]])
+
+
+def scenario_summary(rows: list[dict]) -> dict:
+    """What the scenarios were: how many, by map source and dimension, their obstacles, how many verified."""
+    seen = {}
+    for r in rows:
+        seen.setdefault(r["scenario_index"], r)
+    scen = [r["scenario"] for r in seen.values()]
+    sources: dict[str, int] = {}
+    dims: dict[str, int] = {}
+    for s in scen:
+        src = s["params"].get("source", s["map"])
+        sources[src] = sources.get(src, 0) + 1
+        d = str(len(s["shape"]))
+        dims[d] = dims.get(d, 0) + 1
+    return {"count": len(scen), "sources": sources, "dims": dims, "patrols": sum(s["patrols"] for s in scen),
+            "roamers": sum(s["roamers"] for s in scen), "hidden": sum(len(s["hidden"]) for s in scen),
+            "verified": sum(r["verdict"] == "verified" for r in rows if r["arm"] == "bp")}
 
 
 # -- statistics ---------------------------------------------------------------------------------------------
