@@ -32,6 +32,7 @@ from .obstacles import cells_gap
 
 __all__ = ["ConventionalEngine", "ConventionalMonitor"]
 
+
 class ConventionalEngine:
     """The conventional navigator's loop, stepped by the mission one event at a time.
 
@@ -141,11 +142,10 @@ class ConventionalEngine:
         if self.battery <= 1:  # the last unit: land where it is, as the battery b-thread forces
             return land(self.cell)
         cost = plan.action_costs(self.cell, self.target, self.known, self.trap, self.hold > 0)
-        for o in self.seen_at.values():
-            if plan.options.avoidance:
-                for ev, u in plan.field_costs(o).items():
-                    if ev in cost:
-                        cost[ev] += u
+        for o in self.seen_at.values() if plan.options.avoidance else ():  # the field U of each obstacle
+            for ev, u in plan.field_costs(o).items():
+                if ev in cost:
+                    cost[ev] += u
         flyable = [ev for ev in cost if ev.name != "land" or cost[ev] < DETOUR_LAND_COST]  # lands at its target
         room = {ev: self._room(swept(ev, plan.flight_start)) for ev in flyable}
         safe = [ev for ev in flyable if room[ev] > 0]
