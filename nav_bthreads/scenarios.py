@@ -75,6 +75,7 @@ def movingai_maps() -> list[Path]:
     return [found[k] for k in sorted(found)]
 
 
+@functools.lru_cache(maxsize=64)  # an experiment draws a scenario to check it, then its model draws it again
 def make_scenario(seed: int, source: str = "random", dims: int = 2, size: int = 12, density: float = 0.2,
                   movers: int = 2, roamers: int = 0, hidden: int = 0) -> Scenario:
     """Draw scenario `seed` (see the module's docstring); `InvalidArgument` for arguments out of range or a

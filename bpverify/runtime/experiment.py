@@ -72,10 +72,9 @@ def scenario_params(model: Path, params: dict, seed: int, i: int) -> dict:
                  "density": 0.15 if dims == 3 else 0.2, "movers": int(rng.integers(1, 3 if dims == 3 else 5)),
                  "roamers": int(rng.random() < 0.2), "hidden": int(rng.random() < 0.3)}
         drawn.update(params)
-        scenario = {k: v for k, v in drawn.items() if k in ("seed", "source", "dims", "size", "density", "movers",
-                                                          "roamers", "hidden")}
-        try:
-            make_scenario(**scenario)
+        try:  # the arguments in the order models/nav_scenario.py passes them: one draw serves both
+            make_scenario(*(drawn[k] for k in ("seed", "source", "dims", "size", "density", "movers", "roamers",
+                                               "hidden")))
         except BPError:
             continue
         return drawn
