@@ -24,6 +24,7 @@ from .events import (
     operator,
     replan,
     seen,
+    steps_of,
     swept,
 )
 from .plan import NavPlan
@@ -31,11 +32,6 @@ from .plan import NavPlan
 __all__ = ["navigator", "mission", "rounds", "battery", "no_static_collision", "geofence", "min_height",
            "no_collision", "keep_clear", "potential_field", "patrol", "roamer", "operator_link", "lidar",
            "steps_of"]
-
-
-def steps_of(k: int) -> EventSet:
-    """The steps of dynamic obstacle k."""
-    return EventSet(lambda e: e.name == "obstacle" and e.data[0] == k, f"obstacle-{k}-steps")
 
 
 # -- the UAV ------------------------------------------------------------------------------------------
@@ -112,12 +108,13 @@ def mission(plan: NavPlan):
 @bthread
 def rounds(plan: NavPlan, n_obstacles: int):
     """One UAV action, the tick, then one step of each dynamic obstacle in index order: a control period."""
+    action, tick = sync(wait_for=UAV_ACTIONS), sync(request=TICK, block=UAV_ACTIONS)
+    steps = tuple(sync(wait_for=steps_of(k), block=UAV_ACTIONS) for k in range(n_obstacles))
     landed = False
     while not landed:
-        landed = (yield sync(wait_for=UAV_ACTIONS)).name == "land"
-        yield sync(request=TICK, block=UAV_ACTIONS)  # a landing takes its round too: the battery pays it
-        for k in range(n_obstacles):
-            yield sync(wait_for=steps_of(k), block=UAV_ACTIONS)
+        landed = (yield action).name == "land"
+        yield tick  # a landing takes its round too: the battery pays it
+        yield from steps
 
 
 @bthread
@@ -181,8 +178,12 @@ def no_collision(plan: NavPlan, k: int):
             if e.name == "land":
                 return
             mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep
+            if patrols:  # a patrol's sweep this round is known now: keep only what it meets
+                mine &= plan.obstacle_sweep(k, pos)
+            del e  # the state waiting for the tick keeps only what the assertion needs
             yield tick
-        del e
+        else:
+            del e
         there = (yield steps).data[1]
         if patrols:
             theirs, pos = plan.obstacle_sweep(k, pos), plan.next_position(k, pos)
@@ -201,7 +202,7 @@ def keep_clear(plan: NavPlan, k: int):
     patrols = plan.obstacle_routes()[k][0] == "patrol"
     pos = 0 if patrols else plan.obstacle_routes()[k][1][0]  # the schedule index of a patrol, a roamer's cell
     while True:
-        e = yield sync(wait_for=steps_of(k), block=plan.blocked_by(k, pos))
+        e = yield plan.keep_clear_sync(k, pos)
         pos = plan.next_position(k, pos) if patrols else e.data[1]
         del e
 
@@ -212,7 +213,7 @@ def potential_field(plan: NavPlan, k: int):
     kind, cells = plan.obstacle_routes()[k]
     here = cells[0]
     while True:
-        here = (yield sync(wait_for=steps_of(k), cost=plan.field_costs(here))).data[1]
+        here = (yield plan.field_sync(k, here)).data[1]
 
 
 # -- the environment -------------------------------------------------------------------------------------

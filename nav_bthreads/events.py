@@ -14,10 +14,10 @@ single ``tick`` rather than for thousands of UAV actions, which keeps them cheap
 
 from __future__ import annotations
 
-from bpverify import Event, EventSet
+from bpverify import Event, EventSet, Memo
 
 __all__ = ["TAKEOFF", "TICK", "BATTERY_LOW", "COMMANDS", "UAV_ACTIONS", "MOVES", "HOVERS", "LANDINGS", "OBSTACLE_STEPS",
-           "move", "hover", "land", "obstacle", "seen", "operator", "replan", "swept", "box"]
+           "move", "hover", "land", "obstacle", "seen", "operator", "replan", "swept", "box", "steps_of"]
 
 Cell = tuple[int, ...]
 
@@ -62,14 +62,27 @@ LANDINGS = EventSet(lambda e: e.name == "land", "landings")
 OBSTACLE_STEPS = EventSet(lambda e: e.name == "obstacle", "obstacle-steps")
 
 
+_BOXES, _STEPS = Memo(), Memo()
+
+
+def steps_of(k: int) -> EventSet:
+    """The steps of dynamic obstacle k."""
+    hit = _STEPS.get(k)
+    if hit is None:
+        hit = _STEPS[k] = EventSet(lambda e: e.name == "obstacle" and e.data[0] == k, f"obstacle-{k}-steps")
+    return hit
+
+
 def box(a: Cell, b: Cell) -> frozenset[Cell]:
     """The cells of the axis-aligned bounding box of a step from a to b (what a body moving between their
     centres sweeps, by the refinement proof)."""
-    ranges = [range(min(x, y), max(x, y) + 1) for x, y in zip(a, b, strict=True)]
-    out = [()]
-    for r in ranges:
-        out = [c + (v,) for c in out for v in r]
-    return frozenset(out)
+    hit = _BOXES.get((a, b))
+    if hit is None:
+        out = [()]
+        for x, y in zip(a, b, strict=True):
+            out = [c + (v,) for c in out for v in range(min(x, y), max(x, y) + 1)]
+        hit = _BOXES[a, b] = frozenset(out)
+    return hit
 
 
 def swept(e: Event, start: Cell) -> frozenset[Cell]:

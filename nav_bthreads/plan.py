@@ -16,7 +16,21 @@ from functools import cached_property
 from bpverify import Event, EventSet, Memo, Sync, sync
 from bpverify.errors import InvalidArgument
 
-from .events import BATTERY_LOW, COMMANDS, HOVERS, MOVES, TAKEOFF, TICK, box, hover, land, move, operator, seen
+from .events import (
+    BATTERY_LOW,
+    COMMANDS,
+    HOVERS,
+    MOVES,
+    TAKEOFF,
+    TICK,
+    box,
+    hover,
+    land,
+    move,
+    operator,
+    seen,
+    steps_of,
+)
 from .planner import astar, neighbors
 from .worlds import Grid, World
 
@@ -365,6 +379,20 @@ class NavPlan:
                 if self.flight_start in later:
                     events.add(TAKEOFF)
             self._syncs[key] = frozenset(events)
+        return self._syncs[key]
+
+    def keep_clear_sync(self, k: int, pos) -> Sync:
+        """Obstacle k's keep-clear b-thread at `pos`: it waits for the obstacle's step and blocks `blocked_by`."""
+        key = ("keep", k, pos)
+        if key not in self._syncs:
+            self._syncs[key] = sync(wait_for=steps_of(k), block=self.blocked_by(k, pos))
+        return self._syncs[key]
+
+    def field_sync(self, k: int, o: Cell) -> Sync:
+        """Obstacle k's potential-field b-thread with the obstacle at `o`: the costs `field_costs(o)`."""
+        key = ("field-sync", k, o)
+        if key not in self._syncs:
+            self._syncs[key] = sync(wait_for=steps_of(k), cost=self.field_costs(o))
         return self._syncs[key]
 
     def actions_ending_in(self, cells: frozenset[Cell]) -> frozenset[Event]:

@@ -41,6 +41,7 @@ _CONST_TYPES = (type, types.ModuleType, types.CodeType, types.BuiltinFunctionTyp
                 types.MemberDescriptorType, enum.Enum, type(Ellipsis), type(NotImplemented))
 _ATOMIC = frozenset({int, float, bool, str, bytes, type(None), complex, range, Event, types.CodeType, type,
                      types.ModuleType, type(Ellipsis), type(NotImplemented)})
+_SEQ_ITERATORS = frozenset(type(iter(x)) for x in ((), [], range(1)))  # rebuilt from their __reduce__
 _INTERN_MIN = 4  # tuples and frozensets this long are interned by identity (their keys computed once)
 _INTERN_MAX = 200_000
 
@@ -497,6 +498,11 @@ class Copier:
             if state >= 0:
                 return v  # finished: nothing left to change
             new = memo[i] = self.r.clone(v, tuple(cp(x, memo) for x in values))
+        elif t in _SEQ_ITERATORS:  # a `for` loop over a tuple, list or range: (iter, (sequence,), index)
+            fn, args, *state = v.__reduce__()
+            new = memo[i] = fn(*cp(args, memo))
+            if state:
+                new.__setstate__(state[0])
         elif t is np.ndarray:
             new = memo[i] = v.copy(order="K")
         elif t is types.MappingProxyType:

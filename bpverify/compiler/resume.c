@@ -499,9 +499,36 @@ static PyObject *enc(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
 }
 
 /* copy_fast(copier, values, memo, known, ext): the copies of `values` as keys.Copier._copy makes them:
- * atomic values, the NULL marker, values known to be deeply immutable and constants are themselves, values
- * already copied are their copies; the rest is copier._copy(value, memo). */
+ * atomic values (tuples and frozensets of them too), the NULL marker, values known to be deeply immutable and
+ * constants are themselves, values already copied are their copies; the rest is copier._copy(value, memo). */
 static PyObject *str_copy;
+
+/* 1 when v is an atomic value, or a tuple or frozenset of such (nested at most `depth` deep): a value no
+ * b-thread can change, which a copy may share. */
+static int deep_atomic(PyObject *v, int depth) {
+    PyTypeObject *t = Py_TYPE(v);
+    if (v == Py_None || t == &PyLong_Type || t == &PyUnicode_Type || t == &PyFloat_Type || t == &PyBool_Type
+            || t == event_type)
+        return 1;
+    if (depth <= 0)
+        return 0;
+    if (t == &PyTuple_Type) {
+        for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(v); i++)
+            if (!deep_atomic(PyTuple_GET_ITEM(v, i), depth - 1))
+                return 0;
+        return 1;
+    }
+    if (t == &PyFrozenSet_Type) {
+        Py_ssize_t pos = 0;
+        PyObject *key;
+        Py_hash_t hash;
+        while (_PySet_NextEntry(v, &pos, &key, &hash))
+            if (!deep_atomic(key, depth - 1))
+                return 0;
+        return 1;
+    }
+    return 0;
+}
 
 static PyObject *copy_fast(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 5 || !PyTuple_Check(args[1]) || !PyDict_Check(args[2]) || !PyDict_Check(args[3])
@@ -517,8 +544,7 @@ static PyObject *copy_fast(PyObject *self, PyObject *const *args, Py_ssize_t nar
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *v = PyTuple_GET_ITEM(values, i), *c = NULL;
         PyTypeObject *t = Py_TYPE(v);
-        if (v == null_marker || v == Py_None || t == &PyLong_Type || t == &PyUnicode_Type || t == &PyFloat_Type
-                || t == &PyBool_Type || t == event_type) {
+        if (v == null_marker || deep_atomic(v, 4)) {
             c = Py_NewRef(v);
         } else {
             PyObject *id = PyLong_FromVoidPtr(v);
