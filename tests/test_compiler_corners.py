@@ -1,5 +1,5 @@
 """Hand-made programs for corners the generated ones may miss: a `with` block, an `except` handler and a
-loop over a helper generator held across yields, nested `yield from`, sets after deletions, aliased lists,
+loop over a helper generator held across yields, loops over a tuple, a list and a range, nested `yield from`, sets after deletions, aliased lists,
 objects with slots and numpy arrays mutated between yields. Each is compared, in both compile modes, with
 the unfolding oracle (unfold.py), and its violation found.
 
@@ -12,7 +12,7 @@ from helpers import MODES, summary
 from unfold import unfold_program
 
 from bpverify import BProgram, Event, bthread, sync
-from bpverify.compiler import compile_program
+from bpverify.compiler import CompileReport, compile_program
 from bpverify.lts_json import program_to_json
 
 A, B, C = Event("A"), Event("B"), Event("C")
@@ -136,6 +136,17 @@ def lists_aliasing():
     assert len(a) == 1, "through the alias"
 
 
+@bthread
+def for_over_sequences():
+    seen = []
+    for x in (1, 2):
+        for y in [A, B]:
+            for s in (sync(request=[y, C]), sync(request=[y, C], cost={y: 1.0})):  # syncs deepcopy cannot copy
+                e = yield s
+                seen.append((x, s.cost == {}, e == C))
+    assert seen[:2] != [(1, True, True), (1, False, True)], "C twice first"
+
+
 PROGRAMS = {"with_across_yield": (with_across_yield, "A then exit"),
             "except_across_yield": (except_across_yield, "B inside the handler"),
             "set_deletions": (set_deletions, None),
@@ -143,7 +154,8 @@ PROGRAMS = {"with_across_yield": (with_across_yield, "A then exit"),
             "array_mutated": (array_mutated, "one each"),
             "nested_yield_from": (nested_yield_from, "B then A"),
             "for_over_generator": (for_over_generator, "three"),
-            "lists_aliasing": (lists_aliasing, "through the alias")}
+            "lists_aliasing": (lists_aliasing, "through the alias"),
+            "for_over_sequences": (for_over_sequences, "C twice first")}
 
 
 def _tables(doc: dict) -> list:
@@ -160,3 +172,10 @@ def test_corner_matches_the_oracle(name, resume):
     assert _tables(program_to_json(compiled)) == _tables(doc)
     failures = [v["message"] for v in summary(compiled)["violations"] if v["kind"] == "assertion"]
     assert failures == ([message] if message else [])
+
+
+def test_loops_over_sequences_resume():
+    """A loop over a tuple, list or range held across a yield is copied, not replayed."""
+    report = CompileReport()
+    compile_program(BProgram([for_over_sequences()], name="loops"), resume=True, report=report)
+    assert report == []
