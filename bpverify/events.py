@@ -48,8 +48,10 @@ class Event:
 
     def __eq__(self, other: object) -> bool:
         """Equal names, data and strings: ``Event("x", (1,))`` and ``Event("x", (True,))`` are two events."""
-        return (isinstance(other, Event) and self.name == other.name and self.data == other.data
-                and str(self) == str(other))
+        if self is other:
+            return True
+        return (isinstance(other, Event) and self._hash == other._hash and self.name == other.name
+                and self.data == other.data and str(self) == str(other))
 
     def __hash__(self) -> int:
         return self._hash

@@ -27,16 +27,29 @@ BATTERY_LOW = Event("battery_low")
 COMMANDS = ("hold", "home", "land")
 
 
+_ACTIONS = Memo()  # one Event object per UAV action: sets and dicts of events then compare by identity
+
+
+def _action(name: str, data: tuple) -> Event:
+    if not all(type(x) is int for c in data for x in c):  # True, 1.0 and 1 are different events
+        return Event(name, data)
+    key = (name, data)
+    hit = _ACTIONS.get(key)
+    if hit is None:
+        hit = _ACTIONS[key] = Event(name, data)
+    return hit
+
+
 def move(c: Cell, n: Cell) -> Event:
-    return Event("move", (c, n))
+    return _action("move", (c, n))
 
 
 def hover(c: Cell) -> Event:
-    return Event("hover", (c,))
+    return _action("hover", (c,))
 
 
 def land(c: Cell) -> Event:
-    return Event("land", (c,))
+    return _action("land", (c,))
 
 
 def obstacle(k: int, c: Cell) -> Event:

@@ -1,7 +1,7 @@
 """Hand-made programs for corners the generated ones may miss: a `with` block, an `except` handler and a
-loop over a helper generator held across yields, loops over a tuple, a list and a range, nested `yield from`, sets after deletions, aliased lists,
-objects with slots and numpy arrays mutated between yields. Each is compared, in both compile modes, with
-the unfolding oracle (unfold.py), and its violation found.
+loop over a helper generator held across yields, loops over a tuple, a list and a range, nested `yield
+from`, sets after deletions, aliased lists, objects with slots and numpy arrays mutated between yields.
+Each is compared, in both compile modes, with the unfolding oracle (unfold.py), and its violation found.
 
 PYTEST_DONT_REWRITE: the b-threads use plain `assert`, whose messages must stay as written.
 """

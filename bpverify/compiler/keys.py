@@ -154,17 +154,19 @@ class Keys:
         if r is not None:  # the C fast paths for common values; it hands the rest to _enc_slow
             _init_fast(r)
             self._enc = functools.partial(r.enc, self)
+            self._enc_all = functools.partial(r.enc_all, self)
             self._frame_cells = r.frame_cells
 
     def key(self, values: tuple) -> tuple:
         """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
         out: list = []
-        memo: dict[int, int] = {}
-        enc = self._enc
         self._cells = self._frame_cells(values)
-        for v in values:
-            enc(v, out, memo)
+        self._enc_all(values, out, {})
         return tuple(out)
+
+    def _enc_all(self, values: tuple, out: list, memo: dict[int, int]) -> None:
+        for v in values:
+            self._enc(v, out, memo)
 
     def _token(self, v: Any) -> int:
         """The interned key of a deeply immutable sync, event set or function, written on its own."""

@@ -89,11 +89,17 @@ def _varying(shown: list[dict[str, Any]], live: list[bool]) -> list[str]:
             if len(vs) > 1 or any(name not in loc for loc, on in zip(shown, live, strict=True) if on)]
 
 
+_PLAIN = frozenset({int, float, bool, type(None)})
+
+
 def _short(v: Any, width: int = 40) -> str:
     """`repr(v)` cut to `width` characters, without writing out large containers first."""
-    out: list[str] = []
-    _write(v, out, width + 1)
-    s = "".join(out)
+    if type(v) in _PLAIN or type(v) is tuple and len(v) <= 8 and all(type(x) in _PLAIN for x in v):
+        s = repr(v)  # short already (a number, a cell)
+    else:
+        out: list[str] = []
+        _write(v, out, width + 1)
+        s = "".join(out)
     return s if len(s) <= width else s[:width - 3] + "..."
 
 

@@ -12,7 +12,7 @@
  *                       iteration order, dummy slots): two sets with equal elements and equal layouts
  *                       behave alike under every later operation;
  *   set_copy(s, keys)   a set with exactly the table of `s`, its elements replaced by `keys` (in order);
- *   enc(keys, value, out, memo), enc_init(tags, Event, Sync, EventSet)
+ *   enc(keys, value, out, memo), enc_all(keys, values, out, memo), enc_init(tags, Event, Sync, EventSet)
  *                       the fast path of the true-key encoder (keys.py);
  *   copy_fast(copier, values, memo, known, ext)
  *                       the fast path of copying a frame's slots (keys.py);
@@ -568,6 +568,17 @@ fail:
     return NULL;
 }
 
+static PyObject *enc_all(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4 || !PyTuple_Check(args[1]) || !PyList_Check(args[2]) || !PyDict_Check(args[3])) {
+        PyErr_SetString(PyExc_TypeError, "enc_all(keys, values: tuple, out: list, memo: dict)");
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(args[1]); i++)
+        if (enc_value(args[0], PyTuple_GET_ITEM(args[1], i), args[2], args[3]) < 0)
+            return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyObject *enc_init(PyObject *self, PyObject *args) {
     PyObject *tags, *etype, *stype, *estype;
     if (!PyArg_ParseTuple(args, "O!O!O!O!", &PyDict_Type, &tags, &PyType_Type, &etype, &PyType_Type, &stype,
@@ -621,6 +632,7 @@ static PyMethodDef methods[] = {
      "the builtins that guard(True) refuses, the exception, and decide(caller's file) -> refuse?"},
     {"guard", guard, METH_O, "refuse (True) or allow (False) calls of the installed builtins"},
     {"enc", (PyCFunction)(void (*)(void))enc, METH_FASTCALL, "keys.Keys._enc's fast path"},
+    {"enc_all", (PyCFunction)(void (*)(void))enc_all, METH_FASTCALL, "enc() of each of a tuple's values"},
     {"enc_init", enc_init, METH_VARARGS, "the tags of keys.py and the Event, Sync and EventSet types, for enc()"},
     {"copy_fast", (PyCFunction)(void (*)(void))copy_fast, METH_FASTCALL, "keys.Copier._copy's fast path"},
     {NULL, NULL, 0, NULL},

@@ -142,6 +142,7 @@ class _Node:
     sync: Sync | None = None
     fail: str | None = None
     gen: Any = None  # the pristine generator
+    values: tuple = ()  # its frame's slots (never resumed, so they stay what they were at the yield)
     frame_key: tuple | None = None
     edges: dict[Event, int] = field(default_factory=dict)
     reacts: set[Event] = field(default_factory=set)
@@ -296,7 +297,7 @@ class ThreadCompiler:
         node = _Node(parent, event, key)
         k = len(self.nodes)
         if out[0] == "sync":
-            node.sync, node.gen = out[1], gen
+            node.sync, node.gen, node.values = out[1], gen, frames.slots(gen)[2]
             node.design = self._design(gen)
         else:
             self._discard(gen)
@@ -378,7 +379,7 @@ class ThreadCompiler:
         copier = self.s.copier
         if copier is not None:
             try:
-                gen = copier.r.clone(node.gen, copier.copy_slots(frames.slots(node.gen)[2]))
+                gen = copier.r.clone(node.gen, copier.copy_slots(node.values))
             except CannotCopy as exc:
                 raise CannotResume(str(exc)) from None
             if copier.generic and self._frame_key(gen) != self._node_frame_key(node):
@@ -488,4 +489,4 @@ class ThreadCompiler:
         for n in self.nodes:
             if n.gen is not None:
                 self._discard(n.gen)
-                n.gen = None
+                n.gen, n.values = None, ()
