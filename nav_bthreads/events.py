@@ -28,6 +28,7 @@ COMMANDS = ("hold", "home", "land")
 
 
 _ACTIONS = Memo()  # one Event object per UAV action: sets and dicts of events then compare by identity
+_MEMO_MAX = 200_000  # entries a module-level memo keeps (an experiment's worker meets many worlds)
 
 
 def _action(name: str, data: tuple) -> Event:
@@ -36,6 +37,8 @@ def _action(name: str, data: tuple) -> Event:
     key = (name, data)
     hit = _ACTIONS.get(key)
     if hit is None:
+        if len(_ACTIONS) > _MEMO_MAX:
+            _ACTIONS.clear()
         hit = _ACTIONS[key] = Event(name, data)
     return hit
 
@@ -91,6 +94,8 @@ def box(a: Cell, b: Cell) -> frozenset[Cell]:
     centres sweeps, by the refinement proof)."""
     hit = _BOXES.get((a, b))
     if hit is None:
+        if len(_BOXES) > _MEMO_MAX:
+            _BOXES.clear()
         out = [()]
         for x, y in zip(a, b, strict=True):
             out = [c + (v,) for c in out for v in range(min(x, y), max(x, y) + 1)]
