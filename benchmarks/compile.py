@@ -5,11 +5,13 @@ compiled with the default compiler (resume: each transition runs on a copy of th
 generator) at each size, and with replay (`resume=False`, O(depth) per transition, so quadratic) at small
 sizes only. Targets: time(16,000)/time(4,000) <= 5 (linear is 4), 200,000 states in <= 10 s.
 
-Each Python model of models/ is loaded as `bpverify.models.load_bprogram(path, {})` does (its default
-parameters) and `compile_program(bprogram, strategy=...)` is timed directly, never through the compile
-cache; a `CompileReport` counts the b-threads that fell back to replay. Targets: nav_crossing <= 0.3 s,
-nav_berlin (the 32 x 32 crop) <= 2 s, <= 30 us per local transition. Times are the best of --runs runs
-(replay runs once); the machine's load is printed first, as other work on it slows every row.
+Each Python model of models/ is compiled in a fresh process per run, as a `check` does: loaded as
+`bpverify.models.load_bprogram(path, {})` does (its default parameters), then `compile_program(bprogram,
+strategy=...)` timed directly, never through the compile cache (the planner's tables the model fills
+lazily, and the first allocations of a process, are in the time); a `CompileReport` counts the b-threads
+that fell back to replay. Targets: nav_crossing <= 0.3 s, nav_berlin (the 32 x 32 crop) <= 2 s, <= 30 us
+per local transition. Times are the best of --runs runs (replay runs once); the machine's load is printed
+first, as other work on it slows every row.
 
     python benchmarks/compile.py [--sizes 1000 4000 16000 64000 200000] [--replay-sizes 250 500 1000] [--runs 3]
 """
@@ -18,8 +20,10 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import os
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -89,6 +93,14 @@ def counters(sizes: list[int], replay_sizes: list[int], runs: int) -> None:
     print()
 
 
+def one(path: Path) -> None:
+    """Compile one model in this (fresh) process; print seconds, states, transitions, replay fallbacks."""
+    bprogram, decl, _ = load_bprogram(path, {})
+    report = CompileReport()
+    s, program = timed(lambda: bprogram, 1, strategy=decl.strategy, report=report)
+    print(json.dumps({"seconds": s, "shape": shape(program), "replayed": list(report)}))
+
+
 def models(runs: int) -> None:
     print("| model | seconds | local states | local transitions | µs / transition | replayed b-threads | target |")
     print("|---|---:|---:|---:|---:|---:|---|")
@@ -96,19 +108,19 @@ def models(runs: int) -> None:
         if path.suffix != ".py":
             continue
         log(f"model {path.stem} ...")
-        bprogram, decl, _ = load_bprogram(path, {})
-        report = CompileReport()
-        s, program = timed(lambda b=bprogram: b, runs, strategy=decl.strategy, report=report)
-        states, transitions = shape(program)
+        rows = [json.loads(subprocess.run([sys.executable, __file__, "--one", str(path)], check=True,
+                                          capture_output=True, text=True).stdout) for _ in range(runs)]
+        s = min(r["seconds"] for r in rows)
+        states, transitions = rows[0]["shape"]
         us = 1e6 * s / transitions if transitions else 0.0
         targets = [f"≤ {US_PER_TRANSITION:g} µs: {verdict(us <= US_PER_TRANSITION)}"]
         if path.stem in MODEL_SECONDS:
             limit = MODEL_SECONDS[path.stem]
             targets.insert(0, f"≤ {limit:g} s: {verdict(s <= limit)}")
-        replayed = len(report) // runs  # each run reports its fallbacks again
-        print(f"| {path.stem} | {s:.3f} | {states:,} | {transitions:,} | {us:.1f} | {replayed} | "
+        replayed = rows[0]["replayed"]
+        print(f"| {path.stem} | {s:.3f} | {states:,} | {transitions:,} | {us:.1f} | {len(replayed)} | "
               f"{'; '.join(targets)} |", flush=True)
-        for line in report[:replayed]:
+        for line in replayed:
             log(f"  {line}")
 
 
@@ -120,7 +132,11 @@ def main() -> None:
                     help=f"counter sizes for replay (resume=False), at most {REPLAY_MAX:,}; 4,000 takes minutes")
     ap.add_argument("--runs", type=int, default=3, help="best of this many runs (default 3)")
     ap.add_argument("--no-models", action="store_true", help="only the counter")
+    ap.add_argument("--one", type=Path, help=argparse.SUPPRESS)  # one model, in a fresh process
     args = ap.parse_args()
+    if args.one is not None:
+        one(args.one)
+        return
     if any(n > REPLAY_MAX for n in args.replay_sizes):
         ap.error(f"--replay-sizes: replay is quadratic, keep n ≤ {REPLAY_MAX:,}")
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -21,7 +21,7 @@ from ..events import Event, EventSet
 __all__ = ["Unfreezable", "freeze"]
 
 _SCALARS = (type(None), bool, int, float, complex, str, bytes, Event, range, type(Ellipsis))
-_SCALAR_TYPES = frozenset(_SCALARS)
+SCALAR_TYPES = frozenset(_SCALARS)  # values that freeze to themselves
 _ITERATORS = {
     "list_iterator", "tuple_iterator", "range_iterator", "longrange_iterator", "str_ascii_iterator",
     "str_iterator", "dict_keyiterator", "dict_valueiterator", "dict_itemiterator", "set_iterator",
@@ -49,7 +49,7 @@ def freeze(value: Any, external: dict[int, str] | None = None, _depth: int = 0) 
         raise Unfreezable("a value nested more than 50 levels deep")
     d = _depth + 1
     t = type(value)
-    if t in _SCALAR_TYPES or t is tuple and all(type(x) in _SCALAR_TYPES for x in value):
+    if t in SCALAR_TYPES or t is tuple and all(type(x) in SCALAR_TYPES for x in value):
         return value  # a tuple of scalars (a cell) freezes to itself
     if isinstance(value, _SCALARS):
         return value

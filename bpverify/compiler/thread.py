@@ -27,7 +27,7 @@ from ..events import Event, EventSet
 from ..limits import StepLimit, TimeLimit, Watchdog
 from . import frames
 from .constants import Constants, Guard, Nondeterminism
-from .freeze import Unfreezable, freeze
+from .freeze import SCALAR_TYPES, Unfreezable, freeze
 from .keys import CannotCopy, Copier, Keys, Unkeyable
 
 __all__ = ["ThreadCompiler", "Shared", "CannotResume"]
@@ -330,6 +330,9 @@ class ThreadCompiler:
                         v = v.cell_contents
                     except ValueError:
                         continue
+                if type(v) in SCALAR_TYPES:
+                    local.append((name, v))
+                    continue
                 if _identity_only(v) and id(v) not in self.s.audit.constants.names:
                     raise CompileError(
                         f"b-thread {self.spec.name} ({code.co_filename}:{line}): local variable {name!r} holds "
