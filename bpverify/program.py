@@ -100,15 +100,16 @@ class CompiledProgram:
         `sources` are their functions' files.
         """
         order = sorted(range(len(events)), key=lambda i: events[i])
-        new = np.empty(len(events), dtype=np.int64)
-        new[order] = np.arange(len(events))
+        new = [0] * len(events)
+        for j, i in enumerate(order):
+            new[i] = j
         tables = []
         for k, (bname, env, initial, states) in enumerate(bthreads):
             touched: set[int] = set()
             for st in states:
                 touched |= st.request | st.wait_for | st.block | set(st.cost)
-            local = np.array(sorted(int(new[e]) for e in touched), dtype=np.int32)
-            col = {int(g): j for j, g in enumerate(local)}
+            local = np.array(sorted(new[e] for e in touched), dtype=np.int32)
+            col = {g: j for j, g in enumerate(local.tolist())}
             S, L = len(states), len(local)
             req = np.zeros((S, L), bool)
             wait = np.zeros((S, L), bool)
@@ -118,11 +119,11 @@ class CompiledProgram:
             cost = np.zeros((S, L), np.float64)
             for table, of in ((req, "request"), (wait, "wait_for"), (blk, "block")):
                 rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
-                cols = [col[int(new[e])] for st in states for e in getattr(st, of)]
+                cols = [col[new[e]] for st in states for e in getattr(st, of)]
                 table[rows, cols] = True
             for table, of in ((nxt, "next"), (cost, "cost")):
                 rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
-                cols = [col[int(new[e])] for st in states for e in getattr(st, of)]
+                cols = [col[new[e]] for st in states for e in getattr(st, of)]
                 table[rows, cols] = [v for st in states for v in getattr(st, of).values()]
             tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
                                        tuple(st.fail for st in states), cost if cost.any() else None,
