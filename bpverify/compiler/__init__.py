@@ -14,6 +14,7 @@ b-thread's `wait_for` predicates are evaluated on it and the states it reaches a
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import sys
 import time
@@ -86,14 +87,18 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
         index = {e: i for i, e in enumerate(events)}
         threads = [(spec.name, spec.env, *states(c, events, index)) for spec, c in zip(program.bthreads, comps,
                                                                                         strict=True)]
+        sources = [c.code.co_filename for c in comps]
+        _finish(comps)
+        comps = []  # the states' generators go now; the tables are built while collections stay off
+        compiled = CompiledProgram.build(program.name, strings, threads, events, strategy, 0.0, sources,
+                                         tuple(map(str, program.meta.get("notes", ()))))
     except TimeLimit:
         raise CompileTimeout(f"program {program.name}: stopped at the time limit while compiling") from None
     finally:
         _finish(comps)
         if collecting:
             gc.enable()
-    return CompiledProgram.build(program.name, strings, threads, events, strategy, time.perf_counter() - t0,
-                                 [c.code.co_filename for c in comps], tuple(map(str, program.meta.get("notes", ()))))
+    return dataclasses.replace(compiled, compile_seconds=time.perf_counter() - t0)
 
 
 def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress | None,
