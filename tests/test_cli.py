@@ -209,10 +209,32 @@ def test_warns_when_system_blocks_environment(tmp_path, capsys):
     assert "warning: system b-thread uav blocks" in out
 
 
-def test_reduce_flag_names_the_reduction(capsys):
-    _, full = results(capsys, "check", MODELS / "nav_crossing.py")
-    code, red = results(capsys, "check", MODELS / "nav_crossing.py", "--reduce")
-    assert code == 0 and red[0]["verdict"] == "verified" and red[0]["states"] < full[0]["states"]
+REDUCIBLE = """
+from bpverify import BProgram, Event, bthread, sync
+
+A, B, C = Event("A"), Event("B"), Event("C")
+
+
+@bthread
+def choose():
+    e = yield sync(request=[A, B])
+    x = str(e)  # two reported states (x = 'A', x = 'B') with one future
+    del e
+    yield sync(request=C)
+
+
+def model():
+    return BProgram([choose()], name="reducible")
+"""
+
+
+def test_reduce_flag_names_the_reduction(capsys, tmp_path):
+    model = tmp_path / "reducible.py"
+    model.write_text(REDUCIBLE)
+    _, full = results(capsys, "check", model)
+    code, red = results(capsys, "check", model, "--reduce")
+    assert full[0]["states"] == 4 and red[0]["states"] == 3  # start, after A, after B (merged), done
+    assert code == 0 and red[0]["verdict"] == full[0]["verdict"] == "verified"  # it ends: every b-thread done
     assert {p["reduction"] for p in red[0]["passes"]} == {"bisimulation"}
     assert {p["reduction"] for p in full[0]["passes"]} == {None}
 
