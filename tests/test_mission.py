@@ -129,17 +129,29 @@ def test_unsafe_parameters_are_refused_with_a_counterexample(crossing):
     assert "NOT PROVED" in text and "[FAIL] move-feasible" in text and "counterexample (move-feasible" in text
     check = mission_module.preflight(crossing.plan, short)
     assert not check.ok and check.counterexample["fact"].startswith("move-feasible")
-    big = mission_module.preflight(crossing.plan, MissionConfig(obstacle_radius=0.55))
+    rest = MissionConfig(reference="rest-to-rest")
+    big = mission_module.preflight(crossing.plan, replace(rest, obstacle_radius=0.55))
     assert sorted(name for name, ok, _ in big.facts if not ok) == ["perception-margin(0)", "perception-margin(1)"]
     assert big.counterexample == {"fact": "perception-margin(0)", "radius": 0.55, "margin": 0.0, "reserved": 0.25}
-    noisy = mission_module.preflight(crossing.plan, MissionConfig(position_noise=0.5))
+    # flying through the cells, a landing may first brake from the pass speed (0.18 s): the 1.87 s descent below
+    # 0.55 m bodies then ends after the round
+    big = mission_module.preflight(crossing.plan, MissionConfig(obstacle_radius=0.55))
+    assert sorted(name for name, ok, _ in big.facts if not ok) == ["landing-leaves-the-level", "perception-margin(0)",
+                                                                    "perception-margin(1)"]
+    noisy = mission_module.preflight(crossing.plan, replace(rest, position_noise=0.5))
     assert [name for name, ok, _ in noisy.facts if not ok][:1] == ["uav-in-swept-cells axis"]
+    noisy = mission_module.preflight(crossing.plan, MissionConfig(position_noise=0.5))
+    assert [name for name, ok, _ in noisy.facts if not ok][:1] == ["uav-in-swept-cells brake"]
     fat = mission_module.preflight(crossing.plan, MissionConfig(vehicle=replace(VehicleParams(), radius=0.48)))
     assert not fat.ok
-    ok = mission_module.preflight(crossing.plan, MissionConfig())
+    ok = mission_module.preflight(crossing.plan, rest)
     assert ok.ok and {name for name, _, _ in ok.facts} >= {"takeoff-fits", "landing-leaves-the-level",
                                                            "obstacle-in-swept-cells(0)", "obstacle-schedule(1)",
                                                            "move-feasible diagonal"}
+    ok = mission_module.preflight(crossing.plan, MissionConfig())
+    assert ok.ok and {name for name, _, _ in ok.facts} >= {"uav-in-swept-cells brake", "uav-in-swept-cells reverse",
+                                                           "uav-in-swept-cells halt", "move-feasible reverse",
+                                                           "landing-leaves-the-level"}
 
 
 def test_the_world_keeps_its_speed_and_the_preflight_refuses_what_the_model_does_not_cover(crossing):

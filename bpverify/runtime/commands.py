@@ -146,6 +146,13 @@ def add_commands(subparsers) -> None:
     _vehicle_options(w)
     w.add_argument("--control-period", type=_positive, default=None, metavar="S",
                    help="seconds per BP round (default 2)")
+    w.add_argument("--reference", choices=["continuous", "rest-to-rest"], default="continuous",
+                   help="continuous (default): each move flies through the next cell centre at the pass speed, "
+                        "braking only when no move follows (the point mass; RotorPy flies rest to rest); "
+                        "rest-to-rest: each move stops at its cell centre")
+    w.add_argument("--pass-speed", type=_metres, default=None, metavar="M/S",
+                   help="the continuous reference's speed through a cell centre, per axis (default: cell / period, "
+                        "less where braking needs it; the preflight refuses one too fast)")
     w.add_argument("--uav-radius", type=_positive, default=None, metavar="M", help="the UAV's radius (default 0.3)")
     w.add_argument("--climb-rate", type=_positive, default=None, metavar="M/S",
                    help="the take-off's climb rate (default 1; the climb must fit in a control period)")
@@ -241,7 +248,7 @@ def config_from_args(args: argparse.Namespace, dims: int = 2) -> MissionConfig:
                          lidar_dropout=args.lidar_dropout, position_noise=args.position_noise, gust=args.gust,
                          perception=args.perception,
                          deviations=tuple(args.deviate), gps_jump=args.gps_jump, operator=tuple(args.operator),
-                         max_time=args.max_time)
+                         max_time=args.max_time, reference=args.reference, pass_speed=args.pass_speed)
 
 
 def format_run_text(result: MissionResult, name: str = "") -> str:

@@ -60,6 +60,8 @@ from .perception import ObstacleTracker
 from .refinement import (
     RefinementParams,
     RefinementResult,
+    default_pass_speed,
+    flow_axis_limits,
     format_refinement,
     obstacle_round_facts,
     prove_refinement,
@@ -67,10 +69,11 @@ from .refinement import (
 from .sensors import Lidar, WindGusts
 from .world import UAV_ACTIONS, NavWorld, ObstacleTrack, describe_event, fmt_cell
 
-__all__ = ["OUTCOMES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "RowSink",
+__all__ = ["OUTCOMES", "REFERENCES", "FlightLog", "Mission", "MissionConfig", "MissionResult", "Preflight", "RowSink",
            "UnsafeParameters", "fly", "format_preflight", "load_mission", "preflight", "vehicle_for"]
 
 OUTCOMES = ("reached_goal", "landed", "failsafe", "collision", "timeout")
+REFERENCES = ("continuous", "rest-to-rest")
 _TOUCH = 1e-6  # m: a body this close to a cell's edge touches it (the clock's rounding decides no more)
 _TICK = 0.1  # s between the checks of the continuous assumptions (and the tracking scans)
 _TRACKING_RAYS = 720  # a tracking scan's rays per line (0.5 degrees: a 0.24 m body at 8 m spans 3 or more)
@@ -125,6 +128,13 @@ class MissionConfig:
         Simulated seconds before the outcome is ``timeout`` (default: the battery's rounds and a margin).
     rescans : int
         Extra lidar scans at the end of a round while a hidden obstacle in range has not been seen.
+    reference : str
+        How UAV actions become the vehicle's reference: ``"continuous"`` (default; the point mass only, RotorPy
+        falls back to rest to rest) flies each move through the next cell centre at the pass speed, without
+        stopping (`Vehicle.fly_through`); ``"rest-to-rest"`` starts each move from rest and ends it at rest.
+    pass_speed : float, optional
+        The continuous reference's speed through a cell centre, per axis (m/s); default `default_pass_speed`
+        (the cruise speed cell / period, less where braking needs it). The preflight refuses one too fast.
     """
 
     seed: int = 0
@@ -146,6 +156,8 @@ class MissionConfig:
     operator: tuple[tuple[str, float], ...] = ()
     max_time: float | None = None
     rescans: int = 4
+    reference: str = "continuous"
+    pass_speed: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.vehicle, VehicleParams):
@@ -165,6 +177,10 @@ class MissionConfig:
         _number("obstacle_radius", self.obstacle_radius, positive=True)
         if self.perception not in ("lidar", "truth"):
             raise InvalidArgument(f"perception must be 'lidar' or 'truth', got perception={self.perception!r}")
+        if self.reference not in REFERENCES:
+            raise InvalidArgument(f"reference must be one of {', '.join(REFERENCES)}, got reference={self.reference!r}")
+        if self.pass_speed is not None:
+            _number("pass_speed", self.pass_speed)
         for name in ("max_time", "obstacle_speed"):
             if getattr(self, name) is not None:
                 _number(name, getattr(self, name), positive=True)
@@ -296,11 +312,9 @@ def preflight(plan, config: MissionConfig) -> Preflight:
     env = envelope(config.vehicle_model, vp, config.airframe, c, dims)
     facts = list(env.facts)
     cex = next(({"fact": name, "detail": detail} for name, ok, detail in facts if not ok), None)
-    # The UAV's facts read neither obstacle parameter; a still obstacle of a quarter cell keeps prove_refinement's
-    # (first) counterexample one of them. The obstacle facts of this world are added below.
-    rp = RefinementParams.from_vehicle(vp, cell_size=c, obstacle_speed=0.0, obstacle_radius=c / 4, dims=dims)
+    rp = _uav_params(config, vp, env, c, dims)
+    brake = 0.0 if rp.pass_speed is None else rp.pass_speed / flow_axis_limits(rp)[0]  # s before a landing descends
     if math.isfinite(env.tracking_error):
-        rp = replace(rp, tracking_error=env.tracking_error + env.estimate_gain * allowance)
         proof = _prove(rp)
         uav = ("uav-in-swept-cells", "move-feasible")
         facts += [f for f in proof.facts if f[0].startswith(uav)]
@@ -334,15 +348,18 @@ def preflight(plan, config: MissionConfig) -> Preflight:
         cex = cex or {"fact": "takeoff-fits", "climb_time": climb, "period": period}
     lookahead = plan.options.lookahead
     drop = vp.radius + r + env.tracking_error
-    descent = _descent_time(vp, drop)
+    descent = brake + _descent_time(vp, drop)
+    braking = f"braking from the pass speed for {brake:.3f} s, then " if brake else ""
     if lookahead >= 2 and descent <= period:
         facts.append(("landing-leaves-the-level", True,
-                      f"proved: descending {drop:.3f} m (both radii and the tracking error) takes {descent:.3f} s "
-                      f"<= {period:g} s, the round the model's look-ahead {lookahead} keeps the landing cell clear"))
+                      f"proved: {braking}descending {drop:.3f} m (both radii and the tracking error) takes "
+                      f"{descent:.3f} s <= {period:g} s, the round the model's look-ahead {lookahead} keeps the "
+                      f"landing cell clear"))
     else:
         why = (f"the model keeps the landing cell clear for no round after the UAV's last action (look-ahead "
                f"{lookahead})" if lookahead < 2 else
-               f"descending {drop:.3f} m below the obstacles at the flight level takes {descent:.3f} s > {period:g} s")
+               f"{braking}descending {drop:.3f} m below the obstacles at the flight level takes {descent:.3f} s > "
+               f"{period:g} s")
         facts.append(("landing-leaves-the-level", False, why))
         cex = cex or {"fact": "landing-leaves-the-level", "descent": drop, "descent_time": descent,
                       "period": period, "lookahead": lookahead}
@@ -350,8 +367,41 @@ def preflight(plan, config: MissionConfig) -> Preflight:
              f"in gusts up to {vp.max_gust:g} m/s ({env.source}) + {env.estimate_gain:.4g} x the estimation allowance "
              f"{allowance:.4g} m (position noise {config.position_noise:g} m)",
              "the obstacles fly at their world's speeds; each is reported in a cell until its body has left it "
-             "(obstacle-in-swept-cells), and the track monitor alarms when a body strays from its modelled step"]
+             "(obstacle-in-swept-cells), and the track monitor alarms when a body strays from its modelled step",
+             _reference_note(config, rp, env)]
     return Preflight(all(ok for _, ok, _ in facts), facts, cex, rp, notes)
+
+
+def _uav_params(config: MissionConfig, vp: VehicleParams, env: Envelope, cell: float, dims: int) -> RefinementParams:
+    """The refinement proof's parameters of the UAV: the vehicle's tracking bound (`Envelope`, where finite) plus
+    the estimation allowance, and the reference's pass speed. The UAV's facts read neither obstacle parameter; a
+    still obstacle of a quarter cell keeps `prove_refinement`'s (first) counterexample one of them (`preflight`
+    adds the obstacle facts of the world)."""
+    rp = RefinementParams.from_vehicle(vp, cell_size=cell, obstacle_speed=0.0, obstacle_radius=cell / 4, dims=dims)
+    if math.isfinite(env.tracking_error):
+        allowance = estimation_allowance(config.position_noise, dims)
+        rp = replace(rp, tracking_error=env.tracking_error + env.estimate_gain * allowance)
+    return replace(rp, pass_speed=pass_speed(config, rp, env))
+
+
+def pass_speed(config: MissionConfig, rp: RefinementParams, env: Envelope) -> float | None:
+    """The continuous reference's pass speed (m/s, per axis) for `config` with the proof's parameters `rp`, or
+    None when the UAV flies rest to rest: asked to, or a vehicle whose bound holds only for those moves."""
+    if config.reference != "continuous" or not env.continuous:
+        return None
+    return default_pass_speed(rp) if config.pass_speed is None else config.pass_speed
+
+
+def _reference_note(config: MissionConfig, rp: RefinementParams, env: Envelope) -> str:
+    if rp.pass_speed is not None:
+        accel, _ = flow_axis_limits(rp)
+        return (f"continuous reference: each move passes the next cell centre at {rp.pass_speed:.4g} m/s per axis "
+                f"(cruise {rp.cell_size / rp.control_period:.4g} m/s, braking at {accel:.4g} m/s² per axis), or ends "
+                f"at rest when it reverses no axis into the mission's target")
+    if config.reference == "continuous":
+        return (f"rest-to-rest reference: the {env.model} vehicle's tracking bound holds for rest-to-rest moves only "
+                f"({env.source}), so it does not fly the continuous one")
+    return "rest-to-rest reference (asked for)"
 
 
 def _schedule_fact(plan, k: int, route, speed: float, radius: float, period: float
@@ -617,6 +667,8 @@ class _Flight:
         wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
         self.envelope: Envelope = envelope(config.vehicle_model, vp, config.airframe, self.world.cell_size,
                                            self.world.dims)
+        self.pass_speed = _uav_params(config, vp, self.envelope, self.world.cell_size, self.world.dims).pass_speed
+        self.exit = np.zeros(3)  # the velocity the last move ends with (continuous reference)
         self.port: VehiclePort = vehicle or make_vehicle(config.vehicle_model, vp, self.world.ground(plan.flight_start),
                                                          estimator, wind, config.airframe, self.world.cell_size,
                                                          self.world.dims)
@@ -670,6 +722,8 @@ class _Flight:
                             "cell_size": self.world.cell_size, "period": self.period,
                             "max_speed": self.envelope.max_speed, "max_accel": self.envelope.max_accel,
                             "radius": self.vp.radius, "sim_dt": self.vp.sim_dt, "vehicle": self.config.vehicle_model,
+                            "reference": "rest-to-rest" if self.pass_speed is None else "continuous",
+                            "pass_speed": self.pass_speed,
                             **({"airframe": self.config.airframe, "sample_dt": self.envelope.sample_dt}
                                if self.config.vehicle_model != "point" else {}), "world": self._world_json()})
         outcome, reason = self._fly()
@@ -806,11 +860,29 @@ class _Flight:
             port.takeoff()
             self.takeoff_time = port.time
         elif ev.name in ("move", "hover"):
+            if self.pass_speed is None:
+                port.goto(self.reference)
+            else:
+                self.exit = self._exit(ev)
+                port.goto(self.reference, self.exit)
             self.cell = tuple(ev.data[-1])
-            port.goto(self.reference)
         elif ev.name == "land":
             port.land()
         self.references.append((port.time, str(ev), _xyz(self.reference)))
+
+    def _exit(self, ev: Event) -> np.ndarray:
+        """The velocity a continuous move ends with: the pass speed along each axis it moves, so that a straight
+        run cruises through the cell centres and, whatever comes next, the vehicle can still brake within the
+        cell; at rest after a hover, and into the mission's target when it reverses no axis (the navigator
+        lands there: no braking before the descent)."""
+        step = np.zeros(3)
+        if ev.name == "move":
+            here, there = ev.data
+            step[:len(there)] = np.sign(np.subtract(there, here))
+        target = {"goal": self.plan.flight_goal, "home": self.plan.flight_home}.get(self.sent_to)
+        if ev.name == "hover" or (tuple(ev.data[-1]) == target and not np.any(step * self.exit < 0)):
+            return np.zeros(3)
+        return self.pass_speed * step
 
     # -- the continuous world --------------------------------------------------------------------------
     def _run(self, steps: int, watch: bool, until=None) -> bool:

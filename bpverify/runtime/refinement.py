@@ -46,7 +46,8 @@ from bpverify.errors import InvalidArgument
 
 from ..vehicles.pointmass import VehicleParams, tracking_error_bound
 
-__all__ = ["RefinementParams", "RefinementResult", "format_refinement", "prove_refinement"]
+__all__ = ["RefinementParams", "RefinementResult", "default_pass_speed", "flow_axis_limits", "format_refinement",
+           "prove_refinement"]
 
 _AXES = "xyz"
 _CLASS_NAMES = {1: "axis", 2: "diagonal", 3: "body-diagonal"}
@@ -75,6 +76,10 @@ class RefinementParams:
         Largest speed (m/s) and body radius (m) of a dynamic obstacle.
     dims : int
         2 (8-connected moves; the cells are infinitely tall) or 3 (26-connected).
+    pass_speed : float, optional
+        None: the UAV flies rest to rest (the facts above). A number: it flies the continuous reference
+        (`Vehicle.fly_through`), each axis passing a cell centre at this speed (m/s) or at rest, within
+        `flow_axis_limits` (the facts of the continuous reference, in the module docstring).
     """
 
     cell_size: float
@@ -86,6 +91,7 @@ class RefinementParams:
     obstacle_speed: float
     obstacle_radius: float
     dims: int = 3
+    pass_speed: float | None = None
 
     def __post_init__(self):
         for name in ("cell_size", "uav_radius", "max_speed", "max_accel", "control_period",
@@ -99,6 +105,12 @@ class RefinementParams:
             object.__setattr__(self, name, float(value))
         if self.dims not in (2, 3):
             raise InvalidArgument(f"RefinementParams.dims must be 2 or 3, got dims={self.dims!r}")
+        if self.pass_speed is not None:
+            w = self.pass_speed
+            if isinstance(w, bool) or not isinstance(w, int | float) or not math.isfinite(w) or w < 0:
+                raise InvalidArgument(f"RefinementParams.pass_speed must be None or a finite number >= 0, got "
+                                      f"pass_speed={w!r}")
+            object.__setattr__(self, "pass_speed", float(w))
 
     @classmethod
     def from_vehicle(cls, vehicle: VehicleParams | None = None, cell_size: float = 1.0,
@@ -293,6 +305,133 @@ def _feasible_fact(p: RefinementParams, axes: int) -> tuple[bool, str, dict | No
                   f"(peak speed {top:.3f} m/s)"), None
 
 
+# The one-axis cases of a continuous move (pass speed w): start speed, cells moved, exit speed, in units of
+# (w, cell, w), up to the mirror x -> -x. A move changes each axis by -1, 0 or 1 cells; each axis enters a round
+# at rest or at ±w (the last round's exit) and leaves it at w in its direction, or at rest when it does not
+# move, or (a move that reverses no axis, into the mission's target) at rest.
+_FLOW_CASES = (("start-rest", 0, 1, 0, "from rest to rest"), ("run-rest", 1, 1, 0, "a run ending at rest"),
+               ("start", 0, 1, 1, "from rest into a run"), ("run", 1, 1, 1, "a straight run"),
+               ("reverse", -1, 1, 1, "a run reversed"), ("halt", 1, 0, 0, "a run that stops (a turn or a hover)"))
+
+
+def flow_axis_limits(p: RefinementParams) -> tuple[float, float]:
+    """The acceleration and speed of each axis of a continuous move (`flow_limits`): ``max_accel`` and
+    ``max_speed`` over sqrt(dims)."""
+    return p.max_accel / math.sqrt(p.dims), p.max_speed / math.sqrt(p.dims)
+
+
+def default_pass_speed(p: RefinementParams) -> float:
+    """The speed (m/s, per axis) a continuous move passes a cell centre at: the cruise speed ``cell_size /
+    control_period`` (a straight run at constant speed), less where braking from it at the axis acceleration
+    would take the body out of the cell (``w²/2a + tracking_error + uav_radius <= cell_size / 2``, rounded
+    down to 1 mm/s), and within the axis speed; 0 when the cell leaves no room."""
+    accel, speed = flow_axis_limits(p)
+    room = p.cell_size / 2 - p.tracking_error - p.uav_radius
+    brake = math.floor(1000 * math.sqrt(2 * accel * room)) / 1000 if room > 0 else 0.0
+    return min(p.cell_size / p.control_period, speed, brake)
+
+
+def _flow_cases(p: RefinementParams) -> list[tuple[str, float, float, float, str]]:
+    """(name, start speed, distance, exit speed, what) of each distinct one-axis case."""
+    w, c = p.pass_speed or 0.0, p.cell_size
+    seen, cases = set(), []
+    for name, u, d, x, what in _FLOW_CASES:
+        key = (u * w, d * c, x * w)
+        if key not in seen and any(key):
+            seen.add(key)
+            cases.append((name, *key, what))
+    return cases
+
+
+def _flow_profile(p: RefinementParams, u: float, dist: float, exit_: float, tau: z3.ArithRef):
+    """z3 terms of a one-axis continuous profile (`flow_profile`): its constraints, the coast speed, the phases'
+    durations, and per phase (name, position at `tau` into it, duration)."""
+    accel, _ = flow_axis_limits(p)
+    a = _q(accel)
+    vc, t1, t3, s1, s3 = (z3.Real(n) for n in ("coast", "t_ramp1", "t_ramp2", "s1", "s3"))
+    t2 = _q(p.control_period) - t1 - t3
+    x1 = _q(u) * t1 + s1 * a * t1 * t1 / 2
+    x2 = x1 + vc * t2
+    constraints = [s1 * s1 == 1, s3 * s3 == 1, a * t1 == s1 * (vc - _q(u)), t1 >= 0,
+                   a * t3 == s3 * (_q(exit_) - vc), t3 >= 0, t2 >= 0, x2 + vc * t3 + s3 * a * t3 * t3 / 2 == _q(dist)]
+    phases = (("accelerating", _q(u) * tau + s1 * a * tau * tau / 2, t1), ("coasting", x1 + vc * tau, t2),
+              ("ramping to the exit speed", x2 + vc * tau + s3 * a * tau * tau / 2, t3))
+    return constraints, vc, (t1, t2, t3), phases
+
+
+def _flow_uav_fact(p: RefinementParams, name: str, u: float, dist: float, exit_: float, what: str
+                   ) -> tuple[bool, str, dict | None]:
+    """(a) for one axis of a continuous move: the reference, the deviation and the body stay in the cells the
+    move sweeps along that axis, ``[min(0, D) - c/2, max(0, D) + c/2]`` from the start cell's centre."""
+    c, reach = p.cell_size, p.tracking_error + p.uav_radius
+    lo, hi = min(0.0, dist) - c / 2, max(0.0, dist) + c / 2
+    tau = z3.Real("tau")
+    constraints, vc, durations, phases = _flow_profile(p, u, dist, exit_, tau)
+    for k, (phase, pos, duration) in enumerate(phases):
+        verdict, model, why = _check([*constraints, tau >= 0, tau <= duration,
+                                      z3.Or(pos + _q(reach) > _q(hi), pos - _q(reach) < _q(lo))])
+        if verdict == z3.unknown:
+            return False, f"z3 gave no answer for {what}: {why}", None
+        if verdict == z3.sat:
+            t = sum(_val(model, d) for d in durations[:k]) + _val(model, tau)
+            ref = _val(model, pos)
+            out = max(ref + reach - hi, lo - (ref - reach))
+            detail = (f"{what} ({u:g} m/s to {exit_:g} m/s over {dist:g} m in {p.control_period:g} s): at t={t:.3f} s, "
+                      f"{phase}, the reference is {ref:.3f} m from the start cell's centre along the axis, and with "
+                      f"the tracking error {p.tracking_error:.4g} m and radius {p.uav_radius:g} m the body reaches "
+                      f"{out:.3f} m outside the cells the move sweeps ({_interval(lo, hi)} m)")
+            return False, detail, {"case": name, "start_speed": u, "distance": dist, "exit_speed": exit_,
+                                   "time": t, "phase": phase, "reference": ref, "coast_speed": _val(model, vc),
+                                   "outside_by": out, "cells": [lo, hi]}
+    return True, (f"proved for {what} ({u:g} to {exit_:g} m/s over {dist:g} m): the reference, "
+                  f"{p.tracking_error:.4g} m of tracking error and the radius {p.uav_radius:g} m stay within "
+                  f"{_interval(lo, hi)} m"), None
+
+
+def _flow_brake_fact(p: RefinementParams) -> tuple[bool, str, dict | None]:
+    """(a) for the braking after a move that ends at the pass speed w with no move to continue it: from the cell
+    centre, ``w t - a t² / 2`` for t in [0, w / a] plus the tracking error and the radius stays in the cell."""
+    accel, _ = flow_axis_limits(p)
+    w, c, reach = p.pass_speed or 0.0, p.cell_size, p.tracking_error + p.uav_radius
+    t = z3.Real("t")
+    pos = _q(w) * t - _q(accel) * t * t / 2
+    verdict, model, why = _check([t >= 0, t * _q(accel) <= _q(w), pos + _q(reach) > _q(c / 2)])
+    stop = w * w / (2 * accel)
+    if verdict == z3.unknown:
+        return False, f"z3 gave no answer: {why}", None
+    if verdict == z3.sat:
+        when = _val(model, t)
+        at = w * when - accel * when * when / 2
+        detail = (f"braking from the pass speed {w:g} m/s at {accel:.4g} m/s² takes {stop:.3f} m: at t={when:.3f} s "
+                  f"the reference is {at:.3f} m past the centre, and with the tracking error {p.tracking_error:.4g} m "
+                  f"and radius {p.uav_radius:g} m the body reaches {at + reach - c / 2:.3f} m outside the cell: "
+                  f"w²/2a + tracking error + radius must be <= {c / 2:g} m (a lower pass speed, or rest to rest)")
+        return False, detail, {"case": "brake", "pass_speed": w, "accel": accel, "time": when, "reference": at,
+                               "braking_distance": stop, "outside_by": at + reach - c / 2}
+    return True, (f"proved: braking from the pass speed {w:g} m/s takes {stop:.4g} m, and with the tracking error "
+                  f"{p.tracking_error:.4g} m and radius {p.uav_radius:g} m leaves {c / 2 - stop - reach:.4g} m of "
+                  f"the cell"), None
+
+
+def _flow_feasible_fact(p: RefinementParams, name: str, u: float, dist: float, exit_: float, what: str
+                        ) -> tuple[bool, str, dict | None]:
+    """(c) for one axis of a continuous move: a profile of the period exists within the axis limits (z3 finds
+    it: the coast speed is unique where the coast lasts, so it is the one the vehicle flies)."""
+    accel, speed = flow_axis_limits(p)
+    constraints, vc, _, _ = _flow_profile(p, u, dist, exit_, z3.Real("tau"))
+    limits = [vc <= _q(speed), vc >= -_q(speed), _q(abs(u)) <= _q(speed), _q(abs(exit_)) <= _q(speed)]
+    verdict, model, why = _check([*constraints, *limits])
+    if verdict == z3.unknown:
+        return False, f"z3 gave no answer for {what}: {why}", None
+    if verdict == z3.unsat:
+        detail = (f"{what}: no profile goes from {u:g} m/s to {exit_:g} m/s over {dist:g} m in the control period "
+                  f"{p.control_period:g} s within {accel:.4g} m/s² and {speed:.4g} m/s per axis")
+        return False, detail, {"case": name, "start_speed": u, "distance": dist, "exit_speed": exit_,
+                               "period": p.control_period, "axis_accel": accel, "axis_speed": speed}
+    return True, (f"proved for {what}: the profile of the {p.control_period:g} s period coasts at "
+                  f"{_val(model, vc):.4g} m/s (axis limits {accel:.4g} m/s², {speed:.4g} m/s)"), None
+
+
 def obstacle_round_facts(k: int, cell_size: float, radius: float, speed: float, period: float
                          ) -> list[tuple[str, bool, str, dict | None]]:
     """What the model assumes of dynamic obstacle k moving at `speed` along its route, proved with z3.
@@ -351,10 +490,18 @@ def prove_refinement(params: RefinementParams | None = None) -> RefinementResult
     if not isinstance(p, RefinementParams):
         raise InvalidArgument(f"params must be a RefinementParams, got params={params!r}")
     classes = range(1, p.dims + 1)
-    checks = [(f"uav-in-swept-cells {_CLASS_NAMES[k]}", lambda k=k: _uav_fact(p, k)) for k in classes]
-    checks += [("obstacle-one-cell-per-period", lambda: _obstacle_step_fact(p)),
-               ("obstacle-body-in-neighbour-cells", lambda: _obstacle_body_fact(p))]
-    checks += [(f"move-feasible {_CLASS_NAMES[k]}", lambda k=k: _feasible_fact(p, k)) for k in classes]
+    obstacles = [("obstacle-one-cell-per-period", lambda: _obstacle_step_fact(p)),
+                 ("obstacle-body-in-neighbour-cells", lambda: _obstacle_body_fact(p))]
+    if p.pass_speed is None:
+        checks = [(f"uav-in-swept-cells {_CLASS_NAMES[k]}", lambda k=k: _uav_fact(p, k)) for k in classes]
+        checks += obstacles
+        checks += [(f"move-feasible {_CLASS_NAMES[k]}", lambda k=k: _feasible_fact(p, k)) for k in classes]
+    else:
+        cases = _flow_cases(p)
+        checks = [("uav-in-swept-cells brake", lambda: _flow_brake_fact(p))]
+        checks += [(f"uav-in-swept-cells {case[0]}", lambda case=case: _flow_uav_fact(p, *case)) for case in cases]
+        checks += obstacles
+        checks += [(f"move-feasible {case[0]}", lambda case=case: _flow_feasible_fact(p, *case)) for case in cases]
     facts, counterexample = [], None
     for name, check in checks:
         ok, detail, cex = check()

@@ -30,7 +30,8 @@ class Envelope:
     up to the vehicle's ``max_gust``; ``estimate_gain`` how much of an estimation error adds to it;
     ``max_speed``, ``max_accel`` the true vehicle's limits (the start row and `MissionResult` report them);
     ``facts`` (name, proved, sentence) the conditions under which those numbers hold, for the preflight;
-    ``sample_dt`` the physics step (s), one `Samples` row each.
+    ``sample_dt`` the physics step (s), one `Samples` row each; ``continuous`` whether the bound holds for the
+    continuous reference (`Vehicle.fly_through`) too, not only for rest-to-rest moves.
     """
 
     model: str
@@ -41,6 +42,7 @@ class Envelope:
     sample_dt: float
     facts: tuple[tuple[str, bool, str], ...] = ()
     source: str = ""
+    continuous: bool = False
 
 
 def envelope(model: str, vp: VehicleParams, airframe: str = "hummingbird", cell_size: float = 1.0,
@@ -49,7 +51,8 @@ def envelope(model: str, vp: VehicleParams, airframe: str = "hummingbird", cell_
     `dims`-D world of `cell_size` m cells (a measured bound holds only for the moves that were measured)."""
     if model == "point":
         return Envelope("point", tracking_error_bound(vp), estimate_gain(vp), vp.max_speed, vp.max_accel,
-                        vp.sim_dt, source=f"computed for the point mass in gusts up to {vp.max_gust:g} m/s")
+                        vp.sim_dt, source=f"computed for the point mass in gusts up to {vp.max_gust:g} m/s",
+                        continuous=True)
     if model == "rotorpy":
         from .rotorpy import rotorpy_envelope
 

@@ -26,7 +26,7 @@ def make_vehicle(model: str, params: VehicleParams, position: Sequence[float], e
         return RotorPyVehicle(params, airframe, position, estimator, wind, cell_size, dims)
     from .simulated import SimVehicle
 
-    return SimVehicle(params, position, estimator, wind)
+    return SimVehicle(params, position, estimator, wind, axes=dims)
 
 
 def vehicle_params(vehicle: str, airframe: str, dims: int) -> VehicleParams:

@@ -298,8 +298,11 @@ class MavlinkVehicle:
         self._command(self.mavlink.MAV_CMD_NAV_LAND)
         self._target = None
 
-    def goto(self, reference: np.ndarray) -> None:
-        """Send a position set-point (world coordinates, m)."""
+    def goto(self, reference: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Send a position set-point (world coordinates, m); the autopilot flies to it and stops, so a
+        `velocity` is refused (`fly_mavlink` flies rest to rest)."""
+        if velocity is not None:
+            raise InvalidArgument("a MAVLink vehicle flies to position set-points and stops: fly it rest to rest")
         self._target = np.asarray(reference, dtype=np.float64)
         n, e, d = world_to_ned(self._target, self.origin)
         self.conn.mav.set_position_target_local_ned_send(

@@ -37,10 +37,13 @@ from bpverify.errors import InvalidArgument
 
 from .port import Phase
 
-__all__ = ["Vehicle", "VehicleParams", "error_loop", "estimate_gain", "move_time", "tracking_error_bound"]
+__all__ = ["Vehicle", "VehicleParams", "error_loop", "estimate_gain", "flow_limits", "flow_profile", "move_time",
+           "tracking_error_bound"]
 
 _TOUCHDOWN_MARGIN = 0.02  # m the landing reference goes below the ground beyond the tracking bound
 _SAME_REFERENCE = 1e-9  # m: references closer than this are the same reference
+_SAME_TIME = 1e-6  # s: a reference this close to a move's end continues that move (the period's boundary)
+_BISECTIONS = 200  # halvings of the coast speed's interval: to the float's resolution
 
 
 def _positive(name: str, value: float, fix: str) -> float:
@@ -298,7 +301,8 @@ def _speed_limit(params: VehicleParams, speed_limit: float | None) -> float:
 
 
 class _Segment:
-    """A straight rest-to-rest move of the reference point, starting at time `t0`."""
+    """A straight rest-to-rest move of the reference point, starting at time `t0`; it rests at `end` from
+    ``t_end`` on (``rest``, ``t_rest``: as a `_Flow`'s)."""
 
     __slots__ = ("start", "end", "t0", "t_end", "_unit", "_length", "_speed", "_accel", "_t_acc")
 
@@ -309,6 +313,18 @@ class _Segment:
         self._speed, self._t_acc, duration = self.profile(self._length, speed, accel)
         self._accel = accel
         self.t_end = t0 + duration
+
+    @property
+    def exit(self) -> np.ndarray:
+        return np.zeros(3)
+
+    @property
+    def rest(self) -> np.ndarray:
+        return self.end
+
+    @property
+    def t_rest(self) -> float:
+        return self.t_end
 
     @staticmethod
     def profile(length: float, speed: float, accel: float) -> tuple[float, float, float]:
@@ -337,6 +353,100 @@ class _Segment:
         return self.start + s * self._unit, v * self._unit
 
 
+def flow_limits(params: VehicleParams, axes: int) -> tuple[float, float]:
+    """The acceleration (m/s²) and speed (m/s) each axis of a `Vehicle.fly_through` profile may use when
+    `axes` axes move at once: ``plan_accel`` and ``plan_speed`` over sqrt(axes), so that the vector stays
+    within them.
+
+    >>> [round(x, 3) for x in flow_limits(VehicleParams(), 2)]
+    [2.825, 1.87]
+    """
+    if axes not in (1, 2, 3):
+        raise InvalidArgument(f"axes must be 1, 2 or 3, got axes={axes!r}")
+    return params.plan_accel / math.sqrt(axes), params.plan_speed / math.sqrt(axes)
+
+
+def _coast_area(u: float, coast: float, exit_: float, period: float, accel: float) -> float:
+    """Distance covered by the ramp u -> coast, the coast and the ramp coast -> exit_ in `period`."""
+    t1, t3 = abs(coast - u) / accel, abs(exit_ - coast) / accel
+    return (u + coast) / 2 * t1 + coast * (period - t1 - t3) + (coast + exit_) / 2 * t3
+
+
+def flow_profile(u: float, distance: float, exit_: float, period: float, accel: float, speed: float
+                 ) -> tuple[float, float, float]:
+    """The one-axis profile of `Vehicle.fly_through`: from speed `u` to `exit_` over `distance` (signed, m) in
+    exactly `period` s: a ramp at ``±accel`` to a coast speed, the coast, a ramp at ``±accel`` to `exit_`.
+
+    The distance grows with the coast speed (its derivative is the coast's duration), so the coast speed is
+    unique where the coast lasts; it is found by bisection. Returns (coast speed, first ramp's duration, last
+    ramp's duration). Raises `InvalidArgument` when no such profile within ``|v| <= speed`` exists.
+
+    >>> flow_profile(0.5, 1.0, 0.5, 2.0, 2.0, 1.5)  # a straight run at the cruise speed: all coast
+    (0.5, 0.0, 0.0)
+    """
+    lo = max(-speed, (u + exit_ - accel * period) / 2)  # |coast - u| + |exit_ - coast| <= accel * period
+    hi = min(speed, (u + exit_ + accel * period) / 2)
+    if not (max(abs(u), abs(exit_)) <= speed and lo <= hi):
+        raise InvalidArgument(f"no profile from {u:g} m/s to {exit_:g} m/s in {period:g} s within {accel:g} m/s² "
+                              f"and {speed:g} m/s")
+    low, high = _coast_area(u, lo, exit_, period, accel), _coast_area(u, hi, exit_, period, accel)
+    slack = 1e-9 * max(1.0, abs(distance))
+    if not low - slack <= distance <= high + slack:
+        raise InvalidArgument(f"no profile covers {distance:g} m from {u:g} m/s to {exit_:g} m/s in {period:g} s "
+                              f"within {accel:g} m/s² and {speed:g} m/s (it covers {low:.4g} to {high:.4g} m)")
+    for _ in range(_BISECTIONS):
+        mid = (lo + hi) / 2
+        if mid in (lo, hi):
+            break
+        if _coast_area(u, mid, exit_, period, accel) < distance:
+            lo = mid
+        else:
+            hi = mid
+    coast = lo if abs(_coast_area(u, lo, exit_, period, accel) - distance) <= \
+        abs(_coast_area(u, hi, exit_, period, accel) - distance) else hi
+    return coast, abs(coast - u) / accel, abs(exit_ - coast) / accel
+
+
+class _Flow:
+    """A move of the reference point through `end` at velocity `exit`, one control period long from `t0`.
+
+    Each axis follows its `flow_profile` from the start velocity. At ``t_end`` the move is over; unless another
+    move continues it from there (`Vehicle.fly_through` at that time), the reference brakes at the axis
+    acceleration and rests at ``rest`` from ``t_rest`` on: the vehicle can always stop after the move.
+    """
+
+    __slots__ = ("start", "end", "exit", "t0", "t_end", "t_rest", "rest", "_u", "_coast", "_t1", "_t2", "_t3",
+                 "_s1", "_s3", "_brake", "_sb", "_accel")
+
+    def __init__(self, start: np.ndarray, velocity: np.ndarray, end: np.ndarray, exit_: np.ndarray, t0: float,
+                 period: float, accel: float, speed: float):
+        self.start, self.end, self.exit, self.t0, self._accel = start, end, exit_, t0, accel
+        self._u = velocity
+        profiles = [flow_profile(float(velocity[i]), float(end[i] - start[i]), float(exit_[i]), period, accel, speed)
+                    for i in range(3)]
+        self._coast, self._t1, self._t3 = (np.array(x) for x in zip(*profiles, strict=True))
+        self._t2 = np.maximum(period - self._t1 - self._t3, 0.0)
+        self._s1, self._s3, self._sb = np.sign(self._coast - velocity), np.sign(exit_ - self._coast), np.sign(exit_)
+        self._brake = np.abs(exit_) / accel
+        self.t_end = t0 + period
+        self.t_rest = self.t_end + float(self._brake.max())
+        self.rest = end + exit_ * np.abs(exit_) / (2 * accel)
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference position and velocity at time `t` (braking after ``t_end``, at rest after ``t_rest``)."""
+        tau, a = t - self.t0, self._accel
+        t1, t2, t3 = self._t1, self._t2, self._t3
+        r1 = np.clip(tau, 0.0, t1)
+        r2 = np.clip(tau - t1, 0.0, t2)
+        r3 = np.clip(tau - t1 - t2, 0.0, t3)
+        if tau >= self.t_end - self.t0:  # the move is over: its end, then the brake
+            r4 = np.minimum(tau - (self.t_end - self.t0), self._brake)
+            return (self.end + self.exit * r4 - self._sb * a * r4 * r4 / 2,
+                    self.exit - self._sb * a * r4)
+        pos = self._u * r1 + self._s1 * a * r1 * r1 / 2 + self._coast * (r2 + r3) + self._s3 * a * r3 * r3 / 2
+        return self.start + pos, self._u + self._s1 * a * r1 + self._s3 * a * r3
+
+
 class Vehicle:
     """The simulated vehicle on its own clock; the ground is the plane z = 0. Its state is the truth.
 
@@ -347,6 +457,9 @@ class Vehicle:
         Start position (m); on the ground (z = 0) unless `airborne`.
     airborne : bool
         Start hovering at `position` in phase ``flying`` instead of grounded.
+    axes : int
+        How many axes a `fly_through` move may change at once (2 in a 2D world, 3 in 3D): each axis's profile
+        keeps within `flow_limits`.
 
     Examples
     --------
@@ -361,7 +474,7 @@ class Vehicle:
     """
 
     def __init__(self, params: VehicleParams | None = None, position: ArrayLike = (0.0, 0.0, 0.0),
-                 airborne: bool = False):
+                 airborne: bool = False, axes: int = 3):
         if params is None:
             params = VehicleParams()
         elif not isinstance(params, VehicleParams):
@@ -378,8 +491,10 @@ class Vehicle:
         self._odometry = 0.0
         self._phase = Phase.FLYING if airborne else Phase.GROUNDED
         self._anchor = self._p.copy()  # where the reference rests once every segment has ended
-        self._segments: deque[_Segment] = deque()
+        self._segments: deque[_Segment | _Flow] = deque()
         self._bound = tracking_error_bound(params)
+        self._flow = flow_limits(params, axes)
+        self.axes = axes
 
     @property
     def position(self) -> np.ndarray:
@@ -424,13 +539,20 @@ class Vehicle:
 
     @property
     def target(self) -> np.ndarray:
-        """The last reference accepted: where the reference point rests when every move has ended."""
+        """The last reference accepted (where the last move ends)."""
         return (self._segments[-1].end if self._segments else self._anchor).copy()
 
     @property
+    def rest(self) -> np.ndarray:
+        """Where the reference point comes to rest if no move follows: the last reference, or beyond it by the
+        braking distance of a move that ends moving (`fly_through`)."""
+        return (self._segments[-1].rest if self._segments else self._anchor).copy()
+
+    @property
     def busy(self) -> bool:
-        """True while the reference point is still moving or has moves queued."""
-        return bool(self._segments) and self._segments[-1].t_end > self._t
+        """True while the reference point is still in a move or has moves queued (not while it brakes after a
+        move that ended moving)."""
+        return bool(self._segments) and self._segments[-1].t_end > self._t + _SAME_TIME
 
     def takeoff(self) -> None:
         """Climb vertically to ``takeoff_height`` at ``climb_rate``; the phase is ``flying`` at the top."""
@@ -441,11 +563,12 @@ class Vehicle:
         self._phase = Phase.TAKING_OFF
 
     def land(self, margin: float = 0.0) -> None:
-        """After the queued moves, descend vertically at ``land_rate``; ``landed`` on touching the ground.
-        `margin` (m) is how far the height estimate may err: the descent aims that much further down."""
+        """After the queued moves (and the braking of one that ended moving), descend vertically at
+        ``land_rate``; ``landed`` on touching the ground. `margin` (m) is how far the height estimate may err:
+        the descent aims that much further down."""
         if self._phase != Phase.FLYING:
             raise InvalidArgument(f"land() needs the vehicle flying, it is {self._phase}")
-        below = self.target
+        below = self.rest
         below[2] = -(self._bound + margin + _TOUCHDOWN_MARGIN)  # aim below the ground: touch-down is certain
         self._plan(below, self.params.land_rate)
         self._phase = Phase.LANDING
@@ -483,10 +606,34 @@ class Vehicle:
         self._integrate(dt, gust)
         return self.position
 
+    def fly_through(self, end: ArrayLike, velocity: ArrayLike) -> None:
+        """Move the reference point to `end` (m), reaching it at `velocity` (m/s) exactly one control period
+        from now, each axis within `flow_limits` (`flow_profile`).
+
+        Given at the end of a move made by `fly_through` (within a microsecond), it continues that move from
+        its end and velocity; otherwise it starts from rest, after the queued moves and any braking. Only while
+        flying; raises `InvalidArgument` when the profile does not exist or moves more than `axes` axes.
+        """
+        if self._phase != Phase.FLYING:
+            raise InvalidArgument(f"fly_through() needs the vehicle flying, it is {self._phase}")
+        end, exit_ = _vector("end", end), _vector("velocity", velocity)
+        last = self._segments[-1] if self._segments else None
+        if isinstance(last, _Flow) and self._t <= last.t_end + _SAME_TIME:
+            start, speed, start_time = last.end, last.exit, last.t_end
+        else:
+            start, speed = self.rest, np.zeros(3)
+            start_time = max(self._t, last.t_rest) if last is not None else self._t
+        moving = int(np.count_nonzero((np.abs(end - start) > _SAME_REFERENCE) | (speed != 0) | (exit_ != 0)))
+        if moving > self.axes:
+            raise InvalidArgument(f"fly_through() moves {moving} axes, the vehicle was made for axes={self.axes}")
+        accel, top = self._flow
+        self._segments.append(_Flow(start, speed, end, exit_, start_time, self.params.control_period, accel, top))
+
     def _plan(self, end: np.ndarray, speed_limit: float | None) -> None:
-        start_time = max(self._t, self._segments[-1].t_end if self._segments else self._t)
+        last = self._segments[-1] if self._segments else None
+        start_time = max(self._t, last.t_rest) if last is not None else self._t
         speed = _speed_limit(self.params, speed_limit)
-        self._segments.append(_Segment(self.target, end, start_time, speed, self.params.plan_accel))
+        self._segments.append(_Segment(self.rest, end, start_time, speed, self.params.plan_accel))
 
     def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         pos, vel = self._anchor, np.zeros(3)
@@ -522,8 +669,9 @@ class Vehicle:
                 v_new[2] = max(v_new[2], 0.0)
         self._odometry += float(np.linalg.norm(p_new - p))
         self._p, self._v, self._a = p_new, v_new, acc
-        while self._segments and self._segments[0].t_end <= self._t:
-            self._anchor = self._segments.popleft().end
+        while self._segments and (self._segments[0].t_rest <= self._t or
+                                  (len(self._segments) > 1 and self._segments[1].t0 <= self._t)):
+            self._anchor = self._segments.popleft().rest
         if self._phase == Phase.LANDED:
             self._anchor = p_new.copy()
         elif self._phase == Phase.TAKING_OFF and not self._segments:

@@ -371,8 +371,12 @@ class RotorPyVehicle:
         self._reference.plan(below, self._t, self.params.land_rate)
         self._phase = Phase.LANDING
 
-    def goto(self, reference: np.ndarray) -> None:
-        """Track `reference` (m) from the next step on."""
+    def goto(self, reference: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Track `reference` (m) from the next step on, rest to rest: the measured envelope covers only those
+        moves, so a `velocity` is refused."""
+        if velocity is not None:
+            raise InvalidArgument("RotorPy flies rest to rest only: its tracking bound was measured for those "
+                                  "moves (docs/ROTORPY.md)")
         self._pending = np.asarray(reference, dtype=np.float64)
 
     def advance(self, n: int) -> Samples:

@@ -43,16 +43,18 @@ class SimVehicle:
         Start position on the ground (m).
     estimator : PoseEstimator
     wind : WindGusts, optional
+    axes : int
+        How many axes a move may change at once (the world's dimensions): `Vehicle`'s ``axes``.
     """
 
     def __init__(self, params: VehicleParams, position: Sequence[float], estimator: PoseEstimator,
-                 wind: WindGusts | None = None):
+                 wind: WindGusts | None = None, axes: int = 3):
         self.params = params
-        self.vehicle = Vehicle(params, position)
+        self.vehicle = Vehicle(params, position, axes=axes)
         self.estimator = estimator
         self.wind = wind
         self.bound = _bound(params)
-        self._pending: np.ndarray | None = None
+        self._pending: tuple[np.ndarray, np.ndarray | None] | None = None
         self._offset = estimator.error.copy()  # the estimation error the autopilot flies on
         self._loop = error_loop(params.bandwidth, params.sim_dt)
         self._response = np.zeros((2, 3))  # the loop's response to the estimation error, per axis
@@ -87,9 +89,11 @@ class SimVehicle:
     def land(self) -> None:
         self.vehicle.land(margin=self.estimator.allowance)
 
-    def goto(self, reference: np.ndarray) -> None:
-        """Track `reference` (m) from the next step on."""
-        self._pending = np.asarray(reference, dtype=np.float64)
+    def goto(self, reference: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Track `reference` (m) from the next step on: rest to rest, or with `velocity` (m/s) a move that
+        reaches it at that velocity one control period later (`Vehicle.fly_through`)."""
+        self._pending = (np.asarray(reference, dtype=np.float64),
+                         None if velocity is None else np.asarray(velocity, dtype=np.float64))
 
     def advance(self, n: int) -> Samples:
         """Integrate `n` steps of ``sim_dt``."""
@@ -111,12 +115,16 @@ class SimVehicle:
             if norm > 0:
                 offset = offset + (gap if norm <= slew else gap * (slew / norm))
             wind = None if self.wind is None else self.wind.step(dt)
-            flying = v.phase == Phase.FLYING
             integrated = v.phase in AIRBORNE
-            x = v.step(dt, self._pending, wind, offset)
-            response = step @ response + np.outer(b, offset) if integrated else np.zeros((2, 3))
-            if flying:  # the vehicle takes references only while flying: keep one sent during the climb
+            reference = None
+            if self._pending is not None and v.phase == Phase.FLYING:  # keep one sent during the climb
+                reference, through = self._pending
                 self._pending = None
+                if through is not None:
+                    v.fly_through(reference, through)
+                    reference = None
+            x = v.step(dt, reference, wind, offset)
+            response = step @ response + np.outer(b, offset) if integrated else np.zeros((2, 3))
             t = v.time
             phase = v.phase
             seen = x + offset
