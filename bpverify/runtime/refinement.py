@@ -44,7 +44,7 @@ import z3
 
 from bpverify.errors import InvalidArgument
 
-from ..vehicles.pointmass import VehicleParams, tracking_error_bound
+from ..vehicles.pointmass import VehicleParams, flow_profile, tracking_error_bound
 
 __all__ = ["RefinementParams", "RefinementResult", "default_pass_speed", "flow_axis_limits", "format_refinement",
            "prove_refinement"]
@@ -323,12 +323,27 @@ def flow_axis_limits(p: RefinementParams) -> tuple[float, float]:
 def default_pass_speed(p: RefinementParams) -> float:
     """The speed (m/s, per axis) a continuous move passes a cell centre at: the cruise speed ``cell_size /
     control_period`` (a straight run at constant speed), less where braking from it at the axis acceleration
-    would take the body out of the cell (``w²/2a + tracking_error + uav_radius <= cell_size / 2``, rounded
-    down to 1 mm/s), and within the axis speed; 0 when the cell leaves no room."""
+    would take the body out of the cell (``w²/2a + tracking_error + uav_radius <= cell_size / 2``) or where a
+    move from it (a reversal) has no profile within the period; rounded down to 1 mm/s, 0 when none fits."""
     accel, speed = flow_axis_limits(p)
     room = p.cell_size / 2 - p.tracking_error - p.uav_radius
-    brake = math.floor(1000 * math.sqrt(2 * accel * room)) / 1000 if room > 0 else 0.0
-    return min(p.cell_size / p.control_period, speed, brake)
+    top = min(p.cell_size / p.control_period, speed, math.sqrt(2 * accel * room) if room > 0 else 0.0)
+
+    def fits(w: float) -> bool:
+        try:
+            for _, u, d, x, _ in _FLOW_CASES:
+                flow_profile(u * w, d * p.cell_size, x * w, p.control_period, accel, speed)
+        except InvalidArgument:
+            return False
+        return True
+
+    if not fits(top):
+        low, high = 0.0, top
+        for _ in range(40):
+            mid = (low + high) / 2
+            low, high = (mid, high) if fits(mid) else (low, mid)
+        top = low
+    return math.floor(1000 * top) / 1000
 
 
 def _flow_cases(p: RefinementParams) -> list[tuple[str, float, float, float, str]]:

@@ -21,6 +21,7 @@ import os
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -330,8 +331,9 @@ class MavlinkVehicle:
 
 def fly_mavlink(mission: Mission, url: str, config: MissionConfig | None = None,
                 record: str | os.PathLike | None = None, timeout: float = 5.0) -> MissionResult:
-    """Fly `mission` with the vehicle at `url` (its local NED origin at the mission's start cell, on the ground)."""
-    config = config or MissionConfig()
+    """Fly `mission` with the vehicle at `url` (its local NED origin at the mission's start cell, on the ground),
+    rest to rest: the autopilot stops at each position set-point."""
+    config = replace(config or MissionConfig(), reference="rest-to-rest")
     params = vehicle_for(mission.plan, config.vehicle)
     world = NavWorld(mission.plan, params.takeoff_height)
     vehicle = MavlinkVehicle(url, params, world.ground(mission.plan.flight_start), timeout)
