@@ -14,8 +14,11 @@ Every shipped navigation model flies, with its defaults, under each fault class:
 For each mission the true state is read at every integration step (`MissionResult.top_speed`,
 ``top_accel``), the clearance between the bodies is measured on the truth, and a collision is the bodies
 meeting. ``tracking unnoticed`` counts missions whose true position, sampled at every check (10 Hz), strayed
-from the segment between its last two references further than the preflight's tracking error before any
-alarm. The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the missions over processes.
+from where the reference may be further than the preflight's tracking error before any alarm: rest to rest, the
+segment between its last two references; with the continuous reference (the default), the box of those two
+references grown on every axis by the braking distance from the pass speed, w²/2a (tests/test_flow.py checks
+that the reference stays in it). The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the
+missions over processes.
 
 ``--vehicle rotorpy`` flies RotorPy's quadrotor (``--airframe``) with its airframe's rating
 (`bpverify.runtime.commands.vehicle_params`), in gusts up to the gust it is rated for instead of 2 m/s;
@@ -39,7 +42,16 @@ from pathlib import Path
 import numpy as np
 
 from bpverify.runtime.estimator import estimation_allowance
-from bpverify.runtime.mission import MissionConfig, MissionResult, UnsafeParameters, fly, load_mission, vehicle_for
+from bpverify.runtime.mission import (
+    MissionConfig,
+    MissionResult,
+    UnsafeParameters,
+    fly,
+    load_mission,
+    preflight,
+    vehicle_for,
+)
+from bpverify.runtime.refinement import flow_axis_limits
 from bpverify.vehicles.envelope import AIRFRAMES, VEHICLE_MODELS, envelope
 from bpverify.vehicles.factory import vehicle_params
 
@@ -83,9 +95,10 @@ def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", st
     return out
 
 
-def off_reference(r: MissionResult) -> tuple[np.ndarray, np.ndarray]:
+def off_reference(r: MissionResult, grow: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The sampled times of flight after the first reference and the true position's distance (m) from the
-    segment between the two references it flew between then (the first starts on the ground below)."""
+    segment between the two references it flew between then (the first starts on the ground below), or with
+    `grow` (m) from their box grown by that much on every axis (the continuous reference's region)."""
     times = np.array([t for t, _, _ in r.references])
     points = [np.array(p, dtype=np.float64) for _, _, p in r.references]
     points.insert(0, points[0] * (1, 1, 0))
@@ -94,6 +107,10 @@ def off_reference(r: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     for t, x in zip(ts, r.trajectory[keep], strict=True):
         i = int(np.searchsorted(times, t, side="right"))  # points[i] is the reference commanded last
         a, b = points[i - 1], points[i]
+        if grow is not None:
+            out.append(float(np.linalg.norm(np.maximum(np.minimum(a, b) - grow - x, 0.0) +
+                                            np.maximum(x - np.maximum(a, b) - grow, 0.0))))
+            continue
         ab = b - a
         u = 0.0 if not ab.any() else min(1.0, max(0.0, float((x - a) @ ab) / float(ab @ ab)))
         out.append(float(np.linalg.norm(x - a - u * ab)))
@@ -114,7 +131,9 @@ def _fly(job: tuple[str, str, dict]) -> dict:
     env = envelope(config.vehicle_model, vehicle_for(mission.plan, config.vehicle), config.airframe,
                    grid.cell_size, grid.dims)
     proof = env.tracking_error + env.estimate_gain * estimation_allowance(config.position_noise, grid.dims)
-    ts, off = off_reference(r)
+    rp = preflight(mission.plan, config).params
+    grow = None if rp.pass_speed is None else rp.pass_speed ** 2 / (2 * flow_axis_limits(rp)[0])
+    ts, off = off_reference(r, grow)
     first_alarm = min((a.time for a in r.alarms), default=math.inf)
     over = ts[off > proof + 1e-9]
     return {"model": name, "fault": fault, "outcome": r.outcome, "collision": r.collision is not None,

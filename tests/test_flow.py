@@ -70,14 +70,18 @@ def fly_walk(cells, size=1.0, speed=None, wind=None, target=None, tail=True, fin
     """Fly the walk `cells` one move per period with the continuous reference and sample it: the largest excess
     of the reference (grown by the tracking bound and the radius) and of the true body over the move's swept
     cells, the reference's largest speed and acceleration, the truth's, and the vehicle. With `tail`, one more
-    period with no move after the last (the vehicle brakes) is checked against the last cell."""
+    period with no move after the last (the vehicle brakes) is checked against the last cell. Asserts that each
+    move ends at its cell centre with the period and that the reference stays within the box of the move's two
+    centres grown by the braking distance w²/2a."""
     axes = len(cells[0])
     rp = RefinementParams.from_vehicle(P, cell_size=size, dims=axes)
     w = default_pass_speed(rp) if speed is None else speed
     vehicle = Vehicle(P, centre(cells[0], size), airborne=True, axes=axes)
     dt = P.sim_dt / FINE if fine else P.sim_dt
     n = STEPS * (FINE if fine else 1)
-    worst_ref = worst_body = ref_speed = ref_accel = speed_top = accel_top = 0.0
+    accel, _ = flow_limits(P, axes)
+    grow = w * w / (2 * accel)  # closed-form braking distance from the pass speed
+    worst_ref = worst_body = ref_speed = ref_accel = speed_top = accel_top = worst_hull = 0.0
     moves = list(itertools.pairwise(cells)) + ([(cells[-1], cells[-1])] if tail else [])
     velocities = exits(cells, w, target) + ([None] if tail else [])
     last_v = np.zeros(3)
@@ -85,10 +89,12 @@ def fly_walk(cells, size=1.0, speed=None, wind=None, target=None, tail=True, fin
         if v is not None:
             vehicle.fly_through(centre(b, size), v)
         box = swept_box(a, b, size)
+        hull = np.minimum(centre(a, size), centre(b, size)) - grow, np.maximum(centre(a, size), centre(b, size)) + grow
         for _ in range(n):
             vehicle.step(dt, wind=None if wind is None else wind.step(dt))
             ref, ref_v = vehicle._reference(vehicle.time)
             worst_ref = max(worst_ref, outside(ref, BOUND + P.radius, box))
+            worst_hull = max(worst_hull, outside(ref, 0.0, hull))
             worst_body = max(worst_body, outside(vehicle.position, P.radius, box))
             ref_speed = max(ref_speed, float(np.linalg.norm(ref_v)))
             ref_accel = max(ref_accel, float(np.linalg.norm(ref_v - last_v)) / dt)
@@ -98,6 +104,8 @@ def fly_walk(cells, size=1.0, speed=None, wind=None, target=None, tail=True, fin
         if v is not None:
             assert not vehicle.busy, "each move ends with its control period"
             assert np.allclose(vehicle.reference, centre(b, size), atol=1e-9), "at the cell centre at the boundary"
+    # the reference stays in the box of its two cell centres grown by the braking distance (fault_sweep's region)
+    assert worst_hull <= 1e-9
     return worst_ref, worst_body, ref_speed, ref_accel, speed_top, accel_top, vehicle
 
 

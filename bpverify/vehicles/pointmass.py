@@ -415,36 +415,36 @@ class _Flow:
     acceleration and rests at ``rest`` from ``t_rest`` on: the vehicle can always stop after the move.
     """
 
-    __slots__ = ("start", "end", "exit", "t0", "t_end", "t_rest", "rest", "_u", "_coast", "_t1", "_t2", "_t3",
-                 "_s1", "_s3", "_brake", "_sb", "_accel")
+    __slots__ = ("start", "end", "exit", "t0", "t_end", "t_rest", "rest", "_axes", "_accel", "_period")
 
     def __init__(self, start: np.ndarray, velocity: np.ndarray, end: np.ndarray, exit_: np.ndarray, t0: float,
                  period: float, accel: float, speed: float):
-        self.start, self.end, self.exit, self.t0, self._accel = start, end, exit_, t0, accel
-        self._u = velocity
-        profiles = [flow_profile(float(velocity[i]), float(end[i] - start[i]), float(exit_[i]), period, accel, speed)
-                    for i in range(3)]
-        self._coast, self._t1, self._t3 = (np.array(x) for x in zip(*profiles, strict=True))
-        self._t2 = np.maximum(period - self._t1 - self._t3, 0.0)
-        self._s1, self._s3, self._sb = np.sign(self._coast - velocity), np.sign(exit_ - self._coast), np.sign(exit_)
-        self._brake = np.abs(exit_) / accel
+        self.start, self.end, self.exit, self.t0, self._accel, self._period = start, end, exit_, t0, accel, period
+        self._axes = []  # per axis: start, start speed, coast speed, ramp and coast durations, ramp signs
+        for i in range(3):
+            u, x = float(velocity[i]), float(exit_[i])
+            coast, t1, t3 = flow_profile(u, float(end[i] - start[i]), x, period, accel, speed)
+            self._axes.append((float(start[i]), u, coast, t1, max(period - t1 - t3, 0.0), t3,
+                               math.copysign(1.0, coast - u), math.copysign(1.0, x - coast)))
         self.t_end = t0 + period
-        self.t_rest = self.t_end + float(self._brake.max())
+        self.t_rest = self.t_end + float(np.abs(exit_).max()) / accel
         self.rest = end + exit_ * np.abs(exit_) / (2 * accel)
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference position and velocity at time `t` (braking after ``t_end``, at rest after ``t_rest``)."""
         tau, a = t - self.t0, self._accel
-        t1, t2, t3 = self._t1, self._t2, self._t3
-        r1 = np.clip(tau, 0.0, t1)
-        r2 = np.clip(tau - t1, 0.0, t2)
-        r3 = np.clip(tau - t1 - t2, 0.0, t3)
-        if tau >= self.t_end - self.t0:  # the move is over: its end, then the brake
-            r4 = np.minimum(tau - (self.t_end - self.t0), self._brake)
-            return (self.end + self.exit * r4 - self._sb * a * r4 * r4 / 2,
-                    self.exit - self._sb * a * r4)
-        pos = self._u * r1 + self._s1 * a * r1 * r1 / 2 + self._coast * (r2 + r3) + self._s3 * a * r3 * r3 / 2
-        return self.start + pos, self._u + self._s1 * a * r1 + self._s3 * a * r3
+        if tau >= self._period:  # the move is over: its end, then the brake
+            e, x = self.exit, np.abs(self.exit)
+            r4 = np.minimum(tau - self._period, x / a)
+            return self.end + e * r4 - np.sign(e) * a * r4 * r4 / 2, e - np.sign(e) * a * r4
+        pos, vel = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        for i, (x0, u, coast, t1, t2, t3, s1, s3) in enumerate(self._axes):
+            r1 = min(max(tau, 0.0), t1)
+            r2 = min(max(tau - t1, 0.0), t2)
+            r3 = min(max(tau - t1 - t2, 0.0), t3)
+            pos[i] = x0 + u * r1 + s1 * a * r1 * r1 / 2 + coast * (r2 + r3) + s3 * a * r3 * r3 / 2
+            vel[i] = u + s1 * a * r1 + s3 * a * r3
+        return np.array(pos), np.array(vel)
 
 
 class Vehicle:
