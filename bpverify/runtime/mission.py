@@ -134,7 +134,8 @@ class MissionConfig:
         stopping (`Vehicle.fly_through`); ``"rest-to-rest"`` starts each move from rest and ends it at rest.
     pass_speed : float, optional
         The continuous reference's speed through a cell centre, per axis (m/s); default `default_pass_speed`
-        (the cruise speed cell / period, less where braking needs it). The preflight refuses one too fast.
+        (the cruise speed cell / period, less where braking or a reversal needs it). The preflight refuses one
+        too fast.
     """
 
     seed: int = 0
@@ -295,15 +296,17 @@ def preflight(plan, config: MissionConfig) -> Preflight:
 
     Facts: `prove_refinement`'s ``uav-in-swept-cells`` and ``move-feasible`` with the vehicle's tracking error
     bound (`Envelope`: computed for the point mass, measured for RotorPy, whose facts say the flight is inside
-    the measurement) plus the estimation allowance of the position noise; per dynamic obstacle, at its world's speed (or
-    `MissionConfig.obstacle_speed`), `obstacle_round_facts`: ``obstacle-in-swept-cells(k)`` (a body of the
-    radius the model reserves stays in its reported cell and the next within a period), for a patrol
+    the measurement) plus the estimation allowance of the position noise, for the reference flown (rest to
+    rest, or continuous at the pass speed, with its braking: ``uav-in-swept-cells brake``); per dynamic
+    obstacle, at its world's speed (or `MissionConfig.obstacle_speed`), `obstacle_round_facts`:
+    ``obstacle-in-swept-cells(k)`` (a body of the radius the model reserves stays in its reported cell and the
+    next within a period), for a patrol
     ``obstacle-schedule(k)`` (the flight's period and speed give the model's schedule), and
     ``perception-margin(k)`` (the body's radius and the perception's error fit in the reserved radius);
     ``takeoff-fits`` (the climb ends within a period);
     ``landing-leaves-the-level`` (the model forgets the UAV once it lands, but keeps its last cell clear for
-    one more round with look-ahead 2: within that round the descent must take the UAV's ball below the
-    obstacles' balls at the flight level).
+    one more round with look-ahead 2: within that round the descent, after braking from the pass speed, must
+    take the UAV's ball below the obstacles' balls at the flight level).
     """
     vp = vehicle_for(plan, config.vehicle)
     grid = plan.world.grid
@@ -381,10 +384,10 @@ def _uav_params(config: MissionConfig, vp: VehicleParams, env: Envelope, cell: f
     if math.isfinite(env.tracking_error):
         allowance = estimation_allowance(config.position_noise, dims)
         rp = replace(rp, tracking_error=env.tracking_error + env.estimate_gain * allowance)
-    return replace(rp, pass_speed=pass_speed(config, rp, env))
+    return replace(rp, pass_speed=_pass_speed(config, rp, env))
 
 
-def pass_speed(config: MissionConfig, rp: RefinementParams, env: Envelope) -> float | None:
+def _pass_speed(config: MissionConfig, rp: RefinementParams, env: Envelope) -> float | None:
     """The continuous reference's pass speed (m/s, per axis) for `config` with the proof's parameters `rp`, or
     None when the UAV flies rest to rest: asked to, or a vehicle whose bound holds only for those moves."""
     if config.reference != "continuous" or not env.continuous:

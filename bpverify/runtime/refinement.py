@@ -15,9 +15,10 @@ during every period,
 
 Then a discrete run in which the cells of (a) and the cells of (b) are disjoint at every step is a
 flight in which the bodies are disjoint at every instant. The vehicle enters only through two numbers:
-its distance from the segment between consecutive references is at most ``tracking_error``
+its distance from its reference point is at most ``tracking_error``
 (`bpverify.vehicles.pointmass.tracking_error_bound` proves it for `Vehicle`), and its reference profile is
-time-optimal rest-to-rest under ``max_speed`` and ``max_accel``.
+time-optimal rest-to-rest under ``max_speed`` and ``max_accel`` (so it lies on the segment between
+consecutive references), or the continuous one below.
 
 Each fact is one z3 query over the reals (linear, or polynomial of degree 2, both decidable), asking for
 a violation; unsat is a proof, a model is a counterexample with concrete numbers. (a) is checked for every
@@ -30,6 +31,24 @@ so (b) holds off its route too, as long as its speed is bounded. (c) uses the le
 move of length D with |a| <= A and |v| <= V: ``D / p + p / A`` with peak speed ``p = min(V, sqrt(A D))``,
 that is ``2 sqrt(D / A)`` when ``D <= V² / A`` (so the move fits iff ``D <= A T² / 4``) and
 ``D / V + V / A`` otherwise (iff ``D <= V (T - V / A)``).
+
+The continuous reference (``RefinementParams.pass_speed`` set; `Vehicle.fly_through`) moves each axis on its
+own profile of exactly one period, within a = A / sqrt(dims) and V / sqrt(dims) (`flow_axis_limits`, so the
+vector keeps within A and V): a ramp at ±a to a coast speed, the coast, a ramp at ±a to the exit speed. An
+axis enters a round at rest or at ±w, the pass speed (the last round's exit), and leaves it at w in the
+direction it moves, or at rest when it does not move (or, into the mission's target, when the move reverses no
+axis). The facts are then per axis, exact for the same reason as (a): the ball and the deviation project to
+intervals of half-width r and the tracking error, the swept cells to ``[min(0, D) - c/2, max(0, D) + c/2]``
+from the start centre, for a move of D = -c, 0 or c along the axis. For each distinct case (start speed,
+distance, exit speed) up to the mirror x -> -x, ``uav-in-swept-cells <case>`` asks z3 for any profile that
+satisfies the profile's equations (the coast speed is a variable: whatever the vehicle's solver finds is
+among them) and a time in one of its phases at which the reference, grown by the tracking error and the
+radius, leaves that interval; ``uav-in-swept-cells brake`` does the same for the braking that follows a move
+when no move continues it, ``w t - a t² / 2 + tracking_error + radius <= c / 2`` for t in [0, w / a], that is
+``w² / 2a + tracking_error + radius <= c / 2``; ``move-feasible <case>`` asks z3 for a profile within the
+period and the axis speed (sat is the proof, the model is the profile). The distance a profile covers grows
+with its coast speed (its derivative is the coast's duration), so where the coast lasts the profile is
+unique.
 """
 
 from __future__ import annotations

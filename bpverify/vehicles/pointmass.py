@@ -3,7 +3,10 @@
 Each new reference (a cell centre) starts a straight, rest-to-rest, time-optimal move of the *reference
 point* from the previous reference: a trapezoidal speed profile limited by `VehicleParams.plan_speed` and
 `VehicleParams.plan_accel`. References are followed in the order given; one that arrives while the
-reference point is still moving waits for that move to end (`Vehicle.busy`). The vehicle's true state
+reference point is still moving waits for that move to end (`Vehicle.busy`). `Vehicle.fly_through` is the
+continuous alternative: a move of exactly one control period that reaches its reference at a given velocity,
+each axis on its own profile (`flow_profile`) within `flow_limits` (the vector within ``plan_accel`` and
+``plan_speed``), continued by the next such move from its end, or else braking to rest. The vehicle's true state
 integrates its dynamics; the autopilot sees its position only through the estimate ``p + e`` (e the
 estimation error, given at each `Vehicle.step`) and its velocity through its inertial sensors. It tracks
 the reference point with a PD law plus the profile's acceleration as feedforward:
@@ -16,8 +19,10 @@ true tracking error ε = p - r obeys ε'' = -w² ε - 2w ε' - w² e + d. Its gu
 (`tracking_error_bound`) is the L1 norm of that error system's impulse response to d, computed exactly for
 the discretised simulation, times the largest disturbance; the estimation error adds at most `estimate_gain`
 times its own bound (the filter w²/(s+w)² has a positive impulse response: the gain is 1 up to
-discretisation). Because r always lies on the segment between the previous and the current reference, the
-sum is also the largest distance of the vehicle from that segment. The estimate may move against the truth
+discretisation). The analysis needs of the reference only that its velocity is continuous and within
+``plan_speed`` and its acceleration within ``plan_accel``, so it holds for both kinds of move. Rest to rest,
+r always lies on the segment between the previous and the current reference, so the sum is also the
+largest distance of the vehicle from that segment. The estimate may move against the truth
 (an estimator's correction) at no more than ``estimate_slew``: `plan_accel` and `plan_speed` keep back the
 reserve the feedback needs for the wind, the sampling and such corrections, so the saturation never acts
 within the declared envelope and the analysis is exact as long as gusts stay below ``max_gust``.
