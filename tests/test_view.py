@@ -107,8 +107,12 @@ def test_the_scene_at_the_end(browser, flight):
     failsafe = next(r for r in rows if r["type"] == "failsafe")
     samples = [r for r in rows if r["type"] == "sample" and r["truth"][2] > 0.5]
     marked = np.array(geo(failsafe["position"]))  # where the marks are drawn over the path
+    # and the bodies, drawn over it where they end: the UAV's and the obstacles'
+    bodies = [(np.array(geo(samples[-1]["truth"])), rows[0]["radius"] * geo.scale + 3)]
+    bodies += [(np.array(geo(p)), world["obstacle_radius"] * geo.scale + 3) for p in last["positions"]]
     for s in samples[::25]:  # the true path: black within 2 px of every point of the log
-        if np.abs(np.array(geo(s["truth"])) - marked).max() > 10:
+        at = np.array(geo(s["truth"]))
+        if np.abs(at - marked).max() > 10 and all(np.linalg.norm(at - c) > r for c, r in bodies):
             assert (patch(px, geo(s["truth"]), 2).max(axis=2) < 60).any(), s["t"]
     assert near(patch(px, geo(failsafe["position"]), 6), MARK, 40).sum() > 5
     assert "failsafe" in browser.eval("document.getElementById('info').textContent")
