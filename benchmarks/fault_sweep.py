@@ -24,7 +24,7 @@ missions over processes.
 (`bpverify.runtime.commands.vehicle_params`), in gusts up to the gust it is rated for instead of 2 m/s;
 ``--deviation-step`` diverts the obstacles every that many seconds instead of every second.
 
-    PYTHONPATH=. python benchmarks/fault_sweep.py [--seeds 8] [--jobs 2] [--out docs/FAULTS.md]
+    PYTHONPATH=. python benchmarks/fault_sweep.py [--seeds 8] [--jobs 2] [--reference rest-to-rest] [--out FILE]
     PYTHONPATH=. python benchmarks/fault_sweep.py --vehicle rotorpy --seeds 2 --deviation-step 2 --jobs 2
 """
 
@@ -61,22 +61,23 @@ BASE = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
 JUMPS = (0.1, 0.3, 0.5, 0.8, 1.0, 1.5)
 
 
-def vehicle(name: str, model: str, airframe: str) -> dict:
+def vehicle(name: str, model: str, airframe: str, reference: str = "continuous") -> dict:
     """The MissionConfig keywords of the vehicle and the weather for model file `name`: the point mass in the
-    base faults, or a RotorPy airframe with its rating, in gusts up to the gust it is rated for."""
+    base faults, or a RotorPy airframe with its rating, in gusts up to the gust it is rated for; `reference`
+    the reference it flies (RotorPy flies rest to rest whatever it is)."""
     mission = load_mission(ROOT / "models" / f"{name}.py")
     vp = vehicle_params(model, airframe, mission.plan.world.grid.dims)
-    return dict(BASE, vehicle=vp, vehicle_model=model, airframe=airframe,
+    return dict(BASE, vehicle=vp, vehicle_model=model, airframe=airframe, reference=reference,
                 gust=BASE["gust"] if model == "point" else vp.max_gust)
 
 
-def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1
-             ) -> list[tuple[str, str, dict]]:
+def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1,
+             reference: str = "continuous") -> list[tuple[str, str, dict]]:
     """(model, fault class, MissionConfig keywords) of every mission of the sweep."""
     out = []
     for name in MODELS:
         mission = load_mission(ROOT / "models" / f"{name}.py")
-        base = vehicle(name, model, airframe)
+        base = vehicle(name, model, airframe, reference)
         calm = fly(mission, MissionConfig(seed=0, **base))
         span = max(1, int(calm.sim_time))
         obstacles = len(mission.plan.obstacle_routes())
@@ -184,9 +185,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--airframe", choices=AIRFRAMES, default="hummingbird", help="RotorPy's parameter set")
     ap.add_argument("--deviation-step", type=int, default=1, metavar="S",
                     help="divert the obstacles every S seconds of the flight (default 1)")
+    ap.add_argument("--reference", choices=["continuous", "rest-to-rest"], default="continuous",
+                    help="the reference the point mass flies (default continuous)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step)
+    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, args.reference)
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         rows = []
         for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8 if args.vehicle == "point" else 1), 1):
