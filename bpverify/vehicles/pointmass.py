@@ -500,6 +500,7 @@ class Vehicle:
         self._bound = tracking_error_bound(params)
         self._flow = flow_limits(params, axes)
         self.axes = axes
+        self._memo: tuple[float, tuple[np.ndarray, np.ndarray]] | None = None  # the last reference evaluated
 
     @property
     def position(self) -> np.ndarray:
@@ -633,19 +634,25 @@ class Vehicle:
             raise InvalidArgument(f"fly_through() moves {moving} axes, the vehicle was made for axes={self.axes}")
         accel, top = self._flow
         self._segments.append(_Flow(start, speed, end, exit_, start_time, self.params.control_period, accel, top))
+        self._memo = None
 
     def _plan(self, end: np.ndarray, speed_limit: float | None) -> None:
         last = self._segments[-1] if self._segments else None
         start_time = max(self._t, last.t_rest) if last is not None else self._t
         speed = _speed_limit(self.params, speed_limit)
         self._segments.append(_Segment(self.rest, end, start_time, speed, self.params.plan_accel))
+        self._memo = None
 
     def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The reference's position and velocity at `t` (read-only; a step asks for the same time thrice)."""
+        if self._memo is not None and self._memo[0] == t:
+            return self._memo[1]
         pos, vel = self._anchor, np.zeros(3)
         for seg in self._segments:
             if t < seg.t0:
                 break
             pos, vel = seg.state(t)
+        self._memo = (t, (pos, vel))
         return pos, vel
 
     def _integrate(self, dt: float, gust: np.ndarray) -> None:
@@ -677,8 +684,10 @@ class Vehicle:
         while self._segments and (self._segments[0].t_rest <= self._t or
                                   (len(self._segments) > 1 and self._segments[1].t0 <= self._t)):
             self._anchor = self._segments.popleft().rest
+            self._memo = None
         if self._phase == Phase.LANDED:
             self._anchor = p_new.copy()
+            self._memo = None
         elif self._phase == Phase.TAKING_OFF and not self._segments:
             self._phase = Phase.FLYING
 
