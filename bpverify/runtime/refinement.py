@@ -388,7 +388,7 @@ def _flow_profile(p: RefinementParams, u: float, dist: float, exit_: float, tau:
     x2 = x1 + vc * t2
     constraints = [s1 * s1 == 1, s3 * s3 == 1, a * t1 == s1 * (vc - _q(u)), t1 >= 0,
                    a * t3 == s3 * (_q(exit_) - vc), t3 >= 0, t2 >= 0, x2 + vc * t3 + s3 * a * t3 * t3 / 2 == _q(dist)]
-    phases = (("accelerating", _q(u) * tau + s1 * a * tau * tau / 2, t1), ("coasting", x1 + vc * tau, t2),
+    phases = (("ramping to the coast speed", _q(u) * tau + s1 * a * tau * tau / 2, t1), ("coasting", x1 + vc * tau, t2),
               ("ramping to the exit speed", x2 + vc * tau + s3 * a * tau * tau / 2, t3))
     return constraints, vc, (t1, t2, t3), phases
 
