@@ -320,10 +320,6 @@ class _Segment:
         self.t_end = t0 + duration
 
     @property
-    def exit(self) -> np.ndarray:
-        return np.zeros(3)
-
-    @property
     def rest(self) -> np.ndarray:
         return self.end
 
