@@ -21,6 +21,7 @@ import os
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -298,8 +299,11 @@ class MavlinkVehicle:
         self._command(self.mavlink.MAV_CMD_NAV_LAND)
         self._target = None
 
-    def goto(self, reference: np.ndarray) -> None:
-        """Send a position set-point (world coordinates, m)."""
+    def goto(self, reference: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Send a position set-point (world coordinates, m); the autopilot flies to it and stops, so a
+        `velocity` is refused (`fly_mavlink` flies rest to rest)."""
+        if velocity is not None:
+            raise InvalidArgument("a MAVLink vehicle flies to position set-points and stops: fly it rest to rest")
         self._target = np.asarray(reference, dtype=np.float64)
         n, e, d = world_to_ned(self._target, self.origin)
         self.conn.mav.set_position_target_local_ned_send(
@@ -327,8 +331,9 @@ class MavlinkVehicle:
 
 def fly_mavlink(mission: Mission, url: str, config: MissionConfig | None = None,
                 record: str | os.PathLike | None = None, timeout: float = 5.0) -> MissionResult:
-    """Fly `mission` with the vehicle at `url` (its local NED origin at the mission's start cell, on the ground)."""
-    config = config or MissionConfig()
+    """Fly `mission` with the vehicle at `url` (its local NED origin at the mission's start cell, on the ground),
+    rest to rest: the autopilot stops at each position set-point."""
+    config = replace(config or MissionConfig(), reference="rest-to-rest")
     params = vehicle_for(mission.plan, config.vehicle)
     world = NavWorld(mission.plan, params.takeoff_height)
     vehicle = MavlinkVehicle(url, params, world.ground(mission.plan.flight_start), timeout)
