@@ -15,9 +15,11 @@ the lidar's fixes on the static map; once the GPS is found faulty, the lidar's f
 they are precise enough, a fault handled that the log records as a notice), every move ends within its
 period, and the lidar reports every hidden obstacle the model says it sees. Where the lidar sees no mapped
 structure it cannot check the estimate, and only the GPS's own gates do. Any broken assumption is an
-alarm: the engine stops, the vehicle hovers at the end of its current move and lands there at once
-(outcome ``failsafe``): the model keeps that cell clear of the modelled obstacles for the next round too
-(look-ahead 2), the time the descent needs to leave the flight level. ``collision`` means the simulated
+alarm: the engine stops and the fail-safe (`bpverify.runtime.failsafe`) flies a manoeuvre clear of the
+intruders and lands (outcome ``failsafe``): it reverses a climb, finishes or halts the current move, perhaps
+moves to a neighbouring cell first, choosing by the model's tables for the obstacles that keep to the model
+(look-ahead 2 keeps the UAV's cell clear for the round the descent needs to leave the flight level) and by
+each intruder's reach at its speed from where the monitor sees it. ``collision`` means the simulated
 bodies actually met: the UAV's ball and an obstacle's (balls; a 2D world's obstacles fly at the flight
 altitude), or the UAV's ball and an occupied cell.
 
@@ -54,6 +56,7 @@ from ..vehicles.pointmass import VehicleParams, move_time
 from .conventional import ConventionalEngine, ConventionalMonitor
 from .engine import STRATEGIES, Engine, bits
 from .estimator import MapFix, PoseEstimator, ScanMatcher, estimation_allowance
+from .failsafe import Body, Situation, intruder_of, plan_failsafe
 from .monitor import Alarm, Monitor
 from .obstacles import cells_gap
 from .perception import ObstacleTracker
@@ -646,6 +649,7 @@ class _Flight:
         self.collision: dict | None = None
         self.min_clearance = math.inf
         self.top_speed = self.top_accel = 0.0  # the true vehicle's, over every sample
+        self.velocity = np.zeros(3)
         self.log: RowSink | None = None
         self.times: list[float] = []
         self.trajectory: list[np.ndarray] = []
@@ -840,6 +844,7 @@ class _Flight:
     def _physics(self, s: Samples, watch: bool) -> bool:
         """Record a stretch of flight, measure clearances, check the continuous assumptions; True on a collision."""
         obstacles = np.array([tr.positions(s.t) for tr in self.tracks]).reshape(len(self.tracks), len(s.t), 3)
+        self.velocity = s.velocity[-1]  # what the inertial sensors read last (the fail-safe's braking)
         self.top_speed = max(self.top_speed, float(np.sqrt((s.velocity ** 2).sum(axis=1)).max()))
         self.top_accel = max(self.top_accel, float(np.sqrt((s.acceleration ** 2).sum(axis=1)).max()))
         if self.log:
@@ -1034,68 +1039,66 @@ class _Flight:
             self.log.write({"type": "alarm", **alarm.to_json()})
 
     def _failsafe(self) -> tuple[str, str]:
-        """Hover at the end of the current move (finishing a take-off), then land there."""
+        """Fly the manoeuvre `plan_failsafe` chooses (halt or finish the current move or climb, perhaps move
+        clear of the intruders), then land."""
         alarm = self.alarm
         reason = f"{alarm.kind} alarm at t={alarm.time:.2f} s: {alarm.message}"
         port = self.port
         if port.phase == Phase.GROUNDED:
             return "failsafe", reason + " (still on the ground)"
-        start = port.time
+        choice, considered = plan_failsafe(self._situation(), self.plan, self.vp, self.world.centre,
+                                           self.world.altitude)
         if self.log:
-            self.log.write({"type": "failsafe", "t": round(start, 6), "reason": reason,
-                            "position": _xyz(port.truth())})
+            self.log.write({"type": "failsafe", "t": round(port.time, 6), "reason": reason,
+                            "position": _xyz(port.truth()), "failsafe": {**choice.to_json(),
+                                                                          "considered": len(considered)}})
         cap = self.steps_per_period * 3
+        if choice.halt:
+            port.halt()
+            self.references.append((port.time, "failsafe halt", _xyz(choice.points[choice.checked_from])))
         if self._run(cap, watch=False, until=lambda: not port.busy and port.phase == Phase.FLYING):
             return "collision", self._collision_reason()
         if port.phase == Phase.FLYING:
-            for cell in self._landing_path():  # in 3D, first to a cell with nothing below it
+            for cell in choice.legs:
                 port.goto(self.world.centre(cell))
                 self.references.append((port.time, "failsafe move", _xyz(self.world.centre(cell))))
                 # one step for the vehicle to take the reference, then until the move has ended
                 if self._run(1, watch=False) or self._run(cap, watch=False, until=lambda: not port.busy):
                     return "collision", self._collision_reason()
                 self.cell = cell
+            self.cell = choice.land_cell
             port.land()
-            self.references.append((port.time, "failsafe land", _xyz(self.world.ground(self.cell))))
+            self.references.append((port.time, "failsafe land", _xyz(choice.points[-1] * (1, 1, 0))))
         if self._run(self._landing_steps(), watch=False, until=lambda: port.phase == Phase.LANDED):
             return "collision", self._collision_reason()
         self.touchdown = port.time if port.phase == Phase.LANDED else None
         return "failsafe", reason
 
-    def _landing_path(self) -> list[tuple[int, ...]]:
-        """Where the fail-safe may descend: in a 2D world, or above a free column, where it is; else the
-        cells (at its level, by legal moves over the known map, breadth first, staying out of the cells
-        next to any dynamic obstacle now) to the nearest cell with nothing below it. Empty when none is
-        reachable: it then lands where it is."""
-        occupied = self.plan.world.grid.occupied
-        if self.world.dims == 2:
-            return []
-
-        def clear(c: tuple[int, ...]) -> bool:
-            return not occupied[c[0], c[1], :c[2]].any()
-
-        if clear(self.cell):
-            return []
-        t = self.port.time
-        near = {n for tr in self.tracks for n in self.plan.around(self.world.cell_of(tr.position(t)))}
-        known = frozenset(self.reported)
-        parent: dict[tuple[int, ...], tuple[int, ...] | None] = {self.cell: None}
-        frontier = [self.cell]
-        while frontier:
-            nxt = []
-            for c in frontier:
-                for n, _ in self.plan.steps(c, known, frozenset()):
-                    if n in parent or n[2] != self.cell[2] or n in near:
-                        continue
-                    parent[n] = c
-                    if clear(n):
-                        path = [n]
-                        while parent[path[-1]] != self.cell:
-                            path.append(parent[path[-1]])
-                        return path[::-1]
-                    nxt.append(n)
-            frontier = nxt
-        return []
+    def _situation(self) -> Situation:
+        """What the fail-safe knows at the alarm: the vehicle's estimate and velocity, its move, the model's
+        cells, and each obstacle as the monitor sees it (the ground truth, or its lidar track)."""
+        port, t, vp = self.port, self.port.time, self.vp
+        start = [p for _, _, p in self.references[-2:-1]]
+        if port.phase == Phase.TAKING_OFF:
+            span = move_time(vp, vp.takeoff_height, vp.climb_rate)
+        else:
+            span = move_time(vp, float(np.linalg.norm(np.subtract(self.reference, start[0])))) if start else 0.0
+        end = self.references[-1][0] + vp.sim_dt + span if self.references and port.busy else t
+        named = intruder_of(self.alarm.event) if self.alarm.kind == "environment" else None
+        bodies = []
+        for tr in self.tracks:
+            if self.tracker is None:
+                centre, u = tr.position(t), 0.0
+            else:
+                centre, u = self.tracker.tracks[tr.k].centre, self.tracker.uncertainty(tr.k, t)
+            inside = self.modelled and tr.k != named and tr.corridor_excess(centre[None], u)[0] <= 0
+            bodies.append(Body(tr.k, np.asarray(centre, dtype=np.float64), tr.radius + u + 0.05, tr.speed, inside,
+                               tr.steps, tr.pos if tr.kind == "patrol" else tr.here))
+        tracking = self.envelope.tracking_error + self.envelope.estimate_gain * self.allowance
+        return Situation(t, port.estimate(), self.velocity, port.phase.value, port.busy,
+                         np.asarray(self.reference, dtype=np.float64), end, self.cell,
+                         self.world.cell_of(start[0]) if start else self.cell, vp.radius + tracking, bodies,
+                         frozenset(self.reported) | frozenset(self.detected))
 
     def _landing_steps(self) -> int:
         return round((self.vp.takeoff_height / self.vp.land_rate + 2 * self.period) / self.vp.sim_dt) + \

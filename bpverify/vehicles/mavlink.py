@@ -170,6 +170,11 @@ class VehicleServer:
                 ok = v.phase == Phase.FLYING
                 if ok:
                     v.land()
+            elif msg.command == m.MAV_CMD_DO_PAUSE_CONTINUE and msg.param1 == 0:  # hold: brake where it is
+                ok = v.phase in (Phase.TAKING_OFF, Phase.FLYING)
+                if ok:
+                    v.halt()
+                    self.reference = None
             self.conn.mav.command_ack_send(msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
 
 
@@ -296,6 +301,11 @@ class MavlinkVehicle:
 
     def land(self) -> None:
         self._command(self.mavlink.MAV_CMD_NAV_LAND)
+        self._target = None
+
+    def halt(self) -> None:
+        """Hold: the vehicle brakes and hovers where it is (``MAV_CMD_DO_PAUSE_CONTINUE``, pause), a climb too."""
+        self._command(self.mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0)
         self._target = None
 
     def goto(self, reference: np.ndarray) -> None:

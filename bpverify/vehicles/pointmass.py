@@ -337,6 +337,33 @@ class _Segment:
         return self.start + s * self._unit, v * self._unit
 
 
+class _Brake:
+    """The reference point braking to rest from `position` and `velocity` at `t0`, at `accel`, along its line
+    (what `Vehicle.halt` leaves of the queued moves)."""
+
+    __slots__ = ("start", "end", "t0", "t_end", "_velocity", "_decel")
+
+    def __init__(self, position: np.ndarray, velocity: np.ndarray, t0: float, accel: float):
+        speed = float(np.linalg.norm(velocity))
+        stop = speed / accel
+        self.start, self.t0, self.t_end = position.copy(), t0, t0 + stop
+        self._velocity = velocity.copy()
+        self._decel = velocity * (accel / speed) if speed > 0 else np.zeros(3)
+        self.end = position + velocity * (stop / 2)
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference position and velocity at time `t`."""
+        tau = min(max(t - self.t0, 0.0), self.t_end - self.t0)
+        return self.start + self._velocity * tau - self._decel * (tau * tau / 2), self._velocity - self._decel * tau
+
+
+def _brake(segments: deque, t: float, position: np.ndarray, velocity: np.ndarray, accel: float) -> None:
+    """Replace the queued moves of `segments` by braking to rest from the reference's `position` and
+    `velocity` at `t` (the halt of `Vehicle` and the RotorPy port)."""
+    segments.clear()
+    segments.append(_Brake(position, velocity, t, accel))
+
+
 class Vehicle:
     """The simulated vehicle on its own clock; the ground is the plane z = 0. Its state is the truth.
 
@@ -449,6 +476,16 @@ class Vehicle:
         below[2] = -(self._bound + margin + _TOUCHDOWN_MARGIN)  # aim below the ground: touch-down is certain
         self._plan(below, self.params.land_rate)
         self._phase = Phase.LANDING
+
+    def halt(self) -> None:
+        """Abandon the queued moves (a climb included): the reference point brakes to rest at ``plan_accel``
+        along its line from where it is, and the vehicle hovers there (phase ``flying``)."""
+        if self._phase not in (Phase.TAKING_OFF, Phase.FLYING):
+            raise InvalidArgument(f"halt() needs the vehicle taking off or flying, it is {self._phase}")
+        pos, vel = self._reference(self._t)
+        self._anchor = pos.copy()
+        _brake(self._segments, self._t, pos, vel, self.params.plan_accel)
+        self._phase = Phase.FLYING
 
     def step(self, dt: float, reference: ArrayLike | None = None,
              wind: ArrayLike | None = None, offset: ArrayLike | None = None) -> np.ndarray:

@@ -33,7 +33,7 @@ from bpverify.errors import BPError, InvalidArgument
 from ..runtime.estimator import PoseEstimator
 from ..runtime.sensors import WindGusts
 from .envelope import AIRFRAMES, Envelope
-from .pointmass import VehicleParams, _Segment
+from .pointmass import VehicleParams, _brake, _Segment
 from .port import Phase, Samples
 
 __all__ = ["MEASURED", "PHYSICS_DT", "Airframe", "Sweep", "RotorPyVehicle", "airframe", "require_rotorpy",
@@ -261,6 +261,12 @@ class _Reference:
     def busy(self, t: float) -> bool:
         return bool(self.segments) and self.segments[-1].t_end > t
 
+    def halt(self, t: float) -> None:
+        """Brake to rest from the reference's state at `t`, dropping the queued moves."""
+        pos, vel = self.at(t)
+        self.anchor = pos.copy()
+        _brake(self.segments, t, pos, vel, self.accel)
+
     def retire(self, t: float) -> None:
         while self.segments and self.segments[0].t_end <= t:
             self.anchor = self.segments.popleft().end
@@ -370,6 +376,14 @@ class RotorPyVehicle:
         below[2] = -(self.bound + self.estimator.allowance + _TOUCHDOWN_MARGIN)
         self._reference.plan(below, self._t, self.params.land_rate)
         self._phase = Phase.LANDING
+
+    def halt(self) -> None:
+        """Brake the reference to rest along its line from where it is (a climb too) and hover there."""
+        if self._phase not in (Phase.TAKING_OFF, Phase.FLYING):
+            raise InvalidArgument(f"halt() needs the vehicle taking off or flying, it is {self._phase}")
+        self._pending = None
+        self._reference.halt(self._t)
+        self._phase = Phase.FLYING
 
     def goto(self, reference: np.ndarray) -> None:
         """Track `reference` (m) from the next step on."""

@@ -87,6 +87,11 @@ class SimVehicle:
     def land(self) -> None:
         self.vehicle.land(margin=self.estimator.allowance)
 
+    def halt(self) -> None:
+        """Brake to a hover where the reference is now (`Vehicle.halt`), forgetting a reference not yet taken."""
+        self._pending = None
+        self.vehicle.halt()
+
     def goto(self, reference: np.ndarray) -> None:
         """Track `reference` (m) from the next step on."""
         self._pending = np.asarray(reference, dtype=np.float64)

@@ -1,0 +1,407 @@
+"""The fail-safe that avoids: after an alarm, a manoeuvre clear of the intruders, then a landing.
+
+When the monitor raises an alarm the engine stops, and the UAV must come down without meeting what broke
+the model's assumptions. `plan_failsafe` chooses among a few manoeuvres, each a short sequence of the
+vehicle's own reference moves ending in a landing:
+
+- during the climb: *reverse* it (`VehiclePort.halt` brakes the climb, then the vehicle lands where it
+  stopped), or finish it and go on as in flight;
+- in flight: finish the current move or halt and fly back to the cell it came from; then land there, or
+  first move to a neighbouring cell (a legal move over the known map: free of static obstacles, inside the
+  fence) and land there; in 3D only over a column with nothing known below it, else along the nearest path
+  to one.
+
+Each manoeuvre's reference is sampled at the integration step with the vehicle's profile (`plan_speed`,
+`plan_accel`, ``climb_rate``, ``land_rate``), the tube around it the vehicle's body and proved tracking
+error. Two checks decide:
+
+- the *model's*: every dynamic obstacle still inside the cells the model lets it sweep is bounded by the
+  `NavPlan` tables the keep-clear b-threads read (its sweep in each round, as the model steps it: a
+  patrol's schedule, a roamer's neighbours); the cells the tube touches in a round must avoid them;
+- the *perception's*: each intruder (an obstacle the alarm names, or one seen outside its model cells) is
+  where the monitor sees it (the ground truth, or its lidar track grown by the track's uncertainty) and may
+  fly anywhere at its world's speed from there: its reach at time t is a ball (a disk at the flight
+  altitude in 2D) growing at that speed. The margin of a manoeuvre is the least gap between its tube and
+  every intruder's reach over the whole manoeuvre, touchdown included.
+
+The choice: among the manoeuvres the model proves clear with a positive margin, the largest margin (the
+shortest on ties); without one, the largest margin over every obstacle's reach, and the row says the
+landing rests on the perception alone. The bound holds as long as the intruders keep their speed: a
+faster one is outside what any fail-safe can promise.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..vehicles.pointmass import VehicleParams
+
+__all__ = ["Body", "Manoeuvre", "Situation", "intruder_of", "plan_failsafe", "reach_gap", "sample_reference"]
+
+Cell = tuple[int, ...]
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Body:
+    """A dynamic obstacle as the fail-safe sees it at the alarm.
+
+    ``centre`` is where the monitor sees it (m), ``reach`` how far beyond that its body may be now (radius,
+    the perception's uncertainty and a margin), ``speed`` its world's speed (m/s). ``modelled``: still
+    inside the cells the model lets it sweep, so the model's tables bound it from its ``position`` (a
+    patrol's schedule index, a roamer's cell) in round ``steps``.
+    """
+
+    k: int
+    centre: np.ndarray
+    reach: float
+    speed: float
+    modelled: bool
+    steps: int = 0
+    position: object = None
+
+    def radius(self, elapsed: np.ndarray) -> np.ndarray:
+        """How far (m) from `centre` its body may be `elapsed` seconds after the alarm."""
+        return self.reach + self.speed * np.maximum(elapsed, 0.0)
+
+
+@dataclass(frozen=True)
+class Situation:
+    """What the fail-safe knows at the alarm (time `t0`).
+
+    ``truth`` and ``velocity`` are the vehicle's position and velocity as it knows them; ``phase`` its
+    flight phase name; ``busy`` whether its reference is still moving; ``target`` the reference it is
+    flying to and ``target_end`` when that move ends (s); ``cell`` the model's cell of the UAV (the one it
+    is flying to) and ``previous`` the one it came from; ``tube`` the vehicle's radius plus its proved
+    tracking error (m); ``known`` the static obstacles the vehicle knows of (hidden ones it has seen).
+    """
+
+    t0: float
+    truth: np.ndarray
+    velocity: np.ndarray
+    phase: str
+    busy: bool
+    target: np.ndarray
+    target_end: float
+    cell: Cell
+    previous: Cell
+    tube: float
+    bodies: Sequence[Body]
+    known: frozenset[Cell] = frozenset()
+
+
+@dataclass
+class Manoeuvre:
+    """A fail-safe manoeuvre: optionally halt, fly `legs` (cell centres), land at `land_cell`.
+
+    ``times`` and ``points`` are its sampled reference from the alarm to touchdown, ``slack`` (m) how far
+    the vehicle may be from each beyond the tube (a prediction's error); ``margin`` the least gap (m) to the
+    intruders' reach (inf: none), ``model_clear`` whether the model's tables prove it clear of the modelled
+    obstacles; ``proof`` is ``"model"`` or ``"perception"`` once chosen.
+    """
+
+    name: str
+    halt: bool
+    legs: list[Cell]
+    land_cell: Cell
+    times: np.ndarray = field(repr=False)
+    points: np.ndarray = field(repr=False)
+    slack: np.ndarray = field(repr=False)
+    margin: float = math.inf
+    model_clear: bool = True
+    proof: str = "perception"
+    checked_from: int = 0  # the samples before it are the move the model let it make this round
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0]) if len(self.times) else 0.0
+
+    def to_json(self) -> dict:
+        """The flight log's ``failsafe`` field."""
+        return {"manoeuvre": self.name, "halt": self.halt, "legs": [list(c) for c in self.legs],
+                "land_cell": list(self.land_cell), "proof": self.proof, "model_clear": self.model_clear,
+                "margin": None if math.isinf(self.margin) else round(self.margin, 4)}
+
+
+def intruder_of(event: str | None) -> int | None:
+    """The obstacle an environment alarm's event names (``obstacle(k,(..))``), else None."""
+    m = re.match(r"obstacle\((\d+),", event or "")
+    return int(m.group(1)) if m else None
+
+
+# -- the reference the vehicle will fly ---------------------------------------------------------------------
+def _profile(length: float, speed: float, accel: float, tau: np.ndarray) -> np.ndarray:
+    """Distance (m) along a rest-to-rest time-optimal move of `length` at times `tau` from its start
+    (the point mass's and RotorPy's reference profile)."""
+    peak = min(speed, math.sqrt(accel * length)) if length > 0 else 0.0
+    if peak == 0:
+        return np.zeros_like(tau)
+    t_acc = peak / accel
+    end = length / peak + t_acc
+    tau = np.clip(tau, 0.0, end)
+    rest = end - tau
+    return np.where(tau < t_acc, accel * tau * tau / 2,
+                    np.where(tau <= end - t_acc, peak * t_acc / 2 + peak * (tau - t_acc),
+                             length - accel * rest * rest / 2))
+
+
+def _duration(length: float, speed: float, accel: float) -> float:
+    peak = min(speed, math.sqrt(accel * length)) if length > 0 else 0.0
+    return 0.0 if peak == 0 else length / peak + peak / accel
+
+
+def sample_reference(start: np.ndarray, t_start: float, legs: Sequence[tuple[np.ndarray, float]],
+                     vp: VehicleParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Times (n,) and points (n, 3) of the reference flying `legs` (end point, speed limit) one after the
+    other from rest at `start` at `t_start`, every `dt` seconds (each leg's end included)."""
+    times, points = [np.array([t_start])], [np.asarray(start, dtype=np.float64)[None]]
+    here, t = np.asarray(start, dtype=np.float64), t_start
+    for end, limit in legs:
+        end = np.asarray(end, dtype=np.float64)
+        gap = end - here
+        length = float(np.linalg.norm(gap))
+        speed = min(vp.plan_speed, limit)
+        span = _duration(length, speed, vp.plan_accel)
+        if span > 0:
+            tau = np.append(np.arange(dt, span, dt), span)
+            s = _profile(length, speed, vp.plan_accel, tau)
+            times.append(t + tau)
+            points.append(here + np.outer(s / length, gap))
+        here, t = end, t + span
+    return np.concatenate(times), np.concatenate(points)
+
+
+# -- the two checks --------------------------------------------------------------------------------------------
+def reach_gap(points: np.ndarray, elapsed: np.ndarray, body: Body, dims: int, altitude: float) -> np.ndarray:
+    """Distance (m) from each point (n, 3) to where `body`'s surface may be `elapsed` (n,) seconds after the
+    alarm: to a ball around its centre (3D), or to a disk at `altitude` (2D: the obstacles fly at it),
+    grown by its speed; 0 inside."""
+    r = body.radius(elapsed)
+    if dims == 3:
+        return np.maximum(np.linalg.norm(points - body.centre, axis=1) - r, 0.0)
+    across = np.maximum(np.linalg.norm(points[:, :2] - body.centre[:2], axis=1) - (r - body.reach), 0.0)
+    return np.maximum(np.hypot(across, points[:, 2] - altitude) - body.reach, 0.0)
+
+
+def _margin(m: Manoeuvre, bodies: Sequence[Body], t0: float, tube: float, dims: int, altitude: float) -> float:
+    if not bodies or not len(m.times):
+        return math.inf
+    clear = [reach_gap(m.points, m.times - t0, b, dims, altitude) - tube - m.slack for b in bodies]
+    return float(np.min(clear))
+
+
+class _Tables:
+    """The model's bound on a modelled obstacle: the cells it may sweep in each round (`NavPlan` tables)."""
+
+    def __init__(self, plan, body: Body):
+        self.plan, self.k = plan, body.k
+        self.kind, self.cells = plan.obstacle_routes()[body.k]
+        self.rounds: list[frozenset] = [frozenset([body.position])]  # its possible positions, per round
+        self.base = body.steps
+
+    def _next(self, positions: frozenset) -> frozenset:
+        if self.kind == "patrol":
+            return frozenset(self.plan.next_position(self.k, p) for p in positions)
+        return frozenset(n for p in positions for n in self.plan.roam_steps(self.cells, p))
+
+    def sweep(self, round_: int) -> frozenset[Cell]:
+        """The cells it may sweep in absolute round `round_` (rounds before its last report: its current one)."""
+        i = max(0, round_ - self.base)
+        while len(self.rounds) <= i:
+            self.rounds.append(self._next(self.rounds[-1]))
+        if self.kind == "patrol":
+            return frozenset().union(*(self.plan.obstacle_sweep(self.k, p) for p in self.rounds[i]))
+        return frozenset().union(*(self.plan.threat(p, self.plan.roam_steps(self.cells, p)) for p in self.rounds[i]))
+
+
+def _touched(point: np.ndarray, radius: float, cell: float, dims: int) -> list[Cell]:
+    """The cells (of `dims` axes) whose boxes come within `radius` of `point`."""
+    p = point[:dims]
+    lo, hi = np.floor((p - radius) / cell).astype(int), np.floor((p + radius) / cell).astype(int)
+    out = []
+    for c in np.ndindex(*(hi - lo + 1)):
+        idx = lo + np.array(c)
+        nearest = np.clip(p, idx * cell, (idx + 1) * cell)
+        if float(np.linalg.norm(nearest - p)) < radius:
+            out.append(tuple(int(v) for v in idx))
+    return out
+
+
+def _model_clear(m: Manoeuvre, tables: Sequence[_Tables], plan, tube: float, altitude: float, period: float
+                 ) -> bool:
+    """Whether the cells the tube touches avoid every modelled obstacle's sweep in each round (2D: while the
+    vehicle is low enough to meet a body at the flight altitude, the radius the model reserves for it)."""
+    if not tables:
+        return True
+    grid = plan.world.grid
+    reach = tube + plan.options.body_radius
+    for t, p, s in zip(m.times[m.checked_from:], m.points[m.checked_from:], m.slack[m.checked_from:], strict=True):
+        if grid.dims == 2 and abs(p[2] - altitude) >= reach + s:
+            continue
+        cells = _touched(p, tube + s, grid.cell_size, grid.dims)
+        r = math.floor(t / period + _EPS)
+        if any(c in tb.sweep(r) for tb in tables for c in cells):
+            return False
+    return True
+
+
+# -- the choice ----------------------------------------------------------------------------------------------------
+class _Builder:
+    """The candidate manoeuvres of a `Situation`, sampled."""
+
+    def __init__(self, s: Situation, plan, vp: VehicleParams, centre: Callable[[Cell], np.ndarray]):
+        self.s, self.plan, self.vp, self.centre = s, plan, vp, centre
+        self.dt = vp.sim_dt
+        self.known = _known_map(plan, s.known)
+        self.track = max(s.tube - vp.radius, 0.0)  # the tracking error: how far the reference may be from the truth
+        self.between = vp.plan_speed * self.dt / 2  # how far the reference moves between two samples, halved
+        self.out: list[Manoeuvre] = []
+
+    def prefix(self, a: np.ndarray, b: np.ndarray, t_b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A move under way from about `a` (the truth) to `b`, ending by `t_b`: where on the segment the
+        reference is, is known only within the tracking error, so the whole segment counts at the alarm and
+        at `t_b` (the model let it sweep these cells this round: the model's check skips it)."""
+        n = max(2, int(math.ceil(float(np.linalg.norm(b - a)) / 0.02)) + 1)
+        pts = a + np.outer(np.linspace(0.0, 1.0, n), b - a)
+        return (np.concatenate([np.full(n, self.s.t0), np.full(n, max(t_b, self.s.t0))]),
+                np.concatenate([pts, pts]), np.full(2 * n, self.track))
+
+    def build(self, name: str, halt: bool, start: np.ndarray, t_start: float, pre, legs: list[Cell], land: Cell,
+              doubt: float = 0.0) -> None:
+        """Fly `legs` from rest at `start` (known within `doubt` m, which the first leg's end removes), then
+        land; `pre` is the part before (`prefix`)."""
+        vp = self.vp
+        moves = [(self.centre(c), vp.plan_speed) for c in legs]
+        ground = (moves[-1][0] if moves else start).copy()
+        ground[2] = -(self.track + 0.02)  # the landing aims below the ground, as the vehicles do
+        times, points = sample_reference(start, t_start, moves + [(ground, vp.land_rate)], vp, self.dt)
+        slack = np.full(len(times), self.between)
+        if doubt and moves:  # a reference from an uncertain start to an exact end: the doubt shrinks along it
+            first = float(np.linalg.norm(moves[0][0] - start))
+            done = np.minimum(np.linalg.norm(points - start, axis=1) / max(first, _EPS), 1.0)
+            slack += doubt * np.where(times <= t_start + _duration(first, vp.plan_speed, vp.plan_accel) + _EPS,
+                                      1 - done, 0.0)
+        elif doubt:
+            slack += doubt
+        keep = points[:, 2] > -self.track - _EPS  # until the reference is that far below the ground: touchdown
+        t_pre, p_pre, s_pre = pre
+        self.out.append(Manoeuvre(name, halt, legs, land, np.concatenate([t_pre, times[keep]]),
+                                  np.concatenate([p_pre, points[keep]]), np.concatenate([s_pre, slack[keep]]),
+                                  checked_from=len(t_pre)))
+
+    def from_cell(self, c: Cell, t_c: float, pre, tag: str, halt: bool, start: np.ndarray | None = None,
+                  doubt: float = 0.0) -> None:
+        """Land at c, or move to a neighbour and land there; in 3D over a column clear below, else the path.
+        With `start`, the vehicle first flies from there (known within `doubt`) to c."""
+        s = self.s
+        lead = [] if start is None else [c]
+        origin = self.centre(c) if start is None else start
+        if _clear_below(self.known, c):
+            self.build(f"{tag}land", halt, origin, t_c, pre, lead, c, doubt)
+        for n, _ in self.plan.steps(c, s.known, frozenset()):
+            if _clear_below(self.known, n):
+                self.build(f"{tag}escape", halt, origin, t_c, pre, lead + [n], n, doubt)
+        if self.plan.world.grid.dims == 3 and not _clear_below(self.known, c):
+            path = _column_path(self.plan, c, s.known, self.known)
+            if path:
+                self.build(f"{tag}to-column", halt, origin, t_c, pre, lead + path, path[-1], doubt)
+
+    def candidates(self, can_halt: bool) -> list[Manoeuvre]:
+        s, vp, grid = self.s, self.vp, self.plan.world.grid
+        v = np.asarray(s.velocity, dtype=np.float64)
+        speed = float(np.linalg.norm(v))
+        stop = s.truth + v * (speed / (2 * vp.plan_accel))  # where braking at plan_accel ends
+        t_stop = s.t0 + speed / vp.plan_accel
+        if s.phase == "taking_off":
+            if can_halt:  # down the column it came up
+                self.build("reverse-climb", True, stop, t_stop, self.prefix(s.truth, stop, t_stop), [], s.cell,
+                           self.track)
+            self.from_cell(s.cell, s.target_end, self.prefix(s.truth, s.target, s.target_end), "climb-then-", False)
+        elif s.busy:
+            self.from_cell(s.cell, s.target_end, self.prefix(s.truth, s.target, s.target_end), "", False)
+            if can_halt:
+                pre = self.prefix(s.truth, stop, t_stop)
+                if _footprint_clear(self.known, stop, s.tube + self.track, grid.cell_size):
+                    self.build("halt-land", True, stop, t_stop, pre, [], _cell_of(stop, grid), self.track)
+                if s.previous != s.cell:
+                    self.from_cell(s.previous, t_stop, pre, "back-", True, start=stop, doubt=self.track)
+        else:
+            self.from_cell(s.cell, s.t0, (np.zeros(0), np.zeros((0, 3)), np.zeros(0)), "", False)
+        return self.out
+
+
+def plan_failsafe(s: Situation, plan, vp: VehicleParams, centre: Callable[[Cell], np.ndarray], altitude: float,
+                  can_halt: bool = True) -> tuple[Manoeuvre, list[Manoeuvre]]:
+    """The manoeuvre to fly after an alarm, and every one considered (the module docstring's rule).
+
+    `centre` maps a cell to its centre (m); `altitude` is a 2D world's flight height (m); `can_halt` says
+    whether the vehicle can brake a move or a climb (`VehiclePort.halt`).
+    """
+    dims = plan.world.grid.dims
+    candidates = _Builder(s, plan, vp, centre).candidates(can_halt)
+    intruders = [b for b in s.bodies if not b.modelled]
+    tables = [_Tables(plan, b) for b in s.bodies if b.modelled]
+    for m in candidates:
+        m.margin = _margin(m, intruders, s.t0, s.tube, dims, altitude)
+        m.model_clear = _model_clear(m, tables, plan, s.tube, altitude, vp.control_period)
+    proved = [m for m in candidates if m.model_clear and m.margin > 0]
+    if proved:
+        best = max(proved, key=lambda m: (min(m.margin, 1e9), -m.duration))
+        best.proof = "model"
+    else:  # the model proves none clear: the best the perception says, of every obstacle
+        for m in candidates:
+            m.margin = _margin(m, list(s.bodies), s.t0, s.tube, dims, altitude)
+        best = max(candidates, key=lambda m: (min(m.margin, 1e9), -m.duration))
+    return best, candidates
+
+
+def _known_map(plan, seen: frozenset[Cell]) -> np.ndarray:
+    occ = plan.world.grid.occupied.copy()
+    for c in plan.hidden - seen:
+        occ[c] = False
+    return occ
+
+
+def _cell_of(p: np.ndarray, grid) -> Cell:
+    return tuple(int(v) for v in np.floor(p[: grid.dims] / grid.cell_size))
+
+
+def _clear_below(known: np.ndarray, c: Cell) -> bool:
+    """Nothing the vehicle knows of under (and in) cell c: a landing there meets no static obstacle."""
+    if not all(0 <= x < n for x, n in zip(c, known.shape, strict=True)):
+        return False
+    if known.ndim == 2:
+        return not known[c]
+    return not known[c[0], c[1], : c[2] + 1].any()
+
+
+def _footprint_clear(known: np.ndarray, point: np.ndarray, radius: float, cell: float) -> bool:
+    """Whether nothing known lies in or under the cells a body of `radius` at `point` touches."""
+    return all(_clear_below(known, c) for c in _touched(point, radius, cell, known.ndim))
+
+
+def _column_path(plan, start: Cell, seen: frozenset[Cell], known: np.ndarray) -> list[Cell]:
+    """3D: the cells, by legal moves at the level of `start` breadth first, to the nearest cell with nothing
+    known below it (empty: none reachable)."""
+    parent: dict[Cell, Cell | None] = {start: None}
+    frontier = [start]
+    while frontier:
+        nxt = []
+        for c in frontier:
+            for n, _ in plan.steps(c, seen, frozenset()):
+                if n in parent or n[2] != start[2]:
+                    continue
+                parent[n] = c
+                if _clear_below(known, n):
+                    path = [n]
+                    while parent[path[-1]] != start:
+                        path.append(parent[path[-1]])
+                    return path[::-1]
+                nxt.append(n)
+        frontier = nxt
+    return []
