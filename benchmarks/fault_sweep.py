@@ -58,9 +58,10 @@ def vehicle(name: str, model: str, airframe: str) -> dict:
                 gust=BASE["gust"] if model == "point" else vp.max_gust)
 
 
-def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1
-             ) -> list[tuple[str, str, dict]]:
-    """(model, fault class, MissionConfig keywords) of every mission of the sweep."""
+def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1,
+             coverage: list[str] | None = None) -> list[tuple[str, str, dict]]:
+    """(model, fault class, MissionConfig keywords) of every mission of the sweep; `coverage` gets a line per
+    model saying when its deviations happen against its calm flight's take-off and landing."""
     out = []
     for name in MODELS:
         mission = load_mission(ROOT / "models" / f"{name}.py")
@@ -77,15 +78,26 @@ def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", st
                 at = float(rng.uniform(1.0, span))
                 out.append((name, "gps-jump", dict(seed=seed, gps_jump=(at, (size * math.cos(angle),
                                                                             size * math.sin(angle))), **base)))
+        # every obstacle diverted at every whole second of the flight, from the take-off to past the touchdown
+        seconds = range(0, math.ceil(calm.sim_time) + 1, step)
         for k in range(obstacles):
-            for at in range(0, span + 1, step):
+            for at in seconds:
                 out.append((name, "deviation", dict(seed=at, deviations=((k, float(at), None),), **base)))
+        if coverage is not None:
+            climb = round(next(t for t, e, _ in calm.references if e != "takeoff"), 6)
+            land = round(next(t for t, e, _ in calm.references if e.startswith("land")), 6)
+            coverage.append(f"{name}: {obstacles} obstacles x {len(seconds)} times {seconds[0]}-{seconds[-1]} s, "
+                            f"{sum(t < climb for t in seconds)} in the calm flight's take-off round (0-{climb:.1f} s), "
+                            f"{sum(land <= t <= calm.sim_time for t in seconds)} in its landing ({land:.1f}-"
+                            f"{calm.sim_time:.1f} s)")
     return out
 
 
 def off_reference(r: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     """The sampled times of flight after the first reference and the true position's distance (m) from the
-    segment between the two references it flew between then (the first starts on the ground below)."""
+    segment between the two references it flew between then (the first starts on the ground below). A
+    fail-safe's halt brakes the reference along the move it interrupts: its segment starts where that move did."""
+    events = [e for _, e, _ in r.references]
     times = np.array([t for t, _, _ in r.references])
     points = [np.array(p, dtype=np.float64) for _, _, p in r.references]
     points.insert(0, points[0] * (1, 1, 0))
@@ -93,7 +105,7 @@ def off_reference(r: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     ts, out = r.times[keep], []
     for t, x in zip(ts, r.trajectory[keep], strict=True):
         i = int(np.searchsorted(times, t, side="right"))  # points[i] is the reference commanded last
-        a, b = points[i - 1], points[i]
+        a, b = points[i - 2 if events[i - 1] == "failsafe halt" else i - 1], points[i]
         ab = b - a
         u = 0.0 if not ab.any() else min(1.0, max(0.0, float((x - a) @ ab) / float(ab @ ab)))
         out.append(float(np.linalg.norm(x - a - u * ab)))
@@ -167,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="divert the obstacles every S seconds of the flight (default 1)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step)
+    coverage: list[str] = []
+    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, coverage)
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         rows = []
         for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8 if args.vehicle == "point" else 1), 1):
@@ -176,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{n}/{len(jobs)} missions, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     load = os.getloadavg()[0]
     text = table(rows) + (f"\n\n{len(rows)} missions in {time.perf_counter() - t0:.0f} s with {args.jobs} processes "
-                          f"(load average {load:.1f} at the end).\n")
+                          f"(load average {load:.1f} at the end).\n\nDeviations: " + "; ".join(coverage) + ".\n")
     print(text)
     if args.out:
         args.out.write_text(text)

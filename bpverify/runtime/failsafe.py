@@ -45,6 +45,7 @@ __all__ = ["Body", "Manoeuvre", "Situation", "intruder_of", "plan_failsafe", "re
 
 Cell = tuple[int, ...]
 _EPS = 1e-9
+_ESCAPE = 2  # legal moves an escape may take before landing
 
 
 @dataclass(frozen=True)
@@ -202,6 +203,7 @@ class _Tables:
         self.plan, self.k = plan, body.k
         self.kind, self.cells = plan.obstacle_routes()[body.k]
         self.rounds: list[frozenset] = [frozenset([body.position])]  # its possible positions, per round
+        self.sweeps: list[frozenset[Cell]] = []
         self.base = body.steps
 
     def _next(self, positions: frozenset) -> frozenset:
@@ -212,40 +214,50 @@ class _Tables:
     def sweep(self, round_: int) -> frozenset[Cell]:
         """The cells it may sweep in absolute round `round_` (rounds before its last report: its current one)."""
         i = max(0, round_ - self.base)
-        while len(self.rounds) <= i:
-            self.rounds.append(self._next(self.rounds[-1]))
-        if self.kind == "patrol":
-            return frozenset().union(*(self.plan.obstacle_sweep(self.k, p) for p in self.rounds[i]))
-        return frozenset().union(*(self.plan.threat(p, self.plan.roam_steps(self.cells, p)) for p in self.rounds[i]))
+        while len(self.sweeps) <= i:
+            positions = self.rounds[len(self.sweeps)]
+            if self.kind == "patrol":
+                cells = frozenset().union(*(self.plan.obstacle_sweep(self.k, p) for p in positions))
+            else:
+                steps = self.plan.roam_steps
+                cells = frozenset().union(*(self.plan.threat(p, steps(self.cells, p)) for p in positions))
+            self.sweeps.append(cells)
+            self.rounds.append(self._next(positions))
+        return self.sweeps[i]
+
+
+def _box_gaps(points: np.ndarray, cells: Sequence[Cell], cell: float) -> np.ndarray:
+    """Distance (m) from each point (n, dims) to the nearest of the boxes of `cells` (inf: none)."""
+    if not cells:
+        return np.full(len(points), np.inf)
+    lo = np.asarray(cells, dtype=np.float64) * cell  # (m, dims)
+    gap = np.maximum(np.maximum(lo[None] - points[:, None], points[:, None] - (lo[None] + cell)), 0.0)
+    return np.sqrt((gap * gap).sum(axis=2)).min(axis=1)
 
 
 def _touched(point: np.ndarray, radius: float, cell: float, dims: int) -> list[Cell]:
     """The cells (of `dims` axes) whose boxes come within `radius` of `point`."""
     p = point[:dims]
     lo, hi = np.floor((p - radius) / cell).astype(int), np.floor((p + radius) / cell).astype(int)
-    out = []
-    for c in np.ndindex(*(hi - lo + 1)):
-        idx = lo + np.array(c)
-        nearest = np.clip(p, idx * cell, (idx + 1) * cell)
-        if float(np.linalg.norm(nearest - p)) < radius:
-            out.append(tuple(int(v) for v in idx))
-    return out
+    cells = [tuple(int(v) for v in lo + np.array(c)) for c in np.ndindex(*(hi - lo + 1))]
+    return [c for c in cells if _box_gaps(p[None], [c], cell)[0] < radius]
 
 
 def _model_clear(m: Manoeuvre, tables: Sequence[_Tables], plan, tube: float, altitude: float, period: float
                  ) -> bool:
-    """Whether the cells the tube touches avoid every modelled obstacle's sweep in each round (2D: while the
-    vehicle is low enough to meet a body at the flight altitude, the radius the model reserves for it)."""
+    """Whether the tube avoids every modelled obstacle's sweep in each round (2D: while the vehicle is low
+    enough to meet a body at the flight altitude, the radius the model reserves for it)."""
     if not tables:
         return True
     grid = plan.world.grid
-    reach = tube + plan.options.body_radius
-    for t, p, s in zip(m.times[m.checked_from:], m.points[m.checked_from:], m.slack[m.checked_from:], strict=True):
-        if grid.dims == 2 and abs(p[2] - altitude) >= reach + s:
-            continue
-        cells = _touched(p, tube + s, grid.cell_size, grid.dims)
-        r = math.floor(t / period + _EPS)
-        if any(c in tb.sweep(r) for tb in tables for c in cells):
+    times, points, slack = m.times[m.checked_from:], m.points[m.checked_from:], m.slack[m.checked_from:]
+    near = np.ones(len(times), dtype=bool) if grid.dims == 3 else \
+        np.abs(points[:, 2] - altitude) < tube + plan.options.body_radius + slack
+    rounds = np.floor(times / period + _EPS).astype(int)
+    for r in np.unique(rounds[near]):
+        here = near & (rounds == r)
+        cells = sorted(frozenset().union(*(tb.sweep(int(r)) for tb in tables)))
+        if (_box_gaps(points[here, :grid.dims], cells, grid.cell_size) < tube + slack[here]).any():
             return False
     return True
 
@@ -296,18 +308,19 @@ class _Builder:
 
     def from_cell(self, c: Cell, t_c: float, pre, tag: str, halt: bool, start: np.ndarray | None = None,
                   doubt: float = 0.0) -> None:
-        """Land at c, or move to a neighbour and land there; in 3D over a column clear below, else the path.
-        With `start`, the vehicle first flies from there (known within `doubt`) to c."""
-        s = self.s
+        """Land at c, or first fly to a cell within `_ESCAPE` legal moves of it (the shortest way); in 3D only
+        where nothing is known below, else along the nearest way to such a cell. With `start`, the vehicle
+        first flies from there (known within `doubt`) to c."""
         lead = [] if start is None else [c]
         origin = self.centre(c) if start is None else start
-        if _clear_below(self.known, c):
-            self.build(f"{tag}land", halt, origin, t_c, pre, lead, c, doubt)
-        for n, _ in self.plan.steps(c, s.known, frozenset()):
+        paths = _paths(self.plan, c, self.s.known, _ESCAPE)
+        found = False
+        for n, path in paths.items():
             if _clear_below(self.known, n):
-                self.build(f"{tag}escape", halt, origin, t_c, pre, lead + [n], n, doubt)
-        if self.plan.world.grid.dims == 3 and not _clear_below(self.known, c):
-            path = _column_path(self.plan, c, s.known, self.known)
+                found = True
+                self.build(f"{tag}{'land' if n == c else 'escape'}", halt, origin, t_c, pre, lead + path, n, doubt)
+        if not found and self.plan.world.grid.dims == 3:
+            path = _column_path(self.plan, c, self.s.known, self.known)
             if path:
                 self.build(f"{tag}to-column", halt, origin, t_c, pre, lead + path, path[-1], doubt)
 
@@ -383,6 +396,22 @@ def _clear_below(known: np.ndarray, c: Cell) -> bool:
 def _footprint_clear(known: np.ndarray, point: np.ndarray, radius: float, cell: float) -> bool:
     """Whether nothing known lies in or under the cells a body of `radius` at `point` touches."""
     return all(_clear_below(known, c) for c in _touched(point, radius, cell, known.ndim))
+
+
+def _paths(plan, start: Cell, seen: frozenset[Cell], depth: int) -> dict[Cell, list[Cell]]:
+    """The shortest ways (lists of cells after `start`) by legal moves over the known map to every cell
+    within `depth` moves of `start` (itself: the empty way)."""
+    out: dict[Cell, list[Cell]] = {start: []}
+    frontier = [start]
+    for _ in range(depth):
+        nxt = []
+        for c in frontier:
+            for n, _ in plan.steps(c, seen, frozenset()):
+                if n not in out:
+                    out[n] = out[c] + [n]
+                    nxt.append(n)
+        frontier = nxt
+    return out
 
 
 def _column_path(plan, start: Cell, seen: frozenset[Cell], known: np.ndarray) -> list[Cell]:

@@ -1054,8 +1054,7 @@ class _Flight:
                                                                           "considered": len(considered)}})
         cap = self.steps_per_period * 3
         if choice.halt:
-            port.halt()
-            self.references.append((port.time, "failsafe halt", _xyz(choice.points[choice.checked_from])))
+            self.references.append((port.time, "failsafe halt", _xyz(port.halt())))
         if self._run(cap, watch=False, until=lambda: not port.busy and port.phase == Phase.FLYING):
             return "collision", self._collision_reason()
         if port.phase == Phase.FLYING:
@@ -1068,7 +1067,7 @@ class _Flight:
                 self.cell = cell
             self.cell = choice.land_cell
             port.land()
-            self.references.append((port.time, "failsafe land", _xyz(choice.points[-1] * (1, 1, 0))))
+            self.references.append((port.time, "failsafe land", _xyz(np.append(choice.points[-1][:2], 0.0))))
         if self._run(self._landing_steps(), watch=False, until=lambda: port.phase == Phase.LANDED):
             return "collision", self._collision_reason()
         self.touchdown = port.time if port.phase == Phase.LANDED else None

@@ -303,10 +303,12 @@ class MavlinkVehicle:
         self._command(self.mavlink.MAV_CMD_NAV_LAND)
         self._target = None
 
-    def halt(self) -> None:
-        """Hold: the vehicle brakes and hovers where it is (``MAV_CMD_DO_PAUSE_CONTINUE``, pause), a climb too."""
+    def halt(self) -> np.ndarray:
+        """Hold: the vehicle brakes and hovers where it is (``MAV_CMD_DO_PAUSE_CONTINUE``, pause), a climb too.
+        Returns where it was when it acknowledged (it stops within its braking distance of there)."""
         self._command(self.mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0)
         self._target = None
+        return self._position.copy()
 
     def goto(self, reference: np.ndarray) -> None:
         """Send a position set-point (world coordinates, m)."""

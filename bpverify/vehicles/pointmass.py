@@ -357,11 +357,12 @@ class _Brake:
         return self.start + self._velocity * tau - self._decel * (tau * tau / 2), self._velocity - self._decel * tau
 
 
-def _brake(segments: deque, t: float, position: np.ndarray, velocity: np.ndarray, accel: float) -> None:
+def _brake(segments: deque, t: float, position: np.ndarray, velocity: np.ndarray, accel: float) -> np.ndarray:
     """Replace the queued moves of `segments` by braking to rest from the reference's `position` and
-    `velocity` at `t` (the halt of `Vehicle` and the RotorPy port)."""
+    `velocity` at `t` (the halt of `Vehicle` and the RotorPy port); where it comes to rest."""
     segments.clear()
     segments.append(_Brake(position, velocity, t, accel))
+    return segments[-1].end.copy()
 
 
 class Vehicle:
@@ -477,15 +478,15 @@ class Vehicle:
         self._plan(below, self.params.land_rate)
         self._phase = Phase.LANDING
 
-    def halt(self) -> None:
+    def halt(self) -> np.ndarray:
         """Abandon the queued moves (a climb included): the reference point brakes to rest at ``plan_accel``
-        along its line from where it is, and the vehicle hovers there (phase ``flying``)."""
+        along its line from where it is, and the vehicle hovers there (phase ``flying``). Returns that point."""
         if self._phase not in (Phase.TAKING_OFF, Phase.FLYING):
             raise InvalidArgument(f"halt() needs the vehicle taking off or flying, it is {self._phase}")
         pos, vel = self._reference(self._t)
         self._anchor = pos.copy()
-        _brake(self._segments, self._t, pos, vel, self.params.plan_accel)
         self._phase = Phase.FLYING
+        return _brake(self._segments, self._t, pos, vel, self.params.plan_accel)
 
     def step(self, dt: float, reference: ArrayLike | None = None,
              wind: ArrayLike | None = None, offset: ArrayLike | None = None) -> np.ndarray:

@@ -261,11 +261,11 @@ class _Reference:
     def busy(self, t: float) -> bool:
         return bool(self.segments) and self.segments[-1].t_end > t
 
-    def halt(self, t: float) -> None:
-        """Brake to rest from the reference's state at `t`, dropping the queued moves."""
+    def halt(self, t: float) -> np.ndarray:
+        """Brake to rest from the reference's state at `t`, dropping the queued moves; where it rests."""
         pos, vel = self.at(t)
         self.anchor = pos.copy()
-        _brake(self.segments, t, pos, vel, self.accel)
+        return _brake(self.segments, t, pos, vel, self.accel)
 
     def retire(self, t: float) -> None:
         while self.segments and self.segments[0].t_end <= t:
@@ -377,13 +377,14 @@ class RotorPyVehicle:
         self._reference.plan(below, self._t, self.params.land_rate)
         self._phase = Phase.LANDING
 
-    def halt(self) -> None:
-        """Brake the reference to rest along its line from where it is (a climb too) and hover there."""
+    def halt(self) -> np.ndarray:
+        """Brake the reference to rest along its line from where it is (a climb too) and hover there; returns
+        that point."""
         if self._phase not in (Phase.TAKING_OFF, Phase.FLYING):
             raise InvalidArgument(f"halt() needs the vehicle taking off or flying, it is {self._phase}")
         self._pending = None
-        self._reference.halt(self._t)
         self._phase = Phase.FLYING
+        return self._reference.halt(self._t)
 
     def goto(self, reference: np.ndarray) -> None:
         """Track `reference` (m) from the next step on."""

@@ -87,10 +87,10 @@ class SimVehicle:
     def land(self) -> None:
         self.vehicle.land(margin=self.estimator.allowance)
 
-    def halt(self) -> None:
-        """Brake to a hover where the reference is now (`Vehicle.halt`), forgetting a reference not yet taken."""
+    def halt(self) -> np.ndarray:
+        """Brake to a hover (`Vehicle.halt`), forgetting a reference not yet taken; where the reference rests."""
         self._pending = None
-        self.vehicle.halt()
+        return self.vehicle.halt()
 
     def goto(self, reference: np.ndarray) -> None:
         """Track `reference` (m) from the next step on."""
