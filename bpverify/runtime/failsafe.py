@@ -345,6 +345,9 @@ class _Builder:
                     self.from_cell(s.previous, t_stop, pre, "back-", True, start=stop, doubt=self.track)
         else:
             self.from_cell(s.cell, s.t0, (np.zeros(0), np.zeros((0, 3)), np.zeros(0)), "", False)
+        if not self.out:  # no way to a cell known clear below: where it is, at the end of its move
+            self.build("land-here", False, s.target, max(s.target_end, s.t0),
+                       self.prefix(s.truth, s.target, s.target_end), [], s.cell)
         return self.out
 
 
