@@ -19,7 +19,8 @@ alarm. The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the
 
 ``--vehicle rotorpy`` flies RotorPy's quadrotor (``--airframe``) with its airframe's rating
 (`bpverify.runtime.commands.vehicle_params`), in gusts up to the gust it is rated for instead of 2 m/s;
-``--deviation-step`` diverts the obstacles every that many seconds instead of every second.
+``--deviation-step`` diverts the obstacles every that many seconds instead of every second; ``--faults`` flies
+only the classes named.
 
     PYTHONPATH=. python benchmarks/fault_sweep.py [--seeds 8] [--jobs 2] [--out docs/FAULTS.md]
     PYTHONPATH=. python benchmarks/fault_sweep.py --vehicle rotorpy --seeds 2 --deviation-step 2 --jobs 2
@@ -47,6 +48,7 @@ ROOT = Path(__file__).resolve().parent.parent
 MODELS = ["nav_crossing", "nav_trap", "nav_tower", "nav_berlin"]
 BASE = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
 JUMPS = (0.1, 0.3, 0.5, 0.8, 1.0, 1.5)
+FAULTS = ("calm", "lidar", "gps-jump", "deviation")
 
 
 def vehicle(name: str, model: str, airframe: str) -> dict:
@@ -177,10 +179,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--airframe", choices=AIRFRAMES, default="hummingbird", help="RotorPy's parameter set")
     ap.add_argument("--deviation-step", type=int, default=1, metavar="S",
                     help="divert the obstacles every S seconds of the flight (default 1)")
+    ap.add_argument("--faults", nargs="+", choices=FAULTS, default=FAULTS,
+                    help="the fault classes to fly (default all)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     coverage: list[str] = []
-    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, coverage)
+    jobs = [j for j in missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, coverage)
+            if j[1] in args.faults]
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         rows = []
         for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8 if args.vehicle == "point" else 1), 1):

@@ -167,8 +167,8 @@ def schedule_cells(plan, k: int, pos: int, rounds: int) -> list[set]:
     for i in range(rounds):
         p = (pos + i) % len(cells)
         here = cells[p]
-        nxt = next((cells[(p + j) % len(cells)] for j in range(1, len(cells) + 1) if cells[(p + j) % len(cells)] != here),
-                   here)
+        later = [cells[(p + j) % len(cells)] for j in range(1, len(cells) + 1)]
+        nxt = next((c for c in later if c != here), here)
         out.append({(x, y) for x in range(min(here[0], nxt[0]), max(here[0], nxt[0]) + 1)
                     for y in range(min(here[1], nxt[1]), max(here[1], nxt[1]) + 1)})
     return out
@@ -246,3 +246,29 @@ def test_a_climb_the_intruder_threatens_low_is_reversed(takeoff, tmp_path):
     start = takeoff.plan.world.grid.cell_size * (np.array(takeoff.plan.flight_start) + 0.5)
     assert np.allclose(r.trajectory[-1, :2], start, atol=0.2) and r.trajectory[-1, 2] == 0.0
     assert r.top_speed <= vp.max_speed and r.top_accel <= vp.max_accel + 1e-9
+
+
+def test_rotorpy_halts_a_climb_within_its_envelope():
+    """RotorPy's port: halted during the climb it brakes and hovers where `halt` says (within its measured
+    tracking bound), its true speed and acceleration within its measured envelope, then lands back."""
+    pytest.importorskip("rotorpy")
+    from bpverify.runtime.estimator import PoseEstimator
+    from bpverify.vehicles.factory import vehicle_params
+    from bpverify.vehicles.rotorpy import RotorPyVehicle
+
+    vp = vehicle_params("rotorpy", "hummingbird", 2)
+    port = RotorPyVehicle(vp, "hummingbird", (1.5, 1.5, 0.0), PoseEstimator(0.0, np.random.default_rng(0), dims=2))
+    port.takeoff()
+    port.advance(25)
+    stop = port.halt()
+    assert port.phase == Phase.FLYING and 0 < stop[2] < vp.takeoff_height
+    env = port.envelope
+    runs = [port.advance(5) for _ in range(60)]
+    assert not port.busy and np.linalg.norm(port.truth() - stop) <= port.bound
+    port.land()
+    while port.phase != Phase.LANDED:
+        runs.append(port.advance(5))
+    speed = max(float(np.linalg.norm(s.velocity, axis=1).max()) for s in runs)
+    accel = max(float(np.linalg.norm(s.acceleration, axis=1).max()) for s in runs)
+    assert speed <= env.max_speed and accel <= env.max_accel
+    assert np.allclose(port.truth()[:2], (1.5, 1.5), atol=port.bound)
