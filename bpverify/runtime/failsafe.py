@@ -6,10 +6,10 @@ vehicle's own reference moves ending in a landing:
 
 - during the climb: *reverse* it (`VehiclePort.halt` brakes the climb, then the vehicle lands where it
   stopped), or finish it and go on as in flight;
-- in flight: finish the current move or halt and fly back to the cell it came from; then land there, or
-  first move to a neighbouring cell (a legal move over the known map: free of static obstacles, inside the
-  fence) and land there; in 3D only over a column with nothing known below it, else along the nearest path
-  to one.
+- in flight: finish the current move, or halt (and land where it stopped, or fly back to the cell it came
+  from); then land there, or first fly up to two legal moves over the known map (free of static obstacles,
+  inside the fence) and land there; in 3D only over a column with nothing known below it, else along the
+  nearest way to one.
 
 Each manoeuvre's reference is sampled at the integration step with the vehicle's profile (`plan_speed`,
 `plan_accel`, ``climb_rate``, ``land_rate``), the tube around it the vehicle's body and proved tracking
