@@ -22,7 +22,8 @@ missions over processes.
 
 ``--vehicle rotorpy`` flies RotorPy's quadrotor (``--airframe``) with its airframe's rating
 (`bpverify.runtime.commands.vehicle_params`), in gusts up to the gust it is rated for instead of 2 m/s;
-``--deviation-step`` diverts the obstacles every that many seconds instead of every second.
+``--deviation-step`` diverts the obstacles every that many seconds instead of every second; ``--faults`` flies
+only the classes named.
 
     PYTHONPATH=. python benchmarks/fault_sweep.py [--seeds 8] [--jobs 2] [--reference rest-to-rest] [--out FILE]
     PYTHONPATH=. python benchmarks/fault_sweep.py --vehicle rotorpy --seeds 2 --deviation-step 2 --jobs 2
@@ -59,6 +60,7 @@ ROOT = Path(__file__).resolve().parent.parent
 MODELS = ["nav_crossing", "nav_trap", "nav_tower", "nav_berlin"]
 BASE = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
 JUMPS = (0.1, 0.3, 0.5, 0.8, 1.0, 1.5)
+FAULTS = ("calm", "lidar", "gps-jump", "deviation")
 
 
 def vehicle(name: str, model: str, airframe: str, reference: str = "continuous") -> dict:
@@ -72,8 +74,10 @@ def vehicle(name: str, model: str, airframe: str, reference: str = "continuous")
 
 
 def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1,
-             reference: str = "continuous") -> list[tuple[str, str, dict]]:
-    """(model, fault class, MissionConfig keywords) of every mission of the sweep."""
+             reference: str = "continuous", coverage: list[str] | None = None) -> list[tuple[str, str, dict]]:
+    """(model, fault class, MissionConfig keywords) of every mission of the sweep, flying `reference`;
+    `coverage` gets a line per model saying when its deviations happen against its calm flight's take-off and
+    landing."""
     out = []
     for name in MODELS:
         mission = load_mission(ROOT / "models" / f"{name}.py")
@@ -90,16 +94,30 @@ def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", st
                 at = float(rng.uniform(1.0, span))
                 out.append((name, "gps-jump", dict(seed=seed, gps_jump=(at, (size * math.cos(angle),
                                                                             size * math.sin(angle))), **base)))
+        # every obstacle diverted at every whole second of the flight, from the take-off to past the touchdown
+        seconds = range(0, math.ceil(calm.sim_time) + 1, step)
         for k in range(obstacles):
-            for at in range(0, span + 1, step):
+            for at in seconds:
                 out.append((name, "deviation", dict(seed=at, deviations=((k, float(at), None),), **base)))
+        if coverage is not None:
+            climb = round(next(t for t, e, _ in calm.references if e != "takeoff"), 6)
+            land = round(next(t for t, e, _ in calm.references if e.startswith("land")), 6)
+            coverage.append(f"{name}: {obstacles} obstacles x {len(seconds)} times {seconds[0]}-{seconds[-1]} s, "
+                            f"{sum(t < climb for t in seconds)} in the calm flight's take-off round (0-{climb:.1f} s), "
+                            f"{sum(land <= t <= calm.sim_time for t in seconds)} in its landing ({land:.1f}-"
+                            f"{calm.sim_time:.1f} s)")
     return out
 
 
 def off_reference(r: MissionResult, grow: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The sampled times of flight after the first reference and the true position's distance (m) from the
     segment between the two references it flew between then (the first starts on the ground below), or with
-    `grow` (m) from their box grown by that much on every axis (the continuous reference's region)."""
+    `grow` (m) from their box grown by that much on every axis (the continuous reference's region). A
+    fail-safe's halt brakes the reference from where it is in the move it interrupts to where `halt()` said it
+    rests: rest to rest along that move's segment, so the segment starts where that move did; continuous, from
+    somewhere in that move's grown box along a straight line, so the box of the move's two references and the
+    halt's point, grown, holds it."""
+    events = [e for _, e, _ in r.references]
     times = np.array([t for t, _, _ in r.references])
     points = [np.array(p, dtype=np.float64) for _, _, p in r.references]
     points.insert(0, points[0] * (1, 1, 0))
@@ -107,10 +125,13 @@ def off_reference(r: MissionResult, grow: float | None = None) -> tuple[np.ndarr
     ts, out = r.times[keep], []
     for t, x in zip(ts, r.trajectory[keep], strict=True):
         i = int(np.searchsorted(times, t, side="right"))  # points[i] is the reference commanded last
-        a, b = points[i - 1], points[i]
+        halted = events[i - 1] == "failsafe halt"
+        a, b = points[i - 2 if halted else i - 1], points[i]
         if grow is not None:
-            out.append(float(np.linalg.norm(np.maximum(np.minimum(a, b) - grow - x, 0.0) +
-                                            np.maximum(x - np.maximum(a, b) - grow, 0.0))))
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            if halted:  # the interrupted move's box (a to the reference it flew to) and the halt's point
+                lo, hi = np.minimum(lo, points[i - 1]), np.maximum(hi, points[i - 1])
+            out.append(float(np.linalg.norm(np.maximum(lo - grow - x, 0.0) + np.maximum(x - hi - grow, 0.0))))
             continue
         ab = b - a
         u = 0.0 if not ab.any() else min(1.0, max(0.0, float((x - a) @ ab) / float(ab @ ab)))
@@ -187,9 +208,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="divert the obstacles every S seconds of the flight (default 1)")
     ap.add_argument("--reference", choices=["continuous", "rest-to-rest"], default="continuous",
                     help="the reference the point mass flies (default continuous)")
+    ap.add_argument("--faults", nargs="+", choices=FAULTS, default=FAULTS,
+                    help="the fault classes to fly (default all)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    jobs = missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, args.reference)
+    coverage: list[str] = []
+    jobs = [j for j in missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, args.reference,
+                                coverage) if j[1] in args.faults]
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         rows = []
         for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8 if args.vehicle == "point" else 1), 1):
@@ -198,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{n}/{len(jobs)} missions, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     load = os.getloadavg()[0]
     text = table(rows) + (f"\n\n{len(rows)} missions in {time.perf_counter() - t0:.0f} s with {args.jobs} processes "
-                          f"(load average {load:.1f} at the end).\n")
+                          f"(load average {load:.1f} at the end).\n\nDeviations: " + "; ".join(coverage) + ".\n")
     print(text)
     if args.out:
         args.out.write_text(text)

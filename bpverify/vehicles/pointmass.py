@@ -448,6 +448,43 @@ class _Flow:
         return np.array(pos), np.array(vel)
 
 
+class _Brake:
+    """The reference point braking to rest from `position` and `velocity` at `t0`, at `accel`, along its line
+    (what `Vehicle.halt` leaves of the queued moves: of a rest-to-rest `_Segment`, of a `_Flow` or its braking
+    tail, or of an earlier brake); it rests at `end` from ``t_end`` on (``rest``, ``t_rest``: as a `_Flow`'s)."""
+
+    __slots__ = ("start", "end", "t0", "t_end", "_velocity", "_decel")
+
+    def __init__(self, position: np.ndarray, velocity: np.ndarray, t0: float, accel: float):
+        speed = float(np.linalg.norm(velocity))
+        stop = speed / accel
+        self.start, self.t0, self.t_end = position.copy(), t0, t0 + stop
+        self._velocity = velocity.copy()
+        self._decel = velocity * (accel / speed) if speed > 0 else np.zeros(3)
+        self.end = position + velocity * (stop / 2)
+
+    @property
+    def rest(self) -> np.ndarray:
+        return self.end
+
+    @property
+    def t_rest(self) -> float:
+        return self.t_end
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference position and velocity at time `t`."""
+        tau = min(max(t - self.t0, 0.0), self.t_end - self.t0)
+        return self.start + self._velocity * tau - self._decel * (tau * tau / 2), self._velocity - self._decel * tau
+
+
+def _brake(segments: deque, t: float, position: np.ndarray, velocity: np.ndarray, accel: float) -> np.ndarray:
+    """Replace the queued moves of `segments` by braking to rest from the reference's `position` and
+    `velocity` at `t` (the halt of `Vehicle` and the RotorPy port); where it comes to rest."""
+    segments.clear()
+    segments.append(_Brake(position, velocity, t, accel))
+    return segments[-1].end.copy()
+
+
 class Vehicle:
     """The simulated vehicle on its own clock; the ground is the plane z = 0. Its state is the truth.
 
@@ -492,7 +529,7 @@ class Vehicle:
         self._odometry = 0.0
         self._phase = Phase.FLYING if airborne else Phase.GROUNDED
         self._anchor = self._p.copy()  # where the reference rests once every segment has ended
-        self._segments: deque[_Segment | _Flow] = deque()
+        self._segments: deque[_Segment | _Flow | _Brake] = deque()
         self._bound = tracking_error_bound(params)
         self._flow = flow_limits(params, axes)
         self.axes = axes
@@ -574,6 +611,18 @@ class Vehicle:
         below[2] = -(self._bound + margin + _TOUCHDOWN_MARGIN)  # aim below the ground: touch-down is certain
         self._plan(below, self.params.land_rate)
         self._phase = Phase.LANDING
+
+    def halt(self) -> np.ndarray:
+        """Abandon the queued moves (a climb included): the reference point brakes to rest at ``plan_accel``
+        along its line from where it is, and the vehicle hovers there (phase ``flying``). Returns that point."""
+        if self._phase not in (Phase.TAKING_OFF, Phase.FLYING):
+            raise InvalidArgument(f"halt() needs the vehicle taking off or flying, it is {self._phase}")
+        pos, vel = self._reference(self._t)
+        pos, vel = pos.copy(), vel.copy()
+        self._anchor = pos
+        self._phase = Phase.FLYING
+        self._memo = None
+        return _brake(self._segments, self._t, pos, vel, self.params.plan_accel)
 
     def step(self, dt: float, reference: ArrayLike | None = None,
              wind: ArrayLike | None = None, offset: ArrayLike | None = None) -> np.ndarray:

@@ -89,6 +89,11 @@ class SimVehicle:
     def land(self) -> None:
         self.vehicle.land(margin=self.estimator.allowance)
 
+    def halt(self) -> np.ndarray:
+        """Brake to a hover (`Vehicle.halt`), forgetting a reference not yet taken; where the reference rests."""
+        self._pending = None
+        return self.vehicle.halt()
+
     def goto(self, reference: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Track `reference` (m) from the next step on: rest to rest, or with `velocity` (m/s) a move that
         reaches it at that velocity one control period later (`Vehicle.fly_through`)."""
