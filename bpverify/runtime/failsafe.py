@@ -80,6 +80,13 @@ class Situation:
     flying to and ``target_end`` when that move ends (s); ``cell`` the model's cell of the UAV (the one it
     is flying to) and ``previous`` the one it came from; ``tube`` the vehicle's radius plus its proved
     tracking error (m); ``known`` the static obstacles the vehicle knows of (hidden ones it has seen).
+
+    When the vehicle exposes its reference (the point mass, RotorPy: ``reference_state``), ``reference`` and
+    ``reference_velocity`` are its state at `t0` (what `VehiclePort.halt` brakes from), and ``ahead`` its
+    times and points from `t0` to where it comes to rest if no move follows (every integration step and that
+    instant): a continuous move passes `target` at the pass speed and brakes beyond it. Without them (MAVLink)
+    the fail-safe predicts from ``truth`` and ``velocity``, rest to rest. ``tick`` is how often (s) the
+    mission checks whether a move has ended before it sends the next (None: at once).
     """
 
     t0: float
@@ -94,6 +101,10 @@ class Situation:
     tube: float
     bodies: Sequence[Body]
     known: frozenset[Cell] = frozenset()
+    reference: np.ndarray | None = None
+    reference_velocity: np.ndarray | None = None
+    ahead: tuple[np.ndarray, np.ndarray] | None = None
+    tick: float | None = None
 
 
 @dataclass
@@ -156,12 +167,24 @@ def _duration(length: float, speed: float, accel: float) -> float:
     return 0.0 if peak == 0 else length / peak + peak / accel
 
 
+def _next_check(origin: float, t: float, every: float) -> float:
+    """The first of the times ``origin + k * every`` (k >= 0) at or after `t`: when the mission, checking
+    every `every` seconds from `origin`, sees a move that ends at `t` over and sends the next command."""
+    return origin + max(0, math.ceil((t - origin) / every - 1e-6 / every)) * every
+
+
 def sample_reference(start: np.ndarray, t_start: float, legs: Sequence[tuple[np.ndarray, float]],
-                     vp: VehicleParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+                     vp: VehicleParams, dt: float, tick: float | None = None, commanded: float | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """Times (n,) and points (n, 3) of the reference flying `legs` (end point, speed limit) one after the
-    other from rest at `start` at `t_start`, every `dt` seconds (each leg's end included)."""
+    other from rest at `start` at `t_start`, every `dt` seconds (each leg's end included).
+
+    Without `tick` each leg starts where the one before ends. With it, as the mission flies them: it sends a
+    leg (the first at `commanded`, default `t_start`), lets the vehicle take it in one step, then checks every
+    `tick` seconds whether the move is over and sends the next then."""
     times, points = [np.array([t_start])], [np.asarray(start, dtype=np.float64)[None]]
     here, t = np.asarray(start, dtype=np.float64), t_start
+    sent = t_start if commanded is None else commanded
     for end, limit in legs:
         end = np.asarray(end, dtype=np.float64)
         gap = end - here
@@ -173,7 +196,11 @@ def sample_reference(start: np.ndarray, t_start: float, legs: Sequence[tuple[np.
             s = _profile(length, speed, vp.plan_accel, tau)
             times.append(t + tau)
             points.append(here + np.outer(s / length, gap))
-        here, t = end, t + span
+        if tick is None:
+            here, t = end, t + span
+        else:
+            sent = _next_check(sent + dt, t + span, tick)
+            here, t = end, max(sent, t + span)
     return np.concatenate(times), np.concatenate(points)
 
 
@@ -283,15 +310,68 @@ class _Builder:
         return (np.concatenate([np.full(n, self.s.t0), np.full(n, max(t_b, self.s.t0))]),
                 np.concatenate([pts, pts]), np.full(2 * n, self.track))
 
+    def after(self, t: float) -> float:
+        """When the mission sends its first command after the alarm, to a vehicle whose move ends at `t`."""
+        s = self.s
+        return max(t, s.t0) if s.tick is None else _next_check(s.t0, t, s.tick)
+
+    def exact(self, times: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Samples of the vehicle's own reference (known exactly): the sampling's slack only."""
+        return times, points, np.full(len(times), self.between)
+
+    def stop(self) -> tuple[np.ndarray, float, tuple, float]:
+        """Where and when `VehiclePort.halt` brings the reference to rest, the braking's samples, and the doubt
+        on the stop (m).
+
+        With the vehicle's reference state (`Situation.reference`): braking at ``plan_accel`` along its
+        velocity, exactly as the vehicle does (from a continuous move too, where the reference may be faster
+        than the truth sampled and off the segment between the cells); doubt 0. Without it: predicted from the
+        estimate and the last sampled velocity, the reference known only within the tracking error (a
+        `prefix`)."""
+        s, vp = self.s, self.vp
+        if s.reference is not None and s.reference_velocity is not None:
+            p, v = np.asarray(s.reference, dtype=np.float64), np.asarray(s.reference_velocity, dtype=np.float64)
+            speed = float(np.linalg.norm(v))
+            span = speed / vp.plan_accel
+            tau = np.append(np.arange(0.0, span, self.dt), span)
+            decel = v * (vp.plan_accel / speed) if speed > 0 else np.zeros(3)
+            points = p + np.outer(tau, v) - np.outer(tau * tau / 2, decel)
+            return points[-1].copy(), s.t0 + span, self.exact(s.t0 + tau, points), 0.0
+        v = np.asarray(s.velocity, dtype=np.float64)
+        speed = float(np.linalg.norm(v))
+        stop = s.truth + v * (speed / (2 * vp.plan_accel))  # where braking at plan_accel ends
+        t_stop = s.t0 + speed / vp.plan_accel
+        return stop, t_stop, self.prefix(s.truth, stop, t_stop), self.track
+
+    def finish(self) -> tuple[np.ndarray, float, float, tuple, tuple | None]:
+        """Where the reference rests once the current move (or climb) is over, when the mission's next command
+        starts from there and when it is sent (a continuous move's braking goes on after its end); the move's
+        part the model let it make this round (a `prefix`-like triple, skipped by the model's check) and what
+        follows it (times, points: checked), a continuous move's braking beyond its cell centre.
+
+        With the vehicle's reference (`Situation.ahead`) both are its own samples; without, the move is a
+        rest-to-rest one to `target`, ending at `target_end`."""
+        s = self.s
+        if s.ahead is not None:
+            times, points = s.ahead
+            cut = max(int(np.searchsorted(times, s.target_end + _EPS, side="right")), 1)
+            sent = self.after(s.target_end)
+            return (points[-1].copy(), max(float(times[-1]), sent), sent, self.exact(times[:cut], points[:cut]),
+                    (times[cut:], points[cut:]))
+        sent = self.after(s.target_end)
+        return s.target.copy(), sent, sent, self.prefix(s.truth, s.target, s.target_end), None
+
     def build(self, name: str, halt: bool, start: np.ndarray, t_start: float, pre, legs: list[Cell], land: Cell,
-              doubt: float = 0.0) -> None:
+              doubt: float = 0.0, lead=None, commanded: float | None = None) -> None:
         """Fly `legs` from rest at `start` (known within `doubt` m, which the first leg's end removes), then
-        land; `pre` is the part before (`prefix`)."""
+        land; `pre` is the part before (`prefix`, the model's check skips it), `lead` what comes between it and
+        `start` (checked: the vehicle's own samples as times and points, or a `prefix`-like triple)."""
         vp = self.vp
         moves = [(self.centre(c), vp.plan_speed) for c in legs]
         ground = (moves[-1][0] if moves else start).copy()
         ground[2] = -(self.track + 0.02)  # the landing aims below the ground, as the vehicles do
-        times, points = sample_reference(start, t_start, moves + [(ground, vp.land_rate)], vp, self.dt)
+        times, points = sample_reference(start, t_start, moves + [(ground, vp.land_rate)], vp, self.dt, self.s.tick,
+                                         commanded)
         slack = np.full(len(times), self.between)
         if doubt and moves:  # a reference from an uncertain start to an exact end: the doubt shrinks along it
             first = float(np.linalg.norm(moves[0][0] - start))
@@ -302,52 +382,67 @@ class _Builder:
             slack += doubt
         keep = points[:, 2] > -self.track - _EPS  # until the reference is that far below the ground: touchdown
         t_pre, p_pre, s_pre = pre
-        self.out.append(Manoeuvre(name, halt, legs, land, np.concatenate([t_pre, times[keep]]),
-                                  np.concatenate([p_pre, points[keep]]), np.concatenate([s_pre, slack[keep]]),
-                                  checked_from=len(t_pre)))
+        if lead is None:
+            t_lead, p_lead, s_lead = np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+        elif len(lead) == 2:
+            t_lead, p_lead, s_lead = self.exact(*lead)
+        else:
+            t_lead, p_lead, s_lead = lead
+        self.out.append(Manoeuvre(name, halt, legs, land, np.concatenate([t_pre, t_lead, times[keep]]),
+                                  np.concatenate([p_pre, p_lead, points[keep]]),
+                                  np.concatenate([s_pre, s_lead, slack[keep]]), checked_from=len(t_pre)))
 
     def from_cell(self, c: Cell, t_c: float, pre, tag: str, halt: bool, start: np.ndarray | None = None,
-                  doubt: float = 0.0) -> None:
+                  doubt: float = 0.0, rest: np.ndarray | None = None, lead=None, commanded: float | None = None
+                  ) -> None:
         """Land at c, or first fly to a cell within `_ESCAPE` legal moves of it (the shortest way); in 3D only
         where nothing is known below, else along the nearest way to such a cell. With `start`, the vehicle
-        first flies from there (known within `doubt`) to c."""
-        lead = [] if start is None else [c]
-        origin = self.centre(c) if start is None else start
+        first flies from there (known within `doubt`) to c; with `rest`, it is in c resting there (a
+        continuous move's braking ends beyond the cell centre) and flies on (or lands) from there; `lead` as
+        in `build`."""
+        first = [] if start is None else [c]
+        origin = (self.centre(c) if rest is None else rest) if start is None else start
         paths = _paths(self.plan, c, self.s.known, _ESCAPE)
         found = False
         for n, path in paths.items():
             if _clear_below(self.known, n):
                 found = True
-                self.build(f"{tag}{'land' if n == c else 'escape'}", halt, origin, t_c, pre, lead + path, n, doubt)
+                self.build(f"{tag}{'land' if n == c else 'escape'}", halt, origin, t_c, pre, first + path, n, doubt,
+                           lead, commanded)
         if not found and self.plan.world.grid.dims == 3:
             path = _column_path(self.plan, c, self.s.known, self.known)
             if path:
-                self.build(f"{tag}to-column", halt, origin, t_c, pre, lead + path, path[-1], doubt)
+                self.build(f"{tag}to-column", halt, origin, t_c, pre, first + path, path[-1], doubt, lead,
+                           commanded)
 
     def candidates(self, can_halt: bool) -> list[Manoeuvre]:
-        s, vp, grid = self.s, self.vp, self.plan.world.grid
-        v = np.asarray(s.velocity, dtype=np.float64)
-        speed = float(np.linalg.norm(v))
-        stop = s.truth + v * (speed / (2 * vp.plan_accel))  # where braking at plan_accel ends
-        t_stop = s.t0 + speed / vp.plan_accel
+        s, grid = self.s, self.plan.world.grid
+        none = (np.zeros(0), np.zeros((0, 3)), np.zeros(0))
+        stop, t_stop, braking, doubt = self.stop()
+        # a halt's braking: a `prefix` when predicted (the model's check skips it, as the move it interrupts),
+        # else the vehicle's own samples, checked with the rest (a continuous move's may leave that move's line)
+        pre_stop, lead_stop = (braking, None) if doubt else (none, braking)
+        t_after = self.after(t_stop)  # the mission's next command after the halt
+        rest, t_rest, sent, pre, lead = self.finish()
         if s.phase == "taking_off":
             if can_halt:  # down the column it came up
-                self.build("reverse-climb", True, stop, t_stop, self.prefix(s.truth, stop, t_stop), [], s.cell,
-                           self.track)
-            self.from_cell(s.cell, s.target_end, self.prefix(s.truth, s.target, s.target_end), "climb-then-", False)
+                self.build("reverse-climb", True, stop, t_after, pre_stop, [], s.cell, doubt, lead_stop)
+            self.from_cell(s.cell, t_rest, pre, "climb-then-", False, rest=rest, lead=lead, commanded=sent)
         elif s.busy:
-            self.from_cell(s.cell, s.target_end, self.prefix(s.truth, s.target, s.target_end), "", False)
+            self.from_cell(s.cell, t_rest, pre, "", False, rest=rest, lead=lead, commanded=sent)
             if can_halt:
-                pre = self.prefix(s.truth, stop, t_stop)
                 if _footprint_clear(self.known, stop, s.tube + self.track, grid.cell_size):
-                    self.build("halt-land", True, stop, t_stop, pre, [], _cell_of(stop, grid), self.track)
+                    self.build("halt-land", True, stop, t_after, pre_stop, [], _cell_of(stop, grid), doubt,
+                               lead_stop)
                 if s.previous != s.cell:
-                    self.from_cell(s.previous, t_stop, pre, "back-", True, start=stop, doubt=self.track)
+                    self.from_cell(s.previous, t_after, pre_stop, "back-", True, start=stop, doubt=doubt,
+                                   lead=lead_stop)
+        elif s.ahead is not None:  # the move is over; a continuous one may still brake beyond the cell centre
+            self.from_cell(s.cell, t_rest, pre, "", False, rest=rest, lead=lead, commanded=sent)
         else:
-            self.from_cell(s.cell, s.t0, (np.zeros(0), np.zeros((0, 3)), np.zeros(0)), "", False)
+            self.from_cell(s.cell, s.t0, none, "", False)
         if not self.out:  # no way to a cell known clear below: where it is, at the end of its move
-            self.build("land-here", False, s.target, max(s.target_end, s.t0),
-                       self.prefix(s.truth, s.target, s.target_end), [], s.cell)
+            self.build("land-here", False, rest, t_rest, pre, [], s.cell, lead=lead, commanded=sent)
         return self.out
 
 

@@ -1150,7 +1150,8 @@ class _Flight:
 
     def _situation(self) -> Situation:
         """What the fail-safe knows at the alarm: the vehicle's estimate and velocity, its move, the model's
-        cells, and each obstacle as the monitor sees it (the ground truth, or its lidar track)."""
+        cells, and each obstacle as the monitor sees it (the ground truth, or its lidar track); with a vehicle
+        that exposes its reference (``reference_state``), that reference now and ahead to where it rests."""
         port, t, vp = self.port, self.port.time, self.vp
         start = [p for _, _, p in self.references[-2:-1]]
         if port.phase == Phase.TAKING_OFF:
@@ -1158,6 +1159,15 @@ class _Flight:
         else:
             span = move_time(vp, float(np.linalg.norm(np.subtract(self.reference, start[0])))) if start else 0.0
         end = self.references[-1][0] + vp.sim_dt + span if self.references and port.busy else t
+        state = getattr(port, "reference_state", None)  # the point mass's and RotorPy's own reference
+        reference = velocity = ahead = None
+        if state is not None:
+            reference, velocity = state()
+            if port.busy:
+                end = port.move_end
+            rest = port.rest_time
+            times = np.append(np.arange(t, rest - 1e-9, vp.sim_dt), rest) if rest > t else np.array([t])
+            ahead = (times, np.array([state(x)[0] for x in times]))
         named = intruder_of(self.alarm.event) if self.alarm.kind == "environment" else None
         bodies = []
         for tr in self.tracks:
@@ -1172,7 +1182,8 @@ class _Flight:
         return Situation(t, port.estimate(), self.velocity, port.phase.value, port.busy,
                          np.asarray(self.reference, dtype=np.float64), end, self.cell,
                          self.world.cell_of(start[0]) if start else self.cell, vp.radius + tracking, bodies,
-                         frozenset(self.reported) | frozenset(self.detected))
+                         frozenset(self.reported) | frozenset(self.detected), reference, velocity, ahead,
+                         self.tick_steps * vp.sim_dt)
 
     def _landing_steps(self) -> int:
         return round((self.vp.takeoff_height / self.vp.land_rate + 2 * self.period) / self.vp.sim_dt) + \

@@ -593,6 +593,23 @@ class Vehicle:
         move that ended moving)."""
         return bool(self._segments) and self._segments[-1].t_end > self._t + _SAME_TIME
 
+    @property
+    def move_end(self) -> float:
+        """When the last move queued ends (s; now when none is): `busy` until then."""
+        return max(self._segments[-1].t_end, self._t) if self._segments else self._t
+
+    @property
+    def rest_time(self) -> float:
+        """When the reference point comes to rest if no move follows (s): the last move's end, or the end of
+        its braking (`fly_through`, `halt`)."""
+        return max(self._segments[-1].t_rest, self._t) if self._segments else self._t
+
+    def reference_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The reference point's position (m) and velocity (m/s) at time `t` (default now; a later time: if no
+        move is added before then), copies. `halt` brakes from its state now."""
+        pos, vel = self._reference(self._t if t is None else float(t))
+        return pos.copy(), vel.copy()
+
     def takeoff(self) -> None:
         """Climb vertically to ``takeoff_height`` at ``climb_rate``; the phase is ``flying`` at the top."""
         if self._phase not in (Phase.GROUNDED, Phase.LANDED):

@@ -377,6 +377,18 @@ class RotorPyVehicle:
         self._reference.plan(below, self._t, self.params.land_rate)
         self._phase = Phase.LANDING
 
+    @property
+    def move_end(self) -> float:
+        segs = self._reference.segments
+        return max(segs[-1].t_end, self._t) if segs else self._t
+
+    rest_time = move_end  # rest to rest (and a halt's brake): at rest when the last move ends
+
+    def reference_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The reference's position (m) and velocity (m/s) at `t` (default now; later: if no move is added)."""
+        pos, vel = self._reference.at(self._t if t is None else float(t))
+        return pos.copy(), vel.copy()
+
     def halt(self) -> np.ndarray:
         """Brake the reference to rest along its line from where it is (a climb too) and hover there; returns
         that point."""

@@ -89,6 +89,18 @@ class SimVehicle:
     def land(self) -> None:
         self.vehicle.land(margin=self.estimator.allowance)
 
+    @property
+    def move_end(self) -> float:
+        return self.vehicle.move_end
+
+    @property
+    def rest_time(self) -> float:
+        return self.vehicle.rest_time
+
+    def reference_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The vehicle's reference at `t` (`Vehicle.reference_state`; a reference not yet taken is not in it)."""
+        return self.vehicle.reference_state(t)
+
     def halt(self) -> np.ndarray:
         """Brake to a hover (`Vehicle.halt`), forgetting a reference not yet taken; where the reference rests."""
         self._pending = None
