@@ -272,3 +272,55 @@ def test_rotorpy_halts_a_climb_within_its_envelope():
     accel = max(float(np.linalg.norm(s.acceleration, axis=1).max()) for s in runs)
     assert speed <= env.max_speed and accel <= env.max_accel
     assert np.allclose(port.truth()[:2], (1.5, 1.5), atol=port.bound)
+
+
+@pytest.mark.parametrize("name, k, at, halts", [
+    ("nav_trap", 0, 6.0, True),       # the alarm mid-move: it halts (from the continuous move) and flies back
+    ("nav_crossing", 0, 6.0, False),  # mid-move: it finishes the move, brakes past the cell centre, lands there
+    ("nav_crossing", 0, 3.0, False),  # between moves: it escapes
+])
+def test_the_failsafe_flown_on_the_continuous_reference_stays_clear_and_in_its_tube(name, k, at, halts, tmp_path,
+                                                                                      monkeypatch):
+    """With the continuous reference (the default), an obstacle diverted at `at`: the fail-safe flies what it
+    sampled. The oracle: the truth, at every integration step from the alarm to touchdown, within the proved
+    tracking error plus the sample's slack of the chosen manoeuvre's reference at that time (the samples
+    either side of it); no collision, the true bodies apart, and the vehicle within its limits."""
+    mission = load_mission(ROOT / "models" / f"{name}.py")
+    seen = {}
+    real = flight.plan_failsafe
+
+    def spy(situation, *args, **kw):
+        seen["situation"] = situation
+        seen["best"], considered = real(situation, *args, **kw)
+        return seen["best"], considered
+
+    monkeypatch.setattr(flight, "plan_failsafe", spy)
+    log = tmp_path / "continuous.jsonl"
+    config = MissionConfig(seed=int(at), deviations=((k, at, None),))
+    assert config.reference == "continuous"
+    r = fly(mission, config, record=log)
+    header = rows(log)[0]
+    assert header["reference"] == "continuous" and header["pass_speed"] > 0
+    assert r.outcome == "failsafe" and r.collision is None and r.min_clearance > 0
+    s, m = seen["situation"], seen["best"]
+    assert m.halt == halts and any(e == "failsafe halt" for _, e, _ in r.references) == halts
+    assert s.reference is not None and s.ahead is not None  # the point mass exposes its reference
+    track = s.tube - config.vehicle.radius
+    pre = m.checked_from
+    samples = [x for x in rows(log) if x["type"] == "sample" and x["t"] >= s.t0 and x["truth"][2] > 0]
+    ts, truth = np.array([x["t"] for x in samples]), np.array([x["truth"] for x in samples])
+    assert len(ts) > 100 and np.allclose(np.diff(ts), config.vehicle.sim_dt)  # every integration step
+    worst = -math.inf
+    for t, x in zip(ts, truth, strict=True):
+        near = [np.linalg.norm(m.points[:pre] - x, axis=1) - m.slack[:pre]] if pre and t <= m.times[pre - 1] else []
+        tt = m.times[pre:]
+        j = int(np.searchsorted(tt, t))
+        pick = np.abs(tt - t) <= config.vehicle.sim_dt / 2 + 1e-9
+        pick[max(j - 1, 0):j + 1] = True
+        near.append(np.linalg.norm(m.points[pre:][pick] - x, axis=1) - m.slack[pre:][pick])
+        worst = max(worst, float(np.concatenate(near).min()) - track)
+    assert worst <= 0, f"the truth left the sampled manoeuvre's tube by {worst:.3f} m"
+    if halts:  # where halt() said the reference rests is in the sampled manoeuvre (it brakes to there)
+        stop = np.array(next(p for _, e, p in r.references if e == "failsafe halt"))
+        assert np.linalg.norm(m.points[pre:] - stop, axis=1).min() <= 1e-4  # the log rounds to 0.1 mm
+    assert r.top_speed <= config.vehicle.max_speed and r.top_accel <= config.vehicle.max_accel + 1e-9

@@ -284,3 +284,98 @@ def test_invalid_continuous_calls_name_the_argument():
     with pytest.raises(InvalidArgument, match="pass_speed"):
         replace(RefinementParams.from_vehicle(P, dims=2), pass_speed=math.nan)
     assert flying.phase == Phase.FLYING
+
+
+def _fly_and_halt(walk, halt_after):
+    """Fly `walk` continuously (one `fly_through` a period, nothing after the last) at 1 ms steps and call
+    `halt` `halt_after` seconds after the last move started; then fly on 0.6 s. Returns the reference sampled
+    at every 1 ms step (position only: `Vehicle.reference`), its times, the index of the halt, what `halt`
+    returned, the truth's speeds and accelerations, its distance from the reference, the vehicle, and whether
+    it was busy and where it would have come to rest just before the halt."""
+    rp = RefinementParams.from_vehicle(P, dims=2)
+    w = default_pass_speed(rp)
+    vehicle = Vehicle(P, centre(walk[0], 1.0), airborne=True, axes=2)
+    dt = P.sim_dt / FINE
+    refs, times, speeds, accels, gaps = [vehicle.reference], [vehicle.time], [], [], []
+
+    def step():
+        vehicle.step(dt)
+        refs.append(vehicle.reference)
+        times.append(vehicle.time)
+        speeds.append(float(np.linalg.norm(vehicle.velocity)))
+        accels.append(float(np.linalg.norm(vehicle.acceleration)))
+        gaps.append(float(np.linalg.norm(vehicle.position - vehicle.reference)))
+
+    moves = exits(walk, w)
+    for k, (v, b) in enumerate(zip(moves, walk[1:], strict=True)):
+        vehicle.fly_through(centre(b, 1.0), v)
+        for _ in range(STEPS * FINE if k < len(moves) - 1 else round(halt_after / dt)):
+            step()
+    at = len(refs) - 1
+    before = (vehicle.busy, vehicle.rest)
+    stop = vehicle.halt()
+    for _ in range(round(0.6 / dt)):
+        step()
+    return np.array(refs), np.array(times), at, stop, speeds, accels, gaps, vehicle, before
+
+
+@pytest.mark.parametrize("walk, after, where", [
+    ([(2, 3), (3, 3), (4, 3), (4, 4)], 0.8, "flow"),           # a turn, in the middle of its move
+    ([(3, 3), (4, 3), (5, 3), (4, 3)], 0.3, "flow"),           # a reversal, while it ramps back
+    ([(2, 2), (3, 3), (4, 4)], 0.5 * STEPS * P.sim_dt, "flow"),  # a diagonal run
+    ([(2, 3), (3, 3), (4, 3)], STEPS * P.sim_dt + 0.06, "tail"),  # after the last move: in its braking tail
+], ids=["turn", "reversal", "diagonal", "braking-tail"])
+def test_halt_brakes_a_continuous_move_from_where_the_reference_is_within_the_limits(walk, after, where):
+    """`Vehicle.halt` in the middle of a `_Flow` move or in its braking tail. The oracle is the reference sampled
+    every millisecond (its position only) and the truth at the same steps: the reference's velocity at the halt
+    by finite differences, the closed-form stop p + v|v|/2a at ``plan_accel``; after the halt the reference runs
+    straight to that point, its speed and acceleration (finite differences, across the halt too) within
+    ``plan_speed`` and ``plan_accel``, rests where `halt` said, and the true vehicle keeps its limits and stays
+    within the tracking bound of the reference."""
+    refs, times, at, stop, speeds, accels, gaps, vehicle, (busy, rest) = _fly_and_halt(walk, after)
+    dt = np.diff(times)
+    vel = np.diff(refs, axis=0) / dt[:, None]  # vel[i]: over (times[i], times[i + 1])
+    assert busy == (where == "flow")  # in the move, or past its end (no move follows: it brakes)
+    if where == "tail":
+        end = centre(walk[-1], 1.0)
+        assert not np.allclose(vel[at - 1], 0.0) and refs[at][0] > end[0] + 1e-3  # braking beyond the centre
+        # along the line at plan_accel it stops short of the tail's own rest (per axis at plan_accel / sqrt 2)
+        assert end[0] < refs[at][0] < stop[0] < rest[0] and np.allclose(stop[1:], end[1:])
+    v0 = vel[at - 1] + (vel[at - 1] - vel[at - 2]) / 2  # the velocity at the halt, extrapolated half a step
+    speed = float(np.linalg.norm(v0))
+    assert speed > 0.1
+    expected = refs[at] + v0 * speed / (2 * P.plan_accel)
+    assert np.allclose(stop, expected, atol=2e-4), (stop, expected)
+    # after the halt: straight from where the reference was to the stop, then at rest there
+    after_halt = refs[at:]
+    line = (stop - refs[at]) / np.linalg.norm(stop - refs[at])
+    off_line = after_halt - refs[at] - np.outer((after_halt - refs[at]) @ line, line)
+    assert np.abs(off_line).max() <= 1e-9
+    assert np.allclose(after_halt[-1], stop, atol=1e-12) and np.allclose(vehicle.rest, stop)
+    rests = np.flatnonzero(np.linalg.norm(after_halt - stop, axis=1) <= 1e-12)[0]
+    assert times[at + rests] - times[at] == pytest.approx(speed / P.plan_accel, abs=2e-3)
+    # the limits, by finite differences over the whole flight (the halt included: the velocity is continuous)
+    assert np.linalg.norm(vel, axis=1).max() <= P.plan_speed + 1e-9
+    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / dt[1:]
+    assert acc.max() <= P.plan_accel + 1e-6
+    assert max(speeds) <= P.max_speed and max(accels) <= P.max_accel + 1e-9
+    assert max(gaps) <= BOUND
+    assert not vehicle.busy and vehicle.phase == Phase.FLYING
+
+
+def test_a_second_halt_while_braking_keeps_the_stop():
+    """Halting again while a halt brakes (a `_Brake` segment) brakes on from where the reference is, along
+    the same line at the same rate: the same stop."""
+    vehicle = Vehicle(P, centre((2, 3), 1.0), airborne=True, axes=2)
+    w = default_pass_speed(RefinementParams.from_vehicle(P, dims=2))
+    vehicle.fly_through(centre((3, 3), 1.0), (w, 0.0, 0.0))
+    for _ in range(STEPS // 2):
+        vehicle.step(P.sim_dt)
+    first = vehicle.halt()
+    vehicle.step(P.sim_dt)
+    assert vehicle.busy
+    second = vehicle.halt()
+    assert np.allclose(first, second, atol=1e-12)
+    while vehicle.busy:
+        vehicle.step(P.sim_dt)
+    assert np.allclose(vehicle.reference, first, atol=1e-12)
