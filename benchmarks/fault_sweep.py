@@ -17,8 +17,9 @@ meeting. ``tracking unnoticed`` counts missions whose true position, sampled at 
 from where the reference may be further than the preflight's tracking error before any alarm: rest to rest, the
 segment between its last two references; with the continuous reference (the default), the box of those two
 references grown on every axis by the braking distance from the pass speed, w²/2a (tests/test_flow.py checks
-that the reference stays in it). The table (markdown) is what docs/FAULTS.md shows; ``--jobs`` spreads the
-missions over processes.
+that the reference stays in it); after a fail-safe's halt, the box of the interrupted move's references and
+the halt's point, grown (or, rest to rest, the segment from where that move started). The table (markdown)
+is what docs/FAULTS.md shows; ``--jobs`` spreads the missions over processes.
 
 ``--vehicle rotorpy`` flies RotorPy's quadrotor (``--airframe``) with its airframe's rating
 (`bpverify.runtime.commands.vehicle_params`), in gusts up to the gust it is rated for instead of 2 m/s;
