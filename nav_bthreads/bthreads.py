@@ -29,8 +29,8 @@ from .events import (
 from .plan import NavPlan
 
 __all__ = ["navigator", "mission", "rounds", "battery", "no_static_collision", "geofence", "min_height",
-           "no_collision", "keep_clear", "potential_field", "patrol", "roamer", "operator_link", "lidar",
-           "steps_of"]
+           "no_collision", "keep_clear", "potential_field", "schedule_planner", "patrol", "roamer", "operator_link",
+           "lidar", "steps_of"]
 
 
 def steps_of(k: int) -> EventSet:
@@ -46,7 +46,8 @@ def navigator(plan: NavPlan):
     obey operator commands and the battery, replan when a hidden obstacle is seen or when the potential
     field holds the UAV in a local minimum: `stall_rounds` rounds without a new least cost-to-go (hovering
     or oscillating in front of the field) make it request ``replan(c)`` and plan on with the trapping cells
-    (`NavPlan.trap_cells`) blocked, once per mission."""
+    (`NavPlan.trap_cells`) blocked, once per mission. With the space-time planner (`NavOptions.timing`) its
+    moves and hovers cost nothing here: `schedule_planner` gives them their costs."""
     yield sync(request=TAKEOFF)
     cell, target, known, trap, hold = plan.flight_start, plan.flight_goal, frozenset(), frozenset(), 0
     best, stall = math.inf, 0  # the least cost-to-go reached since the plan last changed, rounds since then
@@ -213,6 +214,25 @@ def potential_field(plan: NavPlan, k: int):
     here = cells[0]
     while True:
         here = (yield sync(wait_for=steps_of(k), cost=plan.field_costs(here))).data[1]
+
+
+@bthread
+def schedule_planner(plan: NavPlan):
+    """The space-time planner: it counts the rounds (the ticks), and so knows where every patrol is in each
+    one; each round it gives every move and hover its cost g + V(t + 1, n), the cost-to-go over space and
+    time of the cell the action ends in (`NavPlan.timing_costs`), for the target (home once the battery sent
+    the UAV there) over the map as the lidar made it known. The navigator requests the legal actions; the
+    sum of their costs and the fields' is what the priority strategy minimises."""
+    t, target, known, last = 0, plan.flight_goal, frozenset(), plan.battery
+    while True:
+        e = yield plan.timing_sync(t, target, known)
+        if e == TICK:
+            t = min(t + 1, last)
+        elif e == BATTERY_LOW:
+            target = plan.flight_home
+        else:
+            known = known | {e.data[0]}
+        del e
 
 
 # -- the environment -------------------------------------------------------------------------------------

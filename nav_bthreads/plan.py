@@ -2,8 +2,11 @@
 
 The path-planning b-thread's costs are the seed's f(n) = g(n) + h(n): for a move c → n, the step cost
 plus the planner's exact cost-to-go h from n to the target (a Dijkstra search backwards from the target
-over the *known* map, which A* with the admissible octile heuristic agrees with). Tables are computed
-once per (target, known obstacles, trap) and shared by every replay of the compiler.
+over the *known* map, which A* with the admissible octile heuristic agrees with). With `NavOptions.timing`
+the cost-to-go is over space and time instead (`NavPlan.space_time`): the patrols' schedules fix where
+each one is in every round, so a backward pass over the rounds gives V(t, n), the least cost from cell n
+at round t to landing at the target, and a move costs g + V(t + 1, n). Tables are computed once per
+(target, known obstacles, trap) and shared by every replay of the compiler.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import heapq
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+
+import numpy as np
 
 from bpverify import Event, EventSet, Memo, Sync, sync
 from bpverify.errors import InvalidArgument
@@ -27,6 +32,9 @@ Cell = tuple[int, ...]
 HOVER_COST = 1.5  # hovering costs more than a straight move: waiting is a last resort
 DETOUR_LAND_COST = 1000.0  # landing away from the target: only when nothing else is enabled
 HOLD_MOVE_COST = 100.0  # moving while holding: only when hovering is blocked
+WAIT_COST = 1.0  # space-time planner: a round of hovering costs what a straight move does (a round of flight)
+LATE_COST = 500.0  # space-time planner: not landed at the target by the horizon (below DETOUR_LAND_COST)
+ROAM_COST = 100.0  # space-time planner: an action sweeping a roamer's region (any way around is cheaper)
 
 
 ENDINGS = {  # the endings a mission may accept besides landing at the goal (`NavOptions.accept`)
@@ -49,6 +57,7 @@ class NavOptions:
     battery: int | None = None  # rounds of flight; None: enough for the mission plus the way home
     battery_margin: int = 6  # rounds kept, beyond the longest way home, when the return starts
     replan: bool = False  # detect local minima of the field and replan around them (one replan)
+    timing: bool = False  # plan over space and time: the patrols' schedules in the cost-to-go (`NavPlan.space_time`)
     stall_rounds: int = 3  # rounds without progress that count as a local minimum
     accept: tuple[str, ...] = ()  # endings besides landing at the goal the mission accepts (`ENDINGS`)
     hold_rounds: int = 2  # rounds a "hold" command hovers
@@ -69,6 +78,10 @@ class NavOptions:
         if unknown:
             raise ValueError(f"NavOptions.accept: unknown ending(s) {', '.join(unknown)}; the endings are "
                              f"{', '.join(ENDINGS)}")
+        if self.timing and (self.replan or self.operator):
+            raise ValueError("NavOptions.timing plans over space and time for the goal and the way home: it does "
+                             "not combine with replan (the field's local minima are in its cost-to-go) or with "
+                             "operator commands")
 
 
 @dataclass(eq=False)
@@ -83,6 +96,7 @@ class NavPlan:
         self._syncs = Memo()
         self._views = Memo()
         self._steps = Memo()
+        self._timing = Memo()
         if self.world.grid.dims == 3:
             self.flight_start = self.world.start[:2] + (max(self.world.start[2], self.options.min_height),)
         else:
@@ -220,20 +234,32 @@ class NavPlan:
     # -- the navigation b-thread's sync statements --------------------------------------------------
     def nav_sync(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
                  holding: bool) -> Sync:
-        """What the navigator requests at `cell`: every action of `action_costs`, with those costs; it waits
+        """What the navigator requests at `cell`: every action of `nav_costs`, with those costs; it waits
         for `nav_waits`."""
         key = (cell, target, known, trap, holding)
         s = self._syncs.get(key)
         if s is None:
-            cost = self.action_costs(cell, target, known, trap, holding)
+            cost = self.nav_costs(cell, target, known, trap, holding)
             s = self._syncs[key] = sync(request=list(cost), wait_for=self.nav_waits, cost=cost)
         return s
 
     def action_costs(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
-                     holding: bool) -> dict[Event, float]:
-        """The planner's cost of every UAV action at `cell`: a move c -> n costs step(c, n) + h(n); hovering
+                     holding: bool, round_: int) -> dict[Event, float]:
+        """The planner's cost of every UAV action at `cell` in round `round_` (take-off is round 0): the
+        navigator's `nav_costs`, plus — with the space-time planner (`timing`) — `timing_costs`. The
+        b-threads' costs add up to these (with the potential field's), and the conventional navigator uses them."""
+        cost = self.nav_costs(cell, target, known, trap, holding)
+        if self.timing:
+            extra = self.timing_costs(round_, target, known)
+            cost = {ev: c + extra.get(ev, 0.0) for ev, c in cost.items()}
+        return cost
+
+    def nav_costs(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
+                  holding: bool) -> dict[Event, float]:
+        """The navigator's cost of every UAV action at `cell`: a move c -> n costs step(c, n) + h(n); hovering
         HOVER_COST + h(c); landing at the target 0, anywhere else DETOUR_LAND_COST (a fail-safe). `target`
-        None means "land now"; `trap` cells are blocked (a replan out of a local minimum)."""
+        None means "land now"; `trap` cells are blocked (a replan out of a local minimum). With the space-time
+        planner (`timing`) moves and hovers cost 0 here: their costs are `timing_costs`."""
         cost: dict[Event, float] = {}
         if target is None:
             h = {cell: 0.0}
@@ -241,14 +267,112 @@ class NavPlan:
             h = self.distances(target, known, trap - {cell})
             if cell not in h:  # the trap cuts the UAV off the target: plan without it
                 h = self.distances(target, known)
-        here = h.get(cell, math.inf)
+        here, timed = h.get(cell, math.inf), self.timing
         for n, step in self.steps(cell, known, trap - {cell}):
             if n in h:
-                cost[move(cell, n)] = (HOLD_MOVE_COST if holding or target is None else 0.0) + step + h[n]
-        base = 0.0 if math.isinf(here) else here
-        cost[hover(cell)] = (0.0 if holding else HOVER_COST) + base
+                cost[move(cell, n)] = 0.0 if timed else (HOLD_MOVE_COST if holding or target is None else 0.0) + \
+                    step + h[n]
+        base = 0.0 if math.isinf(here) or timed else here
+        cost[hover(cell)] = (0.0 if holding or timed else HOVER_COST) + base
         cost[land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
         return cost
+
+    # -- the space-time planner ------------------------------------------------------------------------
+    @cached_property
+    def timing(self) -> bool:
+        """Whether the space-time planner plans: `NavOptions.timing`, with dynamic obstacles and the avoidance
+        b-threads in the model (without them the planner is the seed's g + h alone, as its ablations ask)."""
+        return self.options.timing and self.options.avoidance and bool(self._routes)
+
+    def horizon(self, target: Cell) -> int:
+        """The first round in which the UAV can no longer land at `target`: at the goal, the round the battery
+        sends it home; at home, the round its battery is empty."""
+        return self.battery - (self.low_threshold if target == self.flight_goal else 0)
+
+    def timing_costs(self, round_: int, target: Cell, known: frozenset[Cell]) -> dict[Event, float]:
+        """The space-time cost of every move and hover on the known map in round `round_`: its own cost (a
+        move's length, a hover WAIT_COST, ROAM_COST more if it sweeps a roamer's region) plus the cost-to-go
+        V(round_ + 1, n) from the cell n it ends in (`space_time`; from the horizon on, the horizon's)."""
+        key = ("costs", round_, target, known)
+        hit = self._timing.get(key)
+        if hit is None:
+            events, _, end, own, values = self.space_time(target, known)
+            row = values[min(round_ + 1, len(values) - 1)]
+            hit = self._timing[key] = dict(zip(events, (own + row[end]).tolist(), strict=True))
+        return hit
+
+    def timing_sync(self, round_: int, target: Cell, known: frozenset[Cell]) -> Sync:
+        """The space-time planner b-thread's wait for the next round, the target and the lidar, with the
+        round's `timing_costs`."""
+        key = ("sync", round_, target, known)
+        hit = self._timing.get(key)
+        if hit is None:
+            hit = self._timing[key] = sync(wait_for=(TICK, BATTERY_LOW, *(seen(c) for c in sorted(self.hidden))),
+                                           cost=self.timing_costs(round_, target, known))
+        return hit
+
+    def space_time(self, target: Cell, known: frozenset[Cell]) -> tuple:
+        """The space-time cost-to-go to landing at `target` over the known map, by a backward pass over the
+        rounds: (events, start cell index, end cell index, own cost per event, V) with V[t, i] the least cost
+        from cell i (of the cells that reach `target`, sorted) at the start of round t.
+
+        In round t every patrol k is at position t mod len(schedule k), so the actions its keep-clear b-thread
+        blocks (`blocked_by`) and its potential field (`field_costs`) are known: V(t, c) is the least, over the
+        actions from c not blocked in round t, of own cost + U + V(t + 1, end), or 0 for landing at `target`.
+        It is at most LATE_COST + h(c), which is also its value at the horizon (`horizon`): reaching the
+        target in time is worth any wait or detour, but a cell without a way in time still has a cost-to-go.
+        Roamers move nondeterministically: their fields are not planned, and their regions cost ROAM_COST."""
+        key = ("table", target, known)
+        hit = self._timing.get(key)
+        if hit is not None:
+            return hit
+        h = self.distances(target, known)
+        cells = sorted(h)
+        index = {c: i for i, c in enumerate(cells)}
+        roam = self._roam_actions
+        events, start, end, own = [], [], [], []
+        for c in cells:
+            for n, step in [*((n, s) for n, s in self.steps(c, known, frozenset()) if n in index), (c, None)]:
+                ev = move(c, n) if step is not None else hover(c)
+                events.append(ev)
+                start.append(index[c])
+                end.append(index[n])
+                own.append((WAIT_COST if step is None else step) + (ROAM_COST if ev in roam else 0.0))
+        where = {ev: i for i, ev in enumerate(events)}
+        start_a, end_a, own_a = np.array(start), np.array(end), np.array(own)
+        cap = LATE_COST + np.array([h[c] for c in cells])
+        terms = {}  # (patrol, position): (indices it blocks, indices of its field, the field's values)
+        for k, (kind, schedule) in enumerate(self._routes):
+            for pos in range(len(schedule)) if kind == "patrol" else ():
+                blocked = self.blocked_by(k, pos) if self.options.safety else ()
+                field = self.field_costs(schedule[pos]) if self.options.avoidance else {}
+                hits = [(where[ev], u) for ev, u in field.items() if ev in where]
+                terms[k, pos] = (np.array([where[ev] for ev in blocked if ev in where], dtype=np.intp),
+                                 np.array([i for i, _ in hits], dtype=np.intp), np.array([u for _, u in hits]))
+        horizon = max(1, self.horizon(target))
+        values = np.empty((horizon + 1, len(cells)))
+        values[horizon] = cap
+        for t in range(horizon - 1, -1, -1):
+            q = own_a + values[t + 1][end_a]
+            for k, (kind, schedule) in enumerate(self._routes):
+                if kind == "patrol":
+                    _, at, u = terms[k, t % len(schedule)]
+                    q[at] += u
+            for k, (kind, schedule) in enumerate(self._routes):
+                if kind == "patrol":
+                    q[terms[k, t % len(schedule)][0]] = math.inf
+            best = cap.copy()
+            best[index[target]] = 0.0
+            np.minimum.at(best, start_a, q)
+            values[t] = best
+        hit = self._timing[key] = (tuple(events), start_a, end_a, own_a, values)
+        return hit
+
+    @cached_property
+    def _roam_actions(self) -> frozenset[Event]:
+        """The moves and hovers that sweep a cell of some roamer's region: all its keep-clear b-thread may block."""
+        return frozenset().union(*(self.moves_touching(self.zone(k)) for k, (kind, _) in enumerate(self._routes)
+                                   if kind == "roam"))
 
     @cached_property
     def nav_waits(self) -> tuple[Event, ...]:

@@ -21,6 +21,7 @@ from .bthreads import (
     potential_field,
     roamer,
     rounds,
+    schedule_planner,
 )
 from .plan import ENDINGS, NavOptions, NavPlan
 from .worlds import World
@@ -50,6 +51,8 @@ def navigation_program(world: World, options: NavOptions | None = None, name: st
             bts.append(_named(keep_clear(plan, k), f"keep_clear({k})"))
         if opts.avoidance:
             bts.append(_named(potential_field(plan, k), f"potential_field({k})"))
+    if plan.timing:
+        bts.append(_named(schedule_planner(plan), "schedule_planner"))
     if opts.operator:
         bts.append(_named(operator_link(plan), "operator"))
     if plan.hidden:

@@ -7,9 +7,11 @@ obstacle `density` (`source="random"`, 2D or 3D). Start and goal are drawn among
 map's largest connected part so that their optimal distance is at least half the crop's size. Then:
 
 - ``movers`` patrols (1-4) whose routes cross the optimal route: a straight line of free cells across it,
-  flown there and back, with a random phase and a random speed (the lap a whole number of control
-  periods, as `NavPlan.schedule` needs);
-- ``roamers``: random walkers in a 3 x 3 region on the optimal route;
+  meeting it in the crossing cell alone (a line stops short of any other cell of the route, so that no
+  patrol flies along it), flown there and back, with a random phase and a random speed (the lap a whole
+  number of control periods, as `NavPlan.schedule` needs);
+- ``roamers``: random walkers in a 3 x 3 region on the optimal route that does not cut the start from the
+  goal (some route at flight level keeps out of the region; the region may still force a detour);
 - ``hidden`` static obstacles on the optimal route that only the lidar finds (the map shows them free).
 
 Cells near the start and the goal stay clear of all of them. The scenario's `describe` is what an
@@ -41,6 +43,7 @@ _PERIOD = 2.0  # s: the control period the patrols' laps are whole multiples of 
 _TRIES = 200
 _MIN_LINE = 4  # cells in a patrol's line: a shorter one in a corridor would bar it for good
 _LINES = {2: ((1, 0), (0, 1)), 3: ((1, 0, 0), (0, 1, 0))}  # the directions a patrol's line may take
+_FLIGHT_LEVEL = 1  # 3D: the lowest level the UAV flies at (the models' NavOptions.min_height)
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,8 @@ def _draw(rng: np.random.Generator, seed: int, source: str, dims: int, size: int
             return None
         centre = choices[int(rng.integers(len(choices)))]
         region = [c for c in _near(known, centre, 1) if known.passable(c)]
+        if _cuts(known, start, goal, region):
+            return None
         region.remove(centre)
         regions.append([centre, *region])
         taken |= {n for c in region for n in _near(known, c, 1)}
@@ -205,10 +210,20 @@ def _largest_part(grid: Grid, free: list[tuple[int, ...]]) -> list[tuple[int, ..
     return sorted(c for c in free if labels[c] == best)
 
 
+def _cuts(grid: Grid, start: tuple[int, ...], goal: tuple[int, ...], region: list[tuple[int, ...]]) -> bool:
+    """Whether every route from `start` to `goal` sweeps a cell of `region` (in 3D, at flight level)."""
+    blocked = set(region)
+    if grid.dims == 3:
+        start, goal = start[:2] + (_FLIGHT_LEVEL,), goal[:2] + (_FLIGHT_LEVEL,)
+        blocked |= {(x, y, z) for x in range(grid.shape[0]) for y in range(grid.shape[1]) for z in range(_FLIGHT_LEVEL)}
+    return astar(grid, start, goal, blocked_extra=frozenset(blocked)) is None
+
+
 def _patrol(rng: np.random.Generator, grid: Grid, route: tuple, taken: set) -> list[tuple[int, ...]] | None:
     """A cyclic patrol route across `route`: a straight line of free cells through one of its cells,
-    along an axis other than the route's there, up to 4 cells to each side and `_MIN_LINE` in all, flown
-    out and back; None if no crossing has room."""
+    along an axis other than the route's there, up to 4 cells to each side (short of `taken` cells and of
+    the route's other cells) and `_MIN_LINE` in all, flown out and back; None if no crossing has room."""
+    on_route = set(route)
     for i in rng.permutation(np.arange(2, len(route) - 2)):
         here = np.array(route[i])
         if route[i] in taken:
@@ -221,7 +236,7 @@ def _patrol(rng: np.random.Generator, grid: Grid, route: tuple, taken: set) -> l
             side = []
             for k in range(1, int(rng.integers(2, 5)) + 1):
                 c = tuple(int(x) for x in here + sign * k * across)
-                if not grid.passable(c) or c in taken:
+                if not grid.passable(c) or c in taken or c in on_route:
                     break
                 side.append(c)
             sides.append(side)

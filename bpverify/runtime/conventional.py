@@ -2,7 +2,8 @@
 
 It is the experiment's ``conventional`` arm — what a careful engineer writes without behavioral
 programming or model checking. It calls the planner of the b-threads with the same parameters
-(`NavPlan.action_costs`: f = g + h), adds the same potential field (`NavPlan.field_costs` of every obstacle
+(`NavPlan.action_costs`: f = g + h, or with `NavOptions.timing` the same space-time cost-to-go of the
+patrols' schedules, for the round it counts), adds the same potential field (`NavPlan.field_costs` of every obstacle
 where it was last seen), watches for local minima with the same stall rule and replans with the same
 `NavPlan.trap_cells`, returns home on the same battery threshold, and learns the hidden obstacles the lidar
 reports. Instead of the model's schedules it keeps clear of where each obstacle could be: it sees each
@@ -60,6 +61,7 @@ class ConventionalEngine:
         self.seen_at: dict[int, tuple] = {}  # obstacle k: its last reported cell (for the field)
         self.bodies: dict[int, tuple[np.ndarray, float]] = {}  # obstacle k: where it was seen, how far it reaches
         self.hold = 0
+        self.rounds = 0  # UAV actions taken: the index of the round the next one is in (take-off is round 0)
         self.initial = self._snapshot()
 
     # -- the engine interface the mission loop drives ----------------------------------------------------
@@ -87,8 +89,9 @@ class ConventionalEngine:
         ev = self.objects[e]
         plan = self.plan
         if ev == TAKEOFF:
-            self.flying = True
+            self.flying, self.rounds = True, 1
         elif ev.name in ("move", "hover"):
+            self.rounds += 1
             if ev.name == "move":
                 self.cell = tuple(ev.data[1])
             self.hold = max(0, self.hold - 1)
@@ -141,7 +144,7 @@ class ConventionalEngine:
         plan = self.plan
         if self.battery <= 1:  # the last unit: land where it is, as the battery b-thread forces
             return land(self.cell)
-        cost = plan.action_costs(self.cell, self.target, self.known, self.trap, self.hold > 0)
+        cost = plan.action_costs(self.cell, self.target, self.known, self.trap, self.hold > 0, self.rounds)
         for o in self.seen_at.values() if plan.options.avoidance else ():  # the field U of each obstacle
             for ev, u in plan.field_costs(o).items():
                 if ev in cost:
