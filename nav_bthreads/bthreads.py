@@ -182,6 +182,8 @@ def no_collision(plan: NavPlan, k: int):
             if e.name == "land":
                 return
             mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep
+            if patrols:  # only the cells of the patrol's sweep matter, and that is known already
+                mine &= plan.obstacle_sweep(k, pos)
             yield tick
         del e
         there = (yield steps).data[1]
