@@ -170,22 +170,24 @@ def min_height(plan: NavPlan):
 def no_collision(plan: NavPlan, k: int):
     """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet: a roamer's
     cell and the one it moves to, a patrol's cell and the next cell of its route (its front may cross into
-    it in a round it is still reported where it was)."""
+    it in a round it is still reported where it was). A patrol's sweep is known at the start of the round,
+    so its monitor looks only at the actions that sweep a cell of it."""
     first = sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
     tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
     patrols = plan.obstacle_routes()[k][0] == "patrol"
     here, pos = plan.obstacle_routes()[k][1][0], 0  # a patrol's `here` is its schedule's cell at `pos`
     while True:
-        e = yield first
-        mine = frozenset()
-        if e != TICK:  # an action near the obstacle's cells: the round's tick follows
-            if e.name == "land":
-                return
-            mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep
-            if patrols:  # only the cells of the patrol's sweep matter, and that is known already
-                mine &= plan.obstacle_sweep(k, pos)
+        e = yield plan.sweep_watch(k, pos) if patrols else first  # a patrol's: only the actions that may hit it
+        if e.name == "land":
+            return
+        mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep (none: the tick)
+        if patrols:  # only the cells of the patrol's sweep matter, and that is known already
+            mine &= plan.obstacle_sweep(k, pos)
+        if e == TICK:
+            del e
+        else:  # an action near the obstacle's cells: the round's tick follows (the action itself is no state)
+            del e
             yield tick
-        del e
         there = (yield steps).data[1]
         if patrols:
             theirs, pos = plan.obstacle_sweep(k, pos), plan.next_position(k, pos)

@@ -337,8 +337,8 @@ class NavPlan:
                 events.append(ev)
                 start.append(index[c])
                 end.append(index[n])
-                own.append((WAIT_COST if step is None else step) + (ROAM_COST if ev in roam else 0.0))
-        where = {ev: i for i, ev in enumerate(events)}
+                own.append((WAIT_COST if step is None else step) + (ROAM_COST if ev.data in roam else 0.0))
+        where = {ev.data: i for i, ev in enumerate(events)}  # by data: a move's has two cells, a hover's one
         start_a, end_a, own_a = np.array(start), np.array(end), np.array(own)
         cap = LATE_COST + np.array([h[c] for c in cells])
         terms = {}  # (patrol, position): (indices it blocks, indices of its field, the field's values)
@@ -346,9 +346,10 @@ class NavPlan:
             for pos in range(len(schedule)) if kind == "patrol" else ():
                 blocked = self.blocked_by(k, pos) if self.options.safety else ()
                 field = self.field_costs(schedule[pos]) if self.options.avoidance else {}
-                hits = [(where[ev], u) for ev, u in field.items() if ev in where]
-                terms[k, pos] = (np.array([where[ev] for ev in blocked if ev in where], dtype=np.intp),
-                                 np.array([i for i, _ in hits], dtype=np.intp), np.array([u for _, u in hits]))
+                hits = [(i, u) for ev, u in field.items() if (i := where.get(ev.data)) is not None]
+                stops = [i for ev in blocked if (i := where.get(ev.data)) is not None]
+                terms[k, pos] = (np.array(stops, dtype=np.intp), np.array([i for i, _ in hits], dtype=np.intp),
+                                 np.array([u for _, u in hits]))
         horizon = max(1, self.horizon(target))
         values = np.empty((horizon + 1, len(cells)))
         values[horizon] = cap
@@ -369,10 +370,11 @@ class NavPlan:
         return hit
 
     @cached_property
-    def _roam_actions(self) -> frozenset[Event]:
-        """The moves and hovers that sweep a cell of some roamer's region: all its keep-clear b-thread may block."""
-        return frozenset().union(*(self.moves_touching(self.zone(k)) for k, (kind, _) in enumerate(self._routes)
-                                   if kind == "roam"))
+    def _roam_actions(self) -> frozenset[tuple]:
+        """The data of the moves and hovers that sweep a cell of some roamer's region: all its keep-clear
+        b-thread may block."""
+        return frozenset(ev.data for k, (kind, _) in enumerate(self._routes) if kind == "roam"
+                         for ev in self.moves_touching(self.zone(k)))
 
     @cached_property
     def nav_waits(self) -> tuple[Event, ...]:
@@ -423,6 +425,16 @@ class NavPlan:
             nxt = next((cells[(pos + i) % len(cells)] for i in range(1, len(cells) + 1)
                         if cells[(pos + i) % len(cells)] != here), here)
             self._syncs[key] = box(here, nxt)
+        return self._syncs[key]
+
+    def sweep_watch(self, k: int, pos: int) -> Sync:
+        """Patrol k's collision monitor's wait in the round that starts at schedule position `pos`: the UAV
+        actions that sweep a cell of its sweep (`obstacle_sweep`), and the round's tick."""
+        key = ("watch", k, pos)
+        if key not in self._syncs:
+            cells = self.obstacle_sweep(k, pos)
+            events = set(self.moves_touching(cells)) | ({TAKEOFF} if self.flight_start in cells else set())
+            self._syncs[key] = sync(wait_for=sorted(events, key=str) + [TICK])
         return self._syncs[key]
 
     def obstacle_motion(self) -> list[tuple[str, tuple[Cell, ...], float]]:
