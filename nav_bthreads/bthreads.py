@@ -226,14 +226,15 @@ def schedule_planner(plan: NavPlan):
     one; each round it gives every move and hover its cost g + V(t + 1, n), the cost-to-go over space and
     time of the cell the action ends in (`NavPlan.timing_costs`), for the target (home once the battery sent
     the UAV there) over the map as the lidar made it known. The navigator requests the legal actions; the
-    sum of their costs and the fields' is what the priority strategy minimises."""
-    t, target, known, last = 0, plan.flight_goal, frozenset(), plan.battery
+    sum of their costs and the fields' is what the priority strategy minimises. The battery sends the UAV home
+    in the goal's horizon round, and no round after a target's horizon costs differently: counting stops there."""
+    t, target, known = 0, plan.flight_goal, frozenset()
     while True:
         e = yield plan.timing_sync(t, target, known)
         if e == TICK:
-            t = min(t + 1, last)
+            t = min(t + 1, plan.horizon(target))
         elif e == BATTERY_LOW:
-            target = plan.flight_home
+            t, target = max(t, plan.horizon(target)), plan.flight_home
         else:
             known = known | {e.data[0]}
         del e
