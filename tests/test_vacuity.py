@@ -52,12 +52,17 @@ def _run(argv: list[str]) -> str:
 
 
 def test_navigation_model_is_clean_but_for_the_collision_monitors_keep_clear_disarms():
-    """Every item is a patrol's no_collision assertion: keep_clear blocks whatever would arm it (without
-    keep_clear the same assertion fails: tests/test_navigation.py)."""
+    """Every item is a patrol's no_collision monitor: it waits only for the UAV actions that would meet the
+    patrol's sweep, and keep_clear blocks every one, so none triggers it and its assertion is never armed
+    (without keep_clear the same assertion fails: tests/test_navigation.py)."""
     r = check_model(ROOT / "models" / "nav_crossing.py", {}, CheckOptions())
     v = r.vacuity
-    assert r.verdict == "verified" and v["complete"] and v["count"] == len(v["assertions_never_armed"]) == 16
-    assert {a["bthread"] for a in v["assertions_never_armed"]} == {"no_collision(0)", "no_collision(1)"}
+    never = v["waits_never_triggered"]
+    assert r.verdict == "verified" and v["complete"] and v["count"] == len(v["assertions_never_armed"]) + len(never)
+    assert len(v["assertions_never_armed"]) == 16 and never
+    monitors = {"no_collision(0)", "no_collision(1)"}
+    assert {a["bthread"] for a in v["assertions_never_armed"]} == {w["bthread"] for w in never} == monitors
+    assert {w["event"].split("(")[0] for w in never} <= {"move", "hover"}
 
 
 def test_sarif_points_at_the_failing_assertion():
