@@ -172,9 +172,9 @@ def no_collision(plan: NavPlan, k: int):
     cell and the one it moves to, a patrol's cell and the next cell of its route (its front may cross into
     it in a round it is still reported where it was). A patrol's sweep is known at the start of the round,
     so its monitor looks only at the actions that sweep a cell of it."""
-    first = sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
-    tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
     patrols = plan.obstacle_routes()[k][0] == "patrol"
+    first = None if patrols else sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
+    tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
     here, pos = plan.obstacle_routes()[k][1][0], 0  # a patrol's `here` is its schedule's cell at `pos`
     while True:
         e = yield plan.sweep_watch(k, pos) if patrols else first  # a patrol's: only the actions that may hit it

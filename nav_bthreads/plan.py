@@ -368,8 +368,8 @@ class NavPlan:
         for k, (kind, schedule) in enumerate(self._routes):
             for pos in range(len(schedule)) if kind == "patrol" else ():
                 blocked = self.blocked_by(k, pos) if self.options.safety else ()
-                field = self.field_costs(schedule[pos]) if self.options.avoidance else {}
-                hits = [(i, u) for ev, u in field.items() if (i := where.get(ev.data)) is not None]
+                hits = [(i, u) for ev, u in self.field_costs(schedule[pos]).items()  # timing has the field on
+                        if (i := where.get(ev.data)) is not None]
                 stops = [i for ev in blocked if (i := where.get(ev.data)) is not None]
                 terms[k, pos] = (np.array(stops, dtype=np.intp), np.array([i for i, _ in hits], dtype=np.intp),
                                  np.array([u for _, u in hits]))
