@@ -30,8 +30,8 @@ from .events import (
 from .plan import NavPlan
 
 __all__ = ["navigator", "mission", "rounds", "battery", "no_static_collision", "geofence", "min_height",
-           "no_collision", "keep_clear", "potential_field", "patrol", "roamer", "operator_link", "lidar",
-           "steps_of"]
+           "no_collision", "keep_clear", "potential_field", "schedule_planner", "patrol", "roamer", "operator_link",
+           "lidar", "steps_of"]
 
 
 # -- the UAV ------------------------------------------------------------------------------------------
@@ -42,7 +42,8 @@ def navigator(plan: NavPlan):
     obey operator commands and the battery, replan when a hidden obstacle is seen or when the potential
     field holds the UAV in a local minimum: `stall_rounds` rounds without a new least cost-to-go (hovering
     or oscillating in front of the field) make it request ``replan(c)`` and plan on with the trapping cells
-    (`NavPlan.trap_cells`) blocked, once per mission."""
+    (`NavPlan.trap_cells`) blocked, once per mission. With the space-time planner (`NavOptions.timing`) its
+    moves and hovers cost nothing here: `schedule_planner` gives them their costs."""
     yield sync(request=TAKEOFF)
     cell, target, known, trap, hold = plan.flight_start, plan.flight_goal, frozenset(), frozenset(), 0
     best, stall = math.inf, 0  # the least cost-to-go reached since the plan last changed, rounds since then
@@ -166,24 +167,24 @@ def min_height(plan: NavPlan):
 def no_collision(plan: NavPlan, k: int):
     """Within each round, the cells the UAV sweeps and the cells obstacle k sweeps never meet: a roamer's
     cell and the one it moves to, a patrol's cell and the next cell of its route (its front may cross into
-    it in a round it is still reported where it was)."""
-    first = sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
-    tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
+    it in a round it is still reported where it was). A patrol's sweep is known at the start of the round,
+    so its monitor looks only at the actions that sweep a cell of it."""
     patrols = plan.obstacle_routes()[k][0] == "patrol"
+    first = None if patrols else sync(wait_for=sorted(plan.actions_touching_zone(k)) + [TICK])
+    tick, steps = sync(wait_for=TICK), sync(wait_for=steps_of(k))
     here, pos = plan.obstacle_routes()[k][1][0], 0  # a patrol's `here` is its schedule's cell at `pos`
     while True:
-        e = yield first
-        mine = frozenset()
-        if e != TICK:  # an action near the obstacle's cells: the round's tick follows
-            if e.name == "land":
-                return
-            mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep
-            if patrols:  # a patrol's sweep this round is known now: keep only what it meets
-                mine &= plan.obstacle_sweep(k, pos)
-            del e  # the state waiting for the tick keeps only what the assertion needs
-            yield tick
-        else:
+        e = yield plan.sweep_watch(k, pos) if patrols else first  # a patrol's: only the actions that may hit it
+        if e.name == "land":
+            return
+        mine = swept(e, plan.flight_start) & plan.around(here)  # all a one-cell step can sweep (none: the tick)
+        if patrols:  # only the cells of the patrol's sweep matter, and that is known already
+            mine &= plan.obstacle_sweep(k, pos)
+        if e == TICK:
             del e
+        else:  # an action near the obstacle's cells: the round's tick follows (the action itself is no state)
+            del e
+            yield tick
         there = (yield steps).data[1]
         if patrols:
             theirs, pos = plan.obstacle_sweep(k, pos), plan.next_position(k, pos)
@@ -214,6 +215,26 @@ def potential_field(plan: NavPlan, k: int):
     here = cells[0]
     while True:
         here = (yield plan.field_sync(k, here)).data[1]
+
+
+@bthread
+def schedule_planner(plan: NavPlan):
+    """The space-time planner: it counts the rounds (the ticks), and so knows where every patrol is in each
+    one; each round it gives every move and hover its cost g + V(t + 1, n), the cost-to-go over space and
+    time of the cell the action ends in (`NavPlan.timing_costs`), for the target (home once the battery sent
+    the UAV there) over the map as the lidar made it known. The navigator requests the legal actions; the
+    sum of their costs and the fields' is what the priority strategy minimises. The battery sends the UAV home
+    in the goal's horizon round, and no round after a target's horizon costs differently: counting stops there."""
+    t, target, known = 0, plan.flight_goal, frozenset()
+    while True:
+        e = yield plan.timing_sync(t, target, known)
+        if e == TICK:
+            t = min(t + 1, plan.horizon(target))
+        elif e == BATTERY_LOW:
+            t, target = max(t, plan.horizon(target)), plan.flight_home
+        else:
+            known = known | {e.data[0]}
+        del e
 
 
 # -- the environment -------------------------------------------------------------------------------------
