@@ -305,7 +305,21 @@ def _speed_limit(params: VehicleParams, speed_limit: float | None) -> float:
     return min(params.plan_speed, _positive("speed_limit", speed_limit, "give a speed in m/s"))
 
 
-class _Segment:
+class _EndsAtRest:
+    """A reference segment that is at rest where and when it ends (``rest``, ``t_rest``, as `_Flow` has them)."""
+
+    __slots__ = ()
+
+    @property
+    def rest(self) -> np.ndarray:
+        return self.end
+
+    @property
+    def t_rest(self) -> float:
+        return self.t_end
+
+
+class _Segment(_EndsAtRest):
     """A straight rest-to-rest move of the reference point, starting at time `t0`; it rests at `end` from
     ``t_end`` on (``rest``, ``t_rest``: as a `_Flow`'s)."""
 
@@ -318,14 +332,6 @@ class _Segment:
         self._speed, self._t_acc, duration = self.profile(self._length, speed, accel)
         self._accel = accel
         self.t_end = t0 + duration
-
-    @property
-    def rest(self) -> np.ndarray:
-        return self.end
-
-    @property
-    def t_rest(self) -> float:
-        return self.t_end
 
     @staticmethod
     def profile(length: float, speed: float, accel: float) -> tuple[float, float, float]:
@@ -448,7 +454,7 @@ class _Flow:
         return np.array(pos), np.array(vel)
 
 
-class _Brake:
+class _Brake(_EndsAtRest):
     """The reference point braking to rest from `position` and `velocity` at `t0`, at `accel`, along its line
     (what `Vehicle.halt` leaves of the queued moves: of a rest-to-rest `_Segment`, of a `_Flow` or its braking
     tail, or of an earlier brake); it rests at `end` from ``t_end`` on (``rest``, ``t_rest``: as a `_Flow`'s)."""
@@ -462,14 +468,6 @@ class _Brake:
         self._velocity = velocity.copy()
         self._decel = velocity * (accel / speed) if speed > 0 else np.zeros(3)
         self.end = position + velocity * (stop / 2)
-
-    @property
-    def rest(self) -> np.ndarray:
-        return self.end
-
-    @property
-    def t_rest(self) -> float:
-        return self.t_end
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference position and velocity at time `t`."""
