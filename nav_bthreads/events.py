@@ -27,7 +27,7 @@ BATTERY_LOW = Event("battery_low")
 COMMANDS = ("hold", "home", "land")
 
 
-_ACTIONS = Memo()  # one Event object per UAV action: sets and dicts of events then compare by identity
+_ACTIONS = Memo()  # one Event object per UAV action: the compiler's tables find them without comparing
 _MEMO_MAX = 200_000  # entries a module-level memo keeps (an experiment's worker meets many worlds)
 
 

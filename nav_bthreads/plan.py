@@ -111,7 +111,6 @@ class NavPlan:
         self._views = Memo()
         self._steps = Memo()
         self._timing = Memo()
-        self._events = Memo()
         if self.world.grid.dims == 3:
             self.flight_start = self.world.start[:2] + (max(self.world.start[2], self.options.min_height),)
         else:
@@ -121,28 +120,6 @@ class NavPlan:
         patrols = zip(self.world.patrols, self.world.speeds, strict=False)  # the roamers' speeds follow
         self._routes = tuple([("patrol", self.schedule(r, v)) for r, v in patrols] +
                              [("roam", r) for r in self.world.roamers]) if self.options.obstacles else ()
-
-    # -- the UAV's events: one object each, so that the compiler's tables find them without comparing ------
-    def _move(self, c: Cell, n: Cell) -> Event:
-        key = ("move", c, n)
-        e = self._events.get(key)
-        if e is None:
-            e = self._events[key] = move(c, n)
-        return e
-
-    def _hover(self, c: Cell) -> Event:
-        key = ("hover", c)
-        e = self._events.get(key)
-        if e is None:
-            e = self._events[key] = hover(c)
-        return e
-
-    def _land(self, c: Cell) -> Event:
-        key = ("land", c)
-        e = self._events.get(key)
-        if e is None:
-            e = self._events[key] = land(c)
-        return e
 
     # -- the map ------------------------------------------------------------------------------------
     @cached_property
@@ -307,11 +284,11 @@ class NavPlan:
         here, timed = h.get(cell, math.inf), self.timing
         for n, step in self.steps(cell, known, trap - {cell}):
             if n in h:
-                cost[self._move(cell, n)] = 0.0 if timed else (HOLD_MOVE_COST if holding or target is None else 0.0) + \
+                cost[move(cell, n)] = 0.0 if timed else (HOLD_MOVE_COST if holding or target is None else 0.0) + \
                     step + h[n]
         base = 0.0 if math.isinf(here) or timed else here
-        cost[self._hover(cell)] = (0.0 if holding or timed else HOVER_COST) + base
-        cost[self._land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
+        cost[hover(cell)] = (0.0 if holding or timed else HOVER_COST) + base
+        cost[land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
         return cost
 
     # -- the space-time planner ------------------------------------------------------------------------
@@ -370,7 +347,7 @@ class NavPlan:
         events, start, end, own = [], [], [], []
         for c in cells:
             for n, step in [*((n, s) for n, s in self.steps(c, known, frozenset()) if n in index), (c, None)]:
-                ev = self._move(c, n) if step is not None else self._hover(c)
+                ev = move(c, n) if step is not None else hover(c)
                 events.append(ev)
                 start.append(index[c])
                 end.append(index[n])
@@ -497,8 +474,8 @@ class NavPlan:
             for c in filter(self._free, self._near(t, 1)):
                 for n, _ in self.steps(c, frozenset(), frozenset()):
                     if all(a <= x <= b or b <= x <= a for x, a, b in zip(t, c, n, strict=True)):  # t in box(c, n)
-                        out.add(self._move(c, n))
-            out.add(self._hover(t))
+                        out.add(move(c, n))
+            out.add(hover(t))
         return frozenset(out)
 
     def zone(self, k: int) -> frozenset[Cell]:
@@ -558,9 +535,9 @@ class NavPlan:
         """Moves into, and hovers at, any of `cells`."""
         out = set()
         for t in cells:
-            out.add(self._hover(t))
+            out.add(hover(t))
             for c, _ in self.steps(t, frozenset(), frozenset()):
-                out.add(self._move(c, t))
+                out.add(move(c, t))
         return frozenset(out)
 
     def field_costs(self, o: Cell) -> dict[Event, float]:
@@ -588,14 +565,14 @@ class NavPlan:
             if dist == 0 or dist >= rho:
                 continue
             if (h := u(dist)) > 0:
-                out[self._hover(c)] = h
+                out[hover(c)] = h
             xi = math.asin(min(1.0, opts.obstacle_radius / dist))
             for n, step in self.steps(c, frozenset(), frozenset()):
                 direction = [a - b for a, b in zip(n, c, strict=True)]
                 cos = sum(x * y for x, y in zip(direction, to_o, strict=True)) / (step * dist)
                 if math.acos(max(-1.0, min(1.0, cos))) <= xi + 1e-9:
                     if (v := u(math.dist(n, o))) > 0:
-                        out[self._move(c, n)] = v
+                        out[move(c, n)] = v
         self._syncs[key] = out
         return out
 
@@ -622,7 +599,7 @@ class NavPlan:
         key = ("near", k)
         if key not in self._syncs:
             zone = self.zone(k)
-            out = set(self.moves_touching(zone)) | {self._land(c) for c in zone}
+            out = set(self.moves_touching(zone)) | {land(c) for c in zone}
             if self.flight_start in zone:
                 out.add(TAKEOFF)
             self._syncs[key] = frozenset(out)
