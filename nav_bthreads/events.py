@@ -32,7 +32,7 @@ _MEMO_MAX = 200_000  # entries a module-level memo keeps (an experiment's worker
 
 
 def _action(name: str, data: tuple) -> Event:
-    if not all(type(x) is int for c in data for x in c):  # True, 1.0 and 1 are different events
+    if not all(type(c) is tuple and all(type(x) is int for x in c) for c in data):  # True, 1.0, 1 differ
         return Event(name, data)
     key = (name, data)
     hit = _ACTIONS.get(key)

@@ -3,7 +3,9 @@
 import pytest
 from helpers import ROOT
 
+from bpverify import Event
 from bpverify.check import CheckOptions, check_model
+from bpverify.errors import InvalidArgument
 
 CROSSING = ROOT / "models" / "nav_crossing.py"
 TRAP = ROOT / "models" / "nav_trap.py"
@@ -127,3 +129,15 @@ def test_the_route_corridor_is_flown_and_proved():
     stray = BProgram([fence if b.name == "geofence" else b for b in stray.bthreads], name="stray")
     _, violations = check_program(compile_program(stray, strategy="priority"), CheckOptions())
     assert ("assertion", "the UAV left the geofence or its corridor") in {(v["kind"], v["message"]) for v in violations}
+
+
+def test_action_events_are_one_object_each_and_typed():
+    """move/hover/land give one object per action (the compiler finds it by identity), equal to the Event
+    written out, and a cell of True or a list is not the int cell's event."""
+    from nav_bthreads.events import hover, land, move
+
+    assert move((1, 2), (1, 3)) is move((1, 2), (1, 3)) and hover((4, 5)) is hover((4, 5))
+    assert move((1, 2), (1, 3)) == Event("move", ((1, 2), (1, 3))) and land((0, 0)) == Event("land", ((0, 0),))
+    assert move((True, 2), (1, 3)) != move((1, 2), (1, 3)) and str(move((True, 2), (1, 3))).startswith("move((True")
+    with pytest.raises(InvalidArgument):
+        move([1, 2], [1, 3])
