@@ -2,8 +2,7 @@
 the UAV crosses the city while two drones patrol the streets it must cross.
 
 Proved for every strategy: no collision, geofence, battery; for the runtime's priority strategy: the UAV
-lands at the goal, the only ending accepted. (With ``-p replan=true`` the navigator, compiled in isolation
-over every move it may request, keeps its least cost-to-go per cell and exceeds 200,000 local states.)"""
+lands at the goal, the only ending accepted."""
 
 from pathlib import Path
 
@@ -25,6 +24,6 @@ def berlin_world(size: int = 32) -> World:
 
 
 def model(size: int = 32, obstacles: bool = True, safety: bool = True, avoidance: bool = True,
-          replan: bool = False) -> BProgram:
+          replan: bool = True) -> BProgram:
     options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance, replan=replan)
     return navigation_program(berlin_world(size), options, name=f"nav-berlin-{size}")

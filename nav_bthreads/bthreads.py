@@ -8,8 +8,6 @@ assumptions about the world the proofs rest on.
 
 from __future__ import annotations
 
-import math
-
 from bpverify import EventSet, assert_that, bthread, sync
 
 from .events import (
@@ -40,29 +38,28 @@ def navigator(plan: NavPlan):
     """Path planning and navigation control: take off, then each round request every legal move with the
     planner's cost f = g + h (step cost plus exact cost-to-go), hovering, and landing (free at the target);
     obey operator commands and the battery, replan when a hidden obstacle is seen or when the potential
-    field holds the UAV in a local minimum: `stall_rounds` rounds without a new least cost-to-go (hovering
-    or oscillating in front of the field) make it request ``replan(c)`` and plan on with the trapping cells
-    (`NavPlan.trap_cells`) blocked, once per mission. With the space-time planner (`NavOptions.timing`) its
-    moves and hovers cost nothing here: `schedule_planner` gives them their costs."""
+    field holds the UAV in a local minimum: rounds in which a field or a block deflected it from its planner's
+    own choice (`NavPlan.watch`: hovering or oscillating in front of the field) make it request ``replan(c)``
+    and plan on with the trapping cells (`NavPlan.trap_cells`) blocked, once per mission. With the space-time
+    planner (`NavOptions.timing`) its moves and hovers cost nothing here: `schedule_planner` gives them their
+    costs, and it does not watch for local minima (`NavPlan.replanning`)."""
     yield sync(request=TAKEOFF)
     cell, target, known, trap, hold = plan.flight_start, plan.flight_goal, frozenset(), frozenset(), 0
-    best, stall = math.inf, 0  # the least cost-to-go reached since the plan last changed, rounds since then
+    stall = 0  # deflections since the plan last changed, less the undeflected rounds between (`NavPlan.watch`)
     while True:
-        if stall >= plan.options.stall_rounds:
+        if stall >= plan.stall_limit:
             yield sync(request=replan(cell), block=UAV_ACTIONS)
-            trap, best, stall = plan.trap_cells(cell, target, known), math.inf, 0
+            trap, stall = plan.trap_cells(cell, target, known), 0
             continue
         e = yield plan.nav_sync(cell, target, known, trap, hold > 0)
         if e.name == "land":
             return
         if e.name in ("move", "hover"):
+            if plan.replanning and not trap and not hold and target is not None:  # watch for a local minimum
+                stall = plan.watch(stall, cell, target, known, e)
             if e.name == "move":
                 cell = e.data[1]
             hold = max(0, hold - 1)
-            if plan.options.replan and not trap and not hold and target is not None:  # watch for a local minimum
-                here = plan.distances(target, known).get(cell, math.inf)
-                best, stall = (here, 0) if here < best - 1e-9 else (best, stall + 1)
-                del here
         elif e.name == "operator":
             cmd = e.data[0]
             if cmd == "hold":
@@ -71,12 +68,12 @@ def navigator(plan: NavPlan):
                 target = plan.flight_home
             elif cmd == "land":
                 target = None
-            best, stall = math.inf, 0
+            stall = 0
             del cmd
         elif e == BATTERY_LOW and target is not None:
-            target, best, stall = plan.flight_home, math.inf, 0
+            target, stall = plan.flight_home, 0
         elif e.name == "seen":
-            known, best, stall = known | {e.data[0]}, math.inf, 0
+            known, stall = known | {e.data[0]}, 0
         del e
 
 

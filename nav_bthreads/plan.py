@@ -37,7 +37,7 @@ from .events import (
     steps_of,
 )
 from .planner import astar, neighbors
-from .worlds import Grid, World
+from .worlds import Grid, World, moves
 
 __all__ = ["ENDINGS", "NavOptions", "NavPlan"]
 
@@ -70,14 +70,15 @@ class NavOptions:
     lidar_range: int = 1  # cells (Chebyshev) within which the lidar sees a hidden obstacle
     battery: int | None = None  # rounds of flight; None: enough for the mission plus the way home
     battery_margin: int = 6  # rounds kept, beyond the longest way home, when the return starts
-    replan: bool = False  # detect local minima of the field and replan around them (one replan)
+    replan: bool = True  # detect local minima of the field and replan around them (one replan; timing subsumes it)
     timing: bool = False  # plan over space and time: the patrols' schedules in the cost-to-go (`NavPlan.space_time`)
-    stall_rounds: int = 3  # rounds without progress that count as a local minimum
+    stall_rounds: int = 3  # deflected rounds in a row that count as a local minimum (`NavPlan.watch`)
     accept: tuple[str, ...] = ()  # endings besides landing at the goal the mission accepts (`ENDINGS`)
     hold_rounds: int = 2  # rounds a "hold" command hovers
     influence: float = 2.5  # potential field: radius of influence rho, in cells
-    obstacle_radius: float = 1.0  # r in the critical angle sin(xi) = r / D
-    repulsion: float = 4.0  # eta in U = eta * (1/D - 1/rho)^2
+    uav_radius: float = 0.3  # potential field: the UAV body's radius, in cells (r = uav_radius + field_margin)
+    field_margin: float = 0.7  # cells kept beyond the body around an obstacle's centre: a cell's half-width, 0.2 more
+    repulsion: float = 4.0  # eta in U = eta * (1/d - 1/rho)^2
     lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
     period: float = 2.0  # s: the control period the patrols' schedules are computed for (the preflight holds it)
     body_radius: float = 0.25  # m reserved for an obstacle's body and the perception's error (the schedules' radius)
@@ -92,10 +93,17 @@ class NavOptions:
         if unknown:
             raise ValueError(f"NavOptions.accept: unknown ending(s) {', '.join(unknown)}; the endings are "
                              f"{', '.join(ENDINGS)}")
-        if self.timing and (self.replan or self.operator):
+        if self.timing and self.operator:
             raise ValueError("NavOptions.timing plans over space and time for the goal and the way home: it does "
-                             "not combine with replan (the field's local minima are in its cost-to-go) or with "
-                             "operator commands")
+                             "not combine with operator commands")
+        if self.uav_radius < 0 or self.field_margin < 0:
+            raise ValueError(f"NavOptions: uav_radius={self.uav_radius!r} and field_margin={self.field_margin!r} "
+                             f"must be >= 0 (cells)")
+
+    @property
+    def critical_radius(self) -> float:
+        """r in the critical angle sin(xi) = r / D: the UAV body's radius plus the field's margin, in cells."""
+        return self.uav_radius + self.field_margin
 
 
 @dataclass(eq=False)
@@ -163,6 +171,21 @@ class NavPlan:
                                            if self.flyable(n))
         return hit
 
+    def edges(self, c: Cell, known: frozenset[Cell], trap: frozenset[Cell]
+              ) -> tuple[tuple[Cell, float, float, float], ...]:
+        """The legal moves from c (`steps`) with the planner's weights: (n, step, step + U(c -> n), step + U(n -> c)),
+        U the static field of the obstacles the UAV knows (`static_field`; none without `avoidance`)."""
+        key = ("edges", c, known, trap & self._trap_reach(c))
+        hit = self._steps.get(key)
+        if hit is None:
+            if self.options.avoidance:
+                hit = tuple((n, step, step + self.static_field(c, n, known), step + self.static_field(n, c, known))
+                            for n, step in self.steps(c, known, trap))
+            else:
+                hit = tuple((n, step, step, step) for n, step in self.steps(c, known, trap))
+            self._steps[key] = hit
+        return hit
+
     def _trap_reach(self, c: Cell) -> frozenset[Cell]:
         """The cells whose blocking can change the moves from c: c and its neighbours."""
         return self.around(c)
@@ -179,17 +202,27 @@ class NavPlan:
         return self._views[unknown]
 
     def distances(self, target: Cell, known: frozenset[Cell], trap: frozenset[Cell] = frozenset()) -> dict:
-        """Exact cost-to-go to `target` over the known map (moves are symmetric: a backward Dijkstra)."""
-        key = (target, known, trap)
+        """Exact cost-to-go to `target` over the known map: the least sum of the weights step + U of the moves
+        there (`edges`; a backward Dijkstra, each move n -> c weighed from n)."""
+        return self._dijkstra(target, known, trap, 3)
+
+    def reach_costs(self, source: Cell, known: frozenset[Cell]) -> dict:
+        """The least cost from `source` to every cell over the known map (`distances` the other way round)."""
+        return self._dijkstra(source, known, frozenset(), 2)
+
+    def _dijkstra(self, root: Cell, known: frozenset[Cell], trap: frozenset[Cell], weight: int) -> dict:
+        """Dijkstra from `root` over the legal moves, each weighed by its `edges` entry at index `weight`: 3
+        (the move into the popped cell) gives costs to `root`, 2 (the move out of it) costs from it."""
+        key = (root, known, trap, weight)
         if key not in self._dist:
-            dist = {target: 0.0}
-            heap = [(0.0, target)]
+            dist = {root: 0.0}
+            heap = [(0.0, root)]
             while heap:
                 d, c = heapq.heappop(heap)
                 if d > dist[c]:
                     continue
-                for n, cost in self.steps(c, known, trap):
-                    nd = d + cost
+                for edge in self.edges(c, known, trap):
+                    n, nd = edge[0], d + edge[weight]
                     if nd < dist.get(n, math.inf) - 1e-12:
                         dist[n] = nd
                         heapq.heappush(heap, (nd, n))
@@ -197,11 +230,11 @@ class NavPlan:
         return self._dist[key]
 
     def trap_cells(self, cell: Cell, target: Cell | None, known: frozenset[Cell]) -> frozenset[Cell]:
-        """The cells a local minimum at `cell` blocks for the replan: every cell of a shortest route from
+        """The cells a local minimum at `cell` blocks for the replan: every cell of a least-cost route from
         `cell` to `target` within the field's reach (Chebyshev ``ceil(influence)``), the target excepted."""
         if target is None:
             return frozenset()
-        to_target, from_cell = self.distances(target, known), self.distances(cell, known)
+        to_target, from_cell = self.distances(target, known), self.reach_costs(cell, known)
         here, reach = to_target.get(cell, math.inf), math.ceil(self.options.influence)
         return frozenset(n for n in self._near(cell, reach)
                          if n not in (cell, target) and n in to_target and n in from_cell
@@ -210,8 +243,7 @@ class NavPlan:
     @cached_property
     def rounds_home(self) -> int:
         """The most moves the way home can take from any cell the UAV can reach (all hidden cells known)."""
-        d = self.distances(self.world.home if self.world.grid.dims == 2 else self.flight_home, self.hidden)
-        return self._hops(d)
+        return self._hops(self.world.home if self.world.grid.dims == 2 else self.flight_home, self.hidden)
 
     @cached_property
     def flight_home(self) -> Cell:
@@ -223,12 +255,15 @@ class NavPlan:
         g = self.world.goal
         return g if len(g) == 2 else g[:2] + (max(g[2], self.options.min_height),)
 
-    def _hops(self, dist: dict) -> int:
-        """Moves on the longest shortest path in a distance table (each move costs at least 1)."""
+    def _hops(self, target: Cell, known: frozenset[Cell]) -> int:
+        """Moves on the longest least-cost route to `target` over the map known as `known` (each move costs at
+        least 1), over the moves legal with every hidden obstacle known."""
+        dist, legal = self.distances(target, known), self.steps
         hops = {}
         for c in sorted(dist, key=dist.get):
-            best = [hops[n] + 1 for n, cost in self.steps(c, self.hidden, frozenset())
-                    if n in hops and abs(dist[n] + cost - dist[c]) < 1e-9]
+            weight = {n: out for n, _, out, _ in self.edges(c, known, frozenset())}
+            best = [hops[n] + 1 for n, _ in legal(c, self.hidden, frozenset())
+                    if n in hops and abs(dist[n] + weight[n] - dist[c]) < 1e-9]
             hops[c] = min(best) if best else 0
         return max(hops.values())
 
@@ -236,7 +271,7 @@ class NavPlan:
     def battery(self) -> int:
         if self.options.battery is not None:
             return self.options.battery
-        way = self._hops(self.distances(self.flight_goal, frozenset())) + 1
+        way = self._hops(self.flight_goal, frozenset()) + 1
         slack = 2 * way if self.options.battery_slack is None else self.options.battery_slack
         return way + slack + self.low_threshold
 
@@ -270,7 +305,8 @@ class NavPlan:
 
     def nav_costs(self, cell: Cell, target: Cell | None, known: frozenset[Cell], trap: frozenset[Cell],
                   holding: bool) -> dict[Event, float]:
-        """The navigator's cost of every UAV action at `cell`: a move c -> n costs step(c, n) + h(n); hovering
+        """The navigator's cost of every UAV action at `cell`: a move c -> n costs step(c, n) + U(c -> n) + h(n)
+        (U the static field, `static_field`; h the cost-to-go over those weights, `distances`); hovering
         HOVER_COST + h(c); landing at the target 0, anywhere else DETOUR_LAND_COST (a fail-safe). `target`
         None means "land now"; `trap` cells are blocked (a replan out of a local minimum). With the space-time
         planner (`timing`) moves and hovers cost 0 here: their costs are `timing_costs`."""
@@ -282,14 +318,67 @@ class NavPlan:
             if cell not in h:  # the trap cuts the UAV off the target: plan without it
                 h = self.distances(target, known)
         here, timed = h.get(cell, math.inf), self.timing
-        for n, step in self.steps(cell, known, trap - {cell}):
+        for n, _, out, _ in self.edges(cell, known, trap - {cell}):
             if n in h:
                 cost[move(cell, n)] = 0.0 if timed else (HOLD_MOVE_COST if holding or target is None else 0.0) + \
-                    step + h[n]
+                    out + h[n]
         base = 0.0 if math.isinf(here) or timed else here
         cost[hover(cell)] = (0.0 if holding or timed else HOVER_COST) + base
         cost[land(cell)] = 0.0 if target is None or cell == target and not holding else DETOUR_LAND_COST
         return cost
+
+    # -- local minima of the field ---------------------------------------------------------------------
+    @cached_property
+    def replanning(self) -> bool:
+        """Whether the navigator watches for local minima and replans out of them: `NavOptions.replan`, unless
+        the space-time planner plans (`timing` subsumes it: the patrols' fields and blocks are in its
+        cost-to-go, so waiting for a patrol is planned, and the action taken minimises that cost-to-go)."""
+        return self.options.replan and not self.timing
+
+    @cached_property
+    def watched(self) -> frozenset[Cell]:
+        """The cells where an obstacle that can stay for good may deflect the UAV from its planner's choice:
+        those from which some move or hover is repelled by its field or blocked by its keep-clear b-thread,
+        wherever it is. Such an obstacle is a roamer (it may stay anywhere in its region) or a hovering drone
+        (a patrol whose schedule has one cell); a patrol that flies a route moves on, and with it its field and
+        its blocks, so waiting for it ends by its schedule. (The static field is in the planner's own costs, so
+        it deflects nothing.)"""
+        out: set[Cell] = set()
+        for k, (kind, cells) in enumerate(self._routes):
+            if kind == "roam" or len(set(cells)) > 1:
+                continue
+            for pos in range(len(cells)) if kind == "patrol" else cells:
+                events = set(self.field_costs(cells[pos] if kind == "patrol" else pos)) if self.options.avoidance \
+                    else set()
+                if self.options.safety:
+                    events |= self.blocked_by(k, pos)
+                out |= {ev.data[0] for ev in events if ev.name in ("move", "hover")}
+        return frozenset(out)
+
+    def least(self, cell: Cell, target: Cell, known: frozenset[Cell]) -> frozenset[Event]:
+        """The navigator's own least-cost actions at `cell` (`nav_costs`, not holding, no trap): what the UAV
+        takes when no field and no block weighs in."""
+        key = ("least", cell, target, known)
+        hit = self._syncs.get(key)
+        if hit is None:
+            cost = self.nav_costs(cell, target, known, frozenset(), False)
+            low = min(cost.values())
+            hit = self._syncs[key] = frozenset(ev for ev, c in cost.items() if c <= low + 1e-9)
+        return hit
+
+    def watch(self, stall: int, cell: Cell, target: Cell, known: frozenset[Cell], action: Event) -> int:
+        """The stall count after the UAV took `action` (a move or hover) at `cell`: 2 more when it was
+        *deflected* (at a `watched` cell, an action other than the planner's own least-cost ones, `least`),
+        else 1 less, down to 0. `stall_limit` is a local minimum: `stall_rounds` deflected rounds in a row, or
+        more with undeflected rounds between, each worth half a deflection."""
+        if cell in self.watched and action not in self.least(cell, target, known):
+            return stall + 2
+        return max(0, stall - 1)
+
+    @cached_property
+    def stall_limit(self) -> int:
+        """The stall count (`watch`) at which the navigator replans."""
+        return 2 * self.options.stall_rounds
 
     # -- the space-time planner ------------------------------------------------------------------------
     @cached_property
@@ -305,7 +394,8 @@ class NavPlan:
 
     def timing_costs(self, round_: int, target: Cell, known: frozenset[Cell]) -> dict[Event, float]:
         """The space-time cost of every move and hover on the known map in round `round_`: its own cost (a
-        move's length, a hover WAIT_COST, ROAM_COST more if it sweeps a roamer's region) plus the cost-to-go
+        move's weight step + U of the static field, a hover WAIT_COST, ROAM_COST more if it sweeps a roamer's
+        region) plus the cost-to-go
         V(round_ + 1, n) from the cell n it ends in (`space_time`; from the horizon on, the horizon's)."""
         key = ("costs", round_, target, known)
         hit = self._timing.get(key)
@@ -332,7 +422,8 @@ class NavPlan:
 
         In round t every patrol k is at position t mod len(schedule k), so the actions its keep-clear b-thread
         blocks (`blocked_by`) and its potential field (`field_costs`) are known: V(t, c) is the least, over the
-        actions from c not blocked in round t, of own cost + U + V(t + 1, end), or 0 for landing at `target`.
+        actions from c not blocked in round t, of own cost (the static field's included, `edges`) + U + V(t + 1,
+        end), or 0 for landing at `target`.
         It is at most LATE_COST + h(c), which is also its value at the horizon (`horizon`): reaching the
         target in time is worth any wait or detour, but a cell without a way in time still has a cost-to-go.
         Roamers move nondeterministically: their fields are not planned, and their regions cost ROAM_COST."""
@@ -346,12 +437,12 @@ class NavPlan:
         roam = self._roam_actions
         events, start, end, own = [], [], [], []
         for c in cells:
-            for n, step in [*((n, s) for n, s in self.steps(c, known, frozenset()) if n in index), (c, None)]:
-                ev = move(c, n) if step is not None else hover(c)
+            for n, out in [*((n, out) for n, _, out, _ in self.edges(c, known, frozenset()) if n in index), (c, None)]:
+                ev = move(c, n) if out is not None else hover(c)
                 events.append(ev)
                 start.append(index[c])
                 end.append(index[n])
-                own.append((WAIT_COST if step is None else step) + (ROAM_COST if ev.data in roam else 0.0))
+                own.append((WAIT_COST if out is None else out) + (ROAM_COST if ev.data in roam else 0.0))
         where = {ev.data: i for i, ev in enumerate(events)}  # by data: a move's has two cells, a hover's one
         start_a, end_a, own_a = np.array(start), np.array(end), np.array(own)
         cap = LATE_COST + np.array([h[c] for c in cells])
@@ -541,39 +632,81 @@ class NavPlan:
         return frozenset(out)
 
     def field_costs(self, o: Cell) -> dict[Event, float]:
-        """The potential field U of an obstacle at `o`, on the UAV actions it affects.
-
-        A move c -> n is repelled when the obstacle lies inside its critical angle, the cone around the
-        move's direction of half-angle xi with sin(xi) = r / D (D = |o - c|, r the obstacle radius), and n is
-        within the radius of influence rho: U(n) = eta * (1/|o - n| - 1/rho)^2. Hovering at c is repelled
-        by U(c) within rho.
+        """The potential field U of a dynamic obstacle at `o`, on the UAV actions it affects: a move c -> n
+        repelled by `o` (`field_kernel`) costs U; hovering at c within rho of `o` costs eta * (1/|o - c| - 1/rho)^2.
         """
         key = ("field", o)
         if key in self._syncs:
             return self._syncs[key]
-        opts = self.options
-        rho, eta = opts.influence, opts.repulsion
-
-        def u(d: float) -> float:
-            return eta * (1.0 / max(d, 0.25) - 1.0 / rho) ** 2 if d < rho else 0.0
-
+        rho, eta = self.options.influence, self.options.repulsion
         out: dict[Event, float] = {}
-        reach = int(math.ceil(rho))
-        for c in (c for c in self._near(o, reach) if self._free(c) and self.flyable(c)):
-            to_o = [a - b for a, b in zip(o, c, strict=True)]
-            dist = math.hypot(*to_o)
+        for c in (c for c in self._near(o, math.ceil(rho)) if self._free(c) and self.flyable(c)):
+            delta = tuple(a - b for a, b in zip(o, c, strict=True))
+            dist = math.hypot(*delta)
             if dist == 0 or dist >= rho:
                 continue
-            if (h := u(dist)) > 0:
-                out[hover(c)] = h
-            xi = math.asin(min(1.0, opts.obstacle_radius / dist))
-            for n, step in self.steps(c, frozenset(), frozenset()):
-                direction = [a - b for a, b in zip(n, c, strict=True)]
-                cos = sum(x * y for x, y in zip(direction, to_o, strict=True)) / (step * dist)
-                if math.acos(max(-1.0, min(1.0, cos))) <= xi + 1e-9:
-                    if (v := u(math.dist(n, o))) > 0:
-                        out[move(c, n)] = v
+            out[hover(c)] = eta * (1.0 / dist - 1.0 / rho) ** 2
+            for n, _ in self.steps(c, frozenset(), frozenset()):
+                if u := self.field_kernel(tuple(b - a for a, b in zip(c, n, strict=True))).get(delta):
+                    out[move(c, n)] = u
         self._syncs[key] = out
+        return out
+
+    def field_kernel(self, d: Cell) -> dict[Cell, float]:
+        """The field on a move by the offset `d`: U(c -> c + d) of an obstacle at c + delta, for every offset
+        delta that repels the move (the rest give 0).
+
+        An obstacle repels the move when the UAV at c is within the radius of influence rho of it (D = |delta|
+        < rho), it lies inside the move's critical angle — the cone around d of half-angle xi with sin(xi) =
+        r / D, r = `NavOptions.critical_radius` (the UAV's body radius plus a margin; xi = 90 degrees once D
+        <= r) — and the move ends within rho of it: U = eta * (1/|delta - d| - 1/rho)^2 (a distance below 0.25
+        counts as 0.25). The field is the seed's with D and d measured between cell centres, so it is a
+        function of the offsets alone.
+        """
+        key = ("kernel", d)
+        hit = self._syncs.get(key)
+        if hit is None:
+            opts = self.options
+            rho, eta, r, step = opts.influence, opts.repulsion, opts.critical_radius, math.hypot(*d)
+            hit = {}
+            for delta in self._near(tuple(0 for _ in d), math.ceil(rho)):
+                dist, gap = math.hypot(*delta), math.dist(delta, d)
+                if dist == 0 or dist >= rho or gap >= rho:
+                    continue
+                cos = sum(x * y for x, y in zip(d, delta, strict=True)) / (step * dist)
+                if math.acos(max(-1.0, min(1.0, cos))) <= math.asin(min(1.0, r / dist)) + 1e-9:
+                    hit[delta] = eta * (1.0 / max(gap, 0.25) - 1.0 / rho) ** 2
+            self._syncs[key] = hit
+        return hit
+
+    def static_field(self, c: Cell, n: Cell, known: frozenset[Cell]) -> float:
+        """The static field U(c -> n) on the move c -> n: the sum of `field_kernel` over the static obstacles the
+        UAV knows — every occupied cell of the map but the hidden ones, and the hidden ones in `known` (the
+        lidar found them). The walls' part is computed once per cell (`_wall_field`)."""
+        d = tuple(b - a for a, b in zip(c, n, strict=True))
+        u = float(self._wall_field[d][c])
+        push = self.field_kernel(d)
+        for h in known:
+            u += push.get(tuple(a - b for a, b in zip(h, c, strict=True)), 0.0)
+        return u
+
+    @cached_property
+    def _wall_field(self) -> dict[Cell, np.ndarray]:
+        """Per move offset d, the field of the walls (the occupied cells but the hidden ones) on the move by d
+        from every cell: the occupancy correlated with the kernel `field_kernel(d)`."""
+        grid = self.world.grid
+        walls = grid.occupied.copy()
+        for h in self.hidden:
+            walls[h] = False
+        pad = math.ceil(self.options.influence)
+        padded = np.pad(walls, pad).astype(np.float64)
+        out = {}
+        for m in moves(grid.dims):
+            field_d = np.zeros(grid.shape)
+            for delta, u in self.field_kernel(m.delta).items():
+                field_d += u * padded[tuple(slice(pad + x, pad + x + size) for x, size in zip(delta, grid.shape,
+                                                                                             strict=True))]
+            out[m.delta] = field_d
         return out
 
     def _near(self, t: Cell, r: int) -> list[Cell]:

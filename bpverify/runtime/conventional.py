@@ -2,9 +2,10 @@
 
 It is the experiment's ``conventional`` arm — what a careful engineer writes without behavioral
 programming or model checking. It calls the planner of the b-threads with the same parameters
-(`NavPlan.action_costs`: f = g + h, or with `NavOptions.timing` the same space-time cost-to-go of the
-patrols' schedules, for the round it counts), adds the same potential field (`NavPlan.field_costs` of every obstacle
-where it was last seen), watches for local minima with the same stall rule and replans with the same
+(`NavPlan.action_costs`: f = g + h with the static field in the step costs and the cost-to-go, or with
+`NavOptions.timing` the same space-time cost-to-go of the patrols' schedules, for the round it counts), adds the
+same potential field of the dynamic obstacles (`NavPlan.field_costs` of every obstacle where it was last seen),
+watches for local minima with the same stall rule (`NavPlan.watch`) and replans with the same
 `NavPlan.trap_cells`, returns home on the same battery threshold, and learns the hidden obstacles the lidar
 reports. Instead of the model's schedules it keeps clear of where each obstacle could be: it sees each
 obstacle's position at the end of a round (from the same perception as the b-threads) and never takes an
@@ -57,7 +58,7 @@ class ConventionalEngine:
         self.flying = False
         self.battery = plan.battery
         self.sent_home = False
-        self.best, self.stall = math.inf, 0
+        self.stall = 0  # the stall count of `NavPlan.watch`
         self.seen_at: dict[int, tuple] = {}  # obstacle k: its last reported cell (for the field)
         self.bodies: dict[int, tuple[np.ndarray, float]] = {}  # obstacle k: where it was seen, how far it reaches
         self.hold = 0
@@ -78,7 +79,7 @@ class ConventionalEngine:
         """The next system event: a replan or the return home when due, else the safest cheapest action."""
         if not self.flying:
             return self.index(TAKEOFF)
-        if self.stall >= self.plan.options.stall_rounds:
+        if self.stall >= self.plan.stall_limit:
             return self.index(replan(self.cell))
         if self.battery <= self.plan.low_threshold and not self.sent_home:
             return self.index(BATTERY_LOW)
@@ -92,19 +93,18 @@ class ConventionalEngine:
             self.flying, self.rounds = True, 1
         elif ev.name in ("move", "hover"):
             self.rounds += 1
+            if plan.replanning and not self.trap and not self.hold and self.target is not None:
+                self.stall = plan.watch(self.stall, self.cell, self.target, self.known, ev)
             if ev.name == "move":
                 self.cell = tuple(ev.data[1])
             self.hold = max(0, self.hold - 1)
             self.battery -= 1
-            if plan.options.replan and not self.trap and self.target is not None:
-                here = plan.distances(self.target, self.known).get(self.cell, math.inf)
-                self.best, self.stall = (here, 0) if here < self.best - 1e-9 else (self.best, self.stall + 1)
         elif ev.name == "replan":
-            self.trap, self.best, self.stall = plan.trap_cells(self.cell, self.target, self.known), math.inf, 0
+            self.trap, self.stall = plan.trap_cells(self.cell, self.target, self.known), 0
         elif ev == BATTERY_LOW:
-            self.sent_home, self.target, self.best, self.stall = True, plan.flight_home, math.inf, 0
+            self.sent_home, self.target, self.stall = True, plan.flight_home, 0
         elif ev.name == "seen":
-            self.known, self.best, self.stall = self.known | {tuple(ev.data[0])}, math.inf, 0
+            self.known, self.stall = self.known | {tuple(ev.data[0])}, 0
         elif ev.name == "obstacle":
             self.seen_at[ev.data[0]] = tuple(ev.data[1])
         elif ev.name == "operator":
@@ -115,6 +115,7 @@ class ConventionalEngine:
                 self.target = plan.flight_home
             elif cmd == "land":
                 self.target = None
+            self.stall = 0
         return self._snapshot()
 
     def observe(self, k: int, position: np.ndarray, reach: float) -> None:
