@@ -77,7 +77,7 @@ class NavOptions:
     hold_rounds: int = 2  # rounds a "hold" command hovers
     influence: float = 2.5  # potential field: radius of influence rho, in cells
     uav_radius: float = 0.3  # potential field: the UAV body's radius, in cells (r = uav_radius + field_margin)
-    field_margin: float = 0.7  # cells kept beyond the body around an obstacle's centre: a cell's half-width, 0.2 more
+    field_margin: float = 0.75  # cells added to the body: an obstacle cell's half-width (D is to its centre) + 0.25
     repulsion: float = 4.0  # eta in U = eta * (1/d - 1/rho)^2
     lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
     period: float = 2.0  # s: the control period the patrols' schedules are computed for (the preflight holds it)
@@ -256,14 +256,12 @@ class NavPlan:
         return g if len(g) == 2 else g[:2] + (max(g[2], self.options.min_height),)
 
     def _hops(self, target: Cell, known: frozenset[Cell]) -> int:
-        """Moves on the longest least-cost route to `target` over the map known as `known` (each move costs at
-        least 1), over the moves legal with every hidden obstacle known."""
-        dist, legal = self.distances(target, known), self.steps
+        """Moves on the longest least-cost route to `target` over the map known as `known` (`distances`)."""
+        dist = self.distances(target, known)
         hops = {}
         for c in sorted(dist, key=dist.get):
-            weight = {n: out for n, _, out, _ in self.edges(c, known, frozenset())}
-            best = [hops[n] + 1 for n, _ in legal(c, self.hidden, frozenset())
-                    if n in hops and abs(dist[n] + weight[n] - dist[c]) < 1e-9]
+            best = [hops[n] + 1 for n, _, out, _ in self.edges(c, known, frozenset())
+                    if n in hops and abs(dist[n] + out - dist[c]) < 1e-9]
             hops[c] = min(best) if best else 0
         return max(hops.values())
 
@@ -680,20 +678,22 @@ class NavPlan:
         return hit
 
     def static_field(self, c: Cell, n: Cell, known: frozenset[Cell]) -> float:
-        """The static field U(c -> n) on the move c -> n: the sum of `field_kernel` over the static obstacles the
-        UAV knows — every occupied cell of the map but the hidden ones, and the hidden ones in `known` (the
-        lidar found them). The walls' part is computed once per cell (`_wall_field`)."""
+        """The static field U(c -> n) on the move c -> n. The static obstacles the UAV knows — every occupied
+        cell of the map but the hidden ones, and the hidden ones in `known` (the lidar found them) — are one
+        obstacle, which repels as its nearest point does (Khatib's field): U is the largest `field_kernel`
+        value of its cells, the one nearest n of those that repel the move. The walls' part is computed once
+        per cell (`_wall_field`)."""
         d = tuple(b - a for a, b in zip(c, n, strict=True))
         u = float(self._wall_field[d][c])
         push = self.field_kernel(d)
         for h in known:
-            u += push.get(tuple(a - b for a, b in zip(h, c, strict=True)), 0.0)
+            u = max(u, push.get(tuple(a - b for a, b in zip(h, c, strict=True)), 0.0))
         return u
 
     @cached_property
     def _wall_field(self) -> dict[Cell, np.ndarray]:
         """Per move offset d, the field of the walls (the occupied cells but the hidden ones) on the move by d
-        from every cell: the occupancy correlated with the kernel `field_kernel(d)`."""
+        from every cell: the largest kernel value `field_kernel(d)` over the walls at its offsets."""
         grid = self.world.grid
         walls = grid.occupied.copy()
         for h in self.hidden:
@@ -704,8 +704,8 @@ class NavPlan:
         for m in moves(grid.dims):
             field_d = np.zeros(grid.shape)
             for delta, u in self.field_kernel(m.delta).items():
-                field_d += u * padded[tuple(slice(pad + x, pad + x + size) for x, size in zip(delta, grid.shape,
-                                                                                             strict=True))]
+                np.maximum(field_d, u * padded[tuple(slice(pad + x, pad + x + size)
+                                                     for x, size in zip(delta, grid.shape, strict=True))], out=field_d)
             out[m.delta] = field_d
         return out
 
