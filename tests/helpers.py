@@ -71,3 +71,23 @@ NEEDS_RESUME = pytest.mark.skipif(native.load() is None, reason="the _resume ext
                                   "(no C compiler, or not CPython 3.11): the compiler replays")
 # Both compile modes: resuming copies of suspended generators (where the extension can be had), and replaying.
 MODES = pytest.mark.parametrize("resume", [pytest.param(True, marks=NEEDS_RESUME), False], ids=["resume", "replay"])
+
+
+def field_by_definition(obstacles, c: tuple, n: tuple, r: float = 1.05, rho: float = 2.5, eta: float = 4.0) -> float:
+    """The static field U(c -> n) written from its definition, for the `obstacles` (cells): an obstacle o repels
+    the move when the UAV at c is within rho of it, the angle between n - c and o - c is at most the critical
+    angle asin(min(1, r / |o - c|)), and n is within rho of it; the obstacles repel as their nearest such cell,
+    eta * (1/|o - n| - 1/rho)^2. (r = 1.05: NavOptions' body radius 0.3 plus its margin 0.75.)"""
+    import math
+
+    best = 0.0
+    d = [b - a for a, b in zip(c, n, strict=True)]
+    for o in obstacles:
+        to_o = [b - a for a, b in zip(c, o, strict=True)]
+        dist, gap = math.hypot(*to_o), math.dist(o, n)
+        if not (0 < dist < rho and gap < rho):
+            continue
+        cos = sum(x * y for x, y in zip(d, to_o, strict=True)) / (math.hypot(*d) * dist)
+        if math.acos(max(-1.0, min(1.0, cos))) <= math.asin(min(1.0, r / dist)) + 1e-9:
+            best = max(best, eta * (1 / gap - 1 / rho) ** 2)
+    return best

@@ -70,22 +70,33 @@ def test_partial_knowledge_every_order_of_discovery():
     assert {"seen((4,3))", "seen((5,3))"} <= set(program.events)
 
 
-def test_local_minimum_replanning_is_checked():
-    program, violations = _crossing(replan=True)
-    assert violations == []
-    assert any(e.startswith("replan(") for e in program.events)
+def test_the_replan_watches_only_where_an_obstacle_can_stay():
+    """Replanning is on by default, and watches for local minima where an obstacle that can stay for good
+    (a hovering drone) repels or blocks the UAV: in the crossing the patrols fly on, so nothing is watched
+    and no replan can happen; in the trap the drone's surroundings are watched, the short gap included."""
+    from nav_bthreads.plan import NavPlan
+    from nav_bthreads.worlds import load_world
+
+    program, violations = _crossing()
+    assert violations == [] and not any(e.startswith("replan(") for e in program.events)
+    assert NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "crossing.world")).watched == frozenset()
+    trap = NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "trap.world"))
+    drone = trap.world.patrols[0][0]
+    assert (5, 3) in trap.watched
+    assert all(max(abs(a - b) for a, b in zip(c, drone, strict=True)) <= 2 for c in trap.watched)  # rho 2.5
 
 
 def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
-    """nav_trap: a drone beside the short gap; its field holds the UAV in front of the gap. Without the
-    replan the UAV oscillates there until the battery sends it home, which the strict mission rejects."""
+    """nav_trap: a drone beside the short gap; its field holds the UAV in the gap. Without the replan the UAV
+    hovers there until the battery sends it home, which the strict mission rejects."""
     r = check(TRAP, replan=False)
     (v,) = r.violations
     assert (v["kind"], v["bthread"], v["strategy"]) == ("hot-terminal", "mission", "priority")
     trace = v["trace"]
     low = trace.index("battery_low")
-    stuck = [e for e in trace[:low] if e.startswith("move")][-6:]
-    assert len(set(stuck)) == 2  # back and forth in front of the gap, no progress
+    actions = [e for e in trace[:low] if e.startswith(("move", "hover"))]
+    held = actions[actions.index("move((5,2),(5,3))") + 1:]
+    assert len(held) > 20 and set(held) == {"hover((5,3))"}  # held in the gap, no progress
     assert trace[-3] == "land((1,1))"  # home, not the goal
     r = check(TRAP)
     assert r.verdict == "verified" and r.complete and r.expected

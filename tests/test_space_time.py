@@ -2,12 +2,14 @@
 from the patrols' schedules alone; the flight it makes; the conventional arm's costs; and the scenario rules
 it relies on (a patrol's line meets the route once, a roamer's region never cuts the start from the goal)."""
 
+import functools
 import heapq
 import itertools
 import json
 import math
 
 import pytest
+from helpers import field_by_definition
 
 from bpverify.check import CheckOptions, check_model
 from bpverify.runtime.conventional import ConventionalEngine
@@ -72,16 +74,21 @@ def sweep(schedule: tuple, p: int) -> set:
 def brute_force(plan: NavPlan, cell: tuple, first: int, field: bool) -> float:
     """The least cost from `cell` at round `first` to landing at the goal before the horizon: Dijkstra over
     (cell, round), an action unsafe when it sweeps a cell a patrol may sweep in its round or ends in one it may
-    sweep in the next (the keep-clear rule), a move costing its length, a hover WAIT_COST, plus the field."""
+    sweep in the next (the keep-clear rule), a move costing its length, a hover WAIT_COST, plus the field: the
+    patrols' (the plan's `field_costs`, tested on their own in test_field.py) and the walls' (from its definition)."""
     goal, horizon = plan.flight_goal, plan.horizon(plan.flight_goal)
     occupied = plan.world.grid.occupied
     patrols = [s for kind, s in plan.obstacle_routes() if kind == "patrol"]
+
+    walls = [tuple(map(int, o)) for o in zip(*occupied.nonzero(), strict=True)]
+    walls_field = functools.cache(lambda c, n: field_by_definition(walls, c, n, eta=plan.options.repulsion))
 
     def extra(c, n, t):
         if not field:
             return 0.0
         ev = hover(c) if c == n else move(c, n)
-        return sum(plan.field_costs(s[t % len(s)]).get(ev, 0.0) for s in patrols)
+        return sum(plan.field_costs(s[t % len(s)]).get(ev, 0.0) for s in patrols) + \
+            (walls_field(c, n) if c != n else 0.0)
 
     dist, heap = {(cell, first): 0.0}, [(0.0, cell, first)]
     while heap:
@@ -178,15 +185,23 @@ def test_the_conventional_arm_and_the_b_threads_use_the_same_costs():
     both = plan.action_costs(cell, goal, frozenset(), frozenset(), False, nav.rounds)
     assert set(both) == set(own) and all(both[e] == pytest.approx(own[e] + planner.get(e, 0.0)) for e in both)
     index, values = table(plan)
-    for e in both:  # a move or hover costs its own cost plus the cost-to-go of its end in the next round
+    walls = [tuple(map(int, o)) for o in zip(*plan.world.grid.occupied.nonzero(), strict=True)]
+    for e in both:  # a move costs its length, the walls' field and the cost-to-go of its end in the next round
         if e.name == "move":
-            assert both[e] == pytest.approx(math.dist(*e.data) + values[3][index[e.data[1]]])
+            assert both[e] == pytest.approx(math.dist(*e.data) + field_by_definition(walls, *e.data)
+                                            + values[3][index[e.data[1]]])
 
 
-def test_timing_does_not_combine_with_the_replan_or_the_operator():
-    for bad in ({"replan": True}, {"operator": True}):
-        with pytest.raises(ValueError, match="timing"):
-            NavOptions(timing=True, **bad)
+def test_timing_subsumes_the_replan_and_refuses_the_operator():
+    """The replan is on by default; with the space-time planner (whose cost-to-go has the patrols' fields and
+    blocks) the navigator does not watch for local minima. The operator link does not combine with it."""
+    world = parse_world(LANE, "lane")
+    assert NavOptions().replan and NavOptions(timing=True).replan
+    assert not NavPlan(world, NavOptions(timing=True)).replanning
+    assert NavPlan(world, NavOptions(timing=False)).replanning
+    assert NavPlan(world, NavOptions(timing=True, avoidance=False)).replanning  # no field: the static planner
+    with pytest.raises(ValueError, match="timing"):
+        NavOptions(timing=True, operator=True)
 
 
 def _scenarios(n: int):
