@@ -334,42 +334,50 @@ class NavPlan:
         return self.options.replan and not self.timing
 
     @cached_property
-    def watched(self) -> frozenset[Cell]:
-        """The cells where an obstacle that can stay for good may deflect the UAV from its planner's choice:
-        those from which some move or hover is repelled by its field or blocked by its keep-clear b-thread,
-        wherever it is. Such an obstacle is a roamer (it may stay anywhere in its region) or a hovering drone
-        (a patrol whose schedule has one cell); a patrol that flies a route moves on, and with it its field and
-        its blocks, so waiting for it ends by its schedule. (The static field is in the planner's own costs, so
-        it deflects nothing.)"""
-        out: set[Cell] = set()
-        for k, (kind, cells) in enumerate(self._routes):
-            if kind == "roam" or len(set(cells)) > 1:
-                continue
-            for pos in range(len(cells)) if kind == "patrol" else cells:
-                events = set(self.field_costs(cells[pos] if kind == "patrol" else pos)) if self.options.avoidance \
-                    else set()
-                if self.options.safety:
-                    events |= self.blocked_by(k, pos)
-                out |= {ev.data[0] for ev in events if ev.name in ("move", "hover")}
-        return frozenset(out)
+    def drones(self) -> tuple[int, ...]:
+        """The dynamic obstacles that can hold the UAV for good: hovering drones (patrols whose schedule has one
+        cell). A patrol that flies a route moves on, and with it its field and its blocks, so waiting for it
+        ends by its schedule; a roamer moves as the environment chooses (every walk is checked)."""
+        return tuple(k for k, (kind, cells) in enumerate(self._routes) if kind == "patrol" and len(set(cells)) == 1)
 
-    def least(self, cell: Cell, target: Cell, known: frozenset[Cell]) -> frozenset[Event]:
-        """The navigator's own least-cost actions at `cell` (`nav_costs`, not holding, no trap): what the UAV
-        takes when no field and no block weighs in."""
-        key = ("least", cell, target, known)
+    def held(self, target: Cell, known: frozenset[Cell]) -> frozenset[Cell]:
+        """The cells where a hovering drone holds the UAV: where the action the priority strategy takes — the
+        least of the navigator's costs plus the drones' fields, among the actions their keep-clear b-threads do
+        not block (ties to the smallest event string) — does not descend the cost-to-go to `target` (a hover,
+        or a move to a cell no nearer). Only cells whose actions a drone repels or blocks can be held; the
+        static field is in the planner's own costs, so it holds the UAV nowhere."""
+        key = ("held", target, known)
         hit = self._syncs.get(key)
         if hit is None:
-            cost = self.nav_costs(cell, target, known, frozenset(), False)
-            low = min(cost.values())
-            hit = self._syncs[key] = frozenset(ev for ev, c in cost.items() if c <= low + 1e-9)
+            extra: dict[Event, float] = {}
+            blocked: set[Event] = set()
+            for k in self.drones:
+                for ev, u in (self.field_costs(self._routes[k][1][0]) if self.options.avoidance else {}).items():
+                    extra[ev] = extra.get(ev, 0.0) + u
+                blocked |= self.blocked_by(k, 0) if self.options.safety else frozenset()
+            h = self.distances(target, known)
+            out = set()
+            drones = {self._routes[k][1][0] for k in self.drones}
+            for c in {ev.data[0] for ev in (*extra, *blocked) if ev.name in ("move", "hover")} & h.keys() - drones:
+                cost = self.nav_costs(c, target, known, frozenset(), False)
+                taken = min(((v + extra.get(ev, 0.0), str(ev), ev) for ev, v in cost.items() if ev not in blocked),
+                            default=None)
+                if taken is not None and not self._descends(c, taken[2], h):
+                    out.add(c)
+            hit = self._syncs[key] = frozenset(out)
         return hit
 
+    def _descends(self, cell: Cell, action: Event, h: dict) -> bool:
+        """Whether `action` at `cell` ends the mission at its target or moves to a cell nearer to it by `h`."""
+        if action.name == "land":
+            return h.get(cell) == 0.0
+        return action.name == "move" and h.get(action.data[1], math.inf) < h[cell] - 1e-9
+
     def watch(self, stall: int, cell: Cell, target: Cell, known: frozenset[Cell], action: Event) -> int:
-        """The stall count after the UAV took `action` (a move or hover) at `cell`: 2 more when it was
-        *deflected* (at a `watched` cell, an action other than the planner's own least-cost ones, `least`),
-        else 1 less, down to 0. `stall_limit` is a local minimum: `stall_rounds` deflected rounds in a row, or
-        more with undeflected rounds between, each worth half a deflection."""
-        if cell in self.watched and action not in self.least(cell, target, known):
+        """The stall count after the UAV took `action` (a move or hover) at `cell`: 2 more when a drone held it
+        there (`held`) and it did not descend the cost-to-go, else 1 less, down to 0. `stall_limit` is a local
+        minimum: `stall_rounds` held rounds in a row, or more with other rounds between, each worth half one."""
+        if cell in self.held(target, known) and not self._descends(cell, action, self.distances(target, known)):
             return stall + 2
         return max(0, stall - 1)
 

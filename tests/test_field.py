@@ -12,7 +12,7 @@ from helpers import ROOT, field_by_definition
 
 from bpverify.check import CheckOptions, check_model
 from bpverify.runtime.mission import MissionConfig, fly, load_mission
-from nav_bthreads.events import hover
+from nav_bthreads.events import hover, move
 from nav_bthreads.plan import NavOptions, NavPlan
 from nav_bthreads.worlds import load_world, parse_world
 
@@ -183,14 +183,15 @@ def test_a_winding_corridor_is_flown_as_plain_a_star_flies_it(tmp_path):
     assert result.outcome == "reached_goal" and result.min_clearance > 0
 
 
-def test_the_stall_rule_counts_deflections():
-    """`NavPlan.watch` in the trap, by hand: a deflected round (at a watched cell, an action other than the
-    planner's own least-cost ones) adds 2, any other round takes 1 off; 6 (three stall rounds) is a minimum."""
-    plan = NavPlan(load_world(WORLDS / "trap.world"))
+def test_the_stall_rule_counts_held_rounds():
+    """`NavPlan.watch` in the trap, by hand: a round at a held cell that does not descend the cost-to-go adds
+    2, any other round takes 1 off; 6 (three stall rounds) is a local minimum."""
+    plan = NavPlan(load_world(WORLDS / "trap.world"), NavOptions(repulsion=10.0))  # as models/nav_trap.py
     goal, gap = plan.flight_goal, (5, 3)
-    assert plan.stall_limit == 6 and gap in plan.watched and (1, 1) not in plan.watched
-    own = min(plan.least(gap, goal, frozenset()), key=str)
-    assert own.name == "move" and hover(gap) not in plan.least(gap, goal, frozenset())
+    assert plan.stall_limit == 6 and gap in plan.held(goal, frozenset()) and (1, 1) not in plan.held(goal, frozenset())
+    h = plan.distances(goal, frozenset())
+    own = move(gap, (5, 4))  # through the gap, towards the goal
+    assert h[(5, 4)] < h[gap]
 
     def run(rounds: str, cell=gap) -> list[int]:
         out, stall = [], 0

@@ -70,20 +70,20 @@ def test_partial_knowledge_every_order_of_discovery():
     assert {"seen((4,3))", "seen((5,3))"} <= set(program.events)
 
 
-def test_the_replan_watches_only_where_an_obstacle_can_stay():
-    """Replanning is on by default, and watches for local minima where an obstacle that can stay for good
-    (a hovering drone) repels or blocks the UAV: in the crossing the patrols fly on, so nothing is watched
-    and no replan can happen; in the trap the drone's surroundings are watched, the short gap included."""
-    from nav_bthreads.plan import NavPlan
+def test_the_replan_watches_only_where_a_drone_can_hold_the_uav():
+    """Replanning is on by default, and watches for local minima where a hovering drone holds the UAV: in the
+    crossing the patrols fly on, so nothing is held and no replan can happen; in the trap (the model's field)
+    the short gap is held on the way to the goal, and home-bound only cells below the wall, beside the drone."""
+    from nav_bthreads.plan import NavOptions, NavPlan
     from nav_bthreads.worlds import load_world
 
     program, violations = _crossing()
     assert violations == [] and not any(e.startswith("replan(") for e in program.events)
-    assert NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "crossing.world")).watched == frozenset()
-    trap = NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "trap.world"))
-    drone = trap.world.patrols[0][0]
-    assert (5, 3) in trap.watched
-    assert all(max(abs(a - b) for a, b in zip(c, drone, strict=True)) <= 2 for c in trap.watched)  # rho 2.5
+    crossing = NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "crossing.world"))
+    assert crossing.drones == () and crossing.held(crossing.flight_goal, frozenset()) == frozenset()
+    trap = NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "trap.world"), NavOptions(repulsion=10.0))
+    assert trap.drones == (0,) and trap.held(trap.flight_goal, frozenset()) == {(5, 3)}
+    assert all(c[1] > 3 for c in trap.held(trap.flight_home, frozenset()))  # home-bound, only below the wall
 
 
 def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
