@@ -29,7 +29,7 @@ def results(capsys, *argv):
 
 def test_models_directory_passes(capsys):
     code, res = results(capsys, "check", str(MODELS))
-    assert code == 0 and all(r["expected"] for r in res) and len(res) == 16
+    assert code == 0 and all(r["expected"] for r in res) and len(res) == 17
     assert {r["name"] for r in res} >= {"hot-cold-3", "tictactoe", "bpjs-philosophers-5", "nav-crossing",
                                          "nav-berlin-32", "two-taps"}
 
