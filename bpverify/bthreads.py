@@ -44,7 +44,7 @@ def _event_set(value: Any, arg: str) -> frozenset[Event] | EventSet:
 @dataclass(frozen=True)
 class Sync:
     """What a b-thread yields: its requested, waited-for and blocked events, hotness and event costs
-    (read-only: `sync()` gives one object for equal statements)."""
+    (read-only: `sync()` gives one object for equal statements whose costs name the same Event objects)."""
 
     request: frozenset[Event]
     wait_for: frozenset[Event] | EventSet
@@ -67,12 +67,16 @@ def sync(request: Any = None, wait_for: Any = None, block: Any = None, hot: bool
     if cost is not None:
         if not isinstance(cost, Mapping):
             raise InvalidArgument(f"sync(cost=...) expects a mapping from Event to number, got {cost!r}")
-        for e, c in cost.items():
-            if not isinstance(e, Event) or isinstance(c, bool) or not isinstance(c, (int, float)):
-                raise InvalidArgument(f"sync(cost=...) maps Events to numbers, got {e!r}: {c!r}")
-            costs[e] = float(c)
+        if set(map(type, cost)) <= _EVENT and set(map(type, cost.values())) <= _FLOAT:  # checked at C speed
+            costs = dict(cost)
+        else:
+            for e, c in cost.items():
+                if not isinstance(e, Event) or isinstance(c, bool) or not isinstance(c, (int, float)):
+                    raise InvalidArgument(f"sync(cost=...) maps Events to numbers, got {e!r}: {c!r}")
+                costs[e] = float(c)
     req, wait, blk = _events(request, "request"), _event_set(wait_for, "wait_for"), _event_set(block, "block")
-    key = (req, wait, blk, hot, tuple(costs.items()))
+    key = (req, wait, blk, hot, tuple(map(id, costs)), tuple(costs.values()))  # the costs' events by identity:
+    # the sync they are interned with keeps them alive, and equal events given as other objects only miss
     s = _SYNCS.get(key)
     if s is None:
         if len(_SYNCS) >= _MAX_SYNCS:
@@ -81,6 +85,7 @@ def sync(request: Any = None, wait_for: Any = None, block: Any = None, hot: bool
     return s
 
 
+_EVENT, _FLOAT = frozenset({Event}), frozenset({float})
 _SYNCS: dict[tuple, Sync] = {}  # equal sync statements are one object (the compiler keys each object once)
 _MAX_SYNCS = 100_000
 

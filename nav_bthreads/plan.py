@@ -469,14 +469,20 @@ class NavPlan:
 
     def moves_touching(self, cells: frozenset[Cell]) -> frozenset[Event]:
         """The UAV actions whose swept cells meet `cells` (moves, hovers; landing leaves the level)."""
-        out = set()
-        for t in cells:
+        return frozenset().union(*map(self._touching, cells))
+
+    def _touching(self, t: Cell) -> frozenset[Event]:
+        """The UAV actions whose swept cells hold `t`."""
+        key = ("touching", t)
+        hit = self._syncs.get(key)
+        if hit is None:
+            out = {hover(t)}
             for c in filter(self._free, self._near(t, 1)):
                 for n, _ in self.steps(c, frozenset(), frozenset()):
                     if all(a <= x <= b or b <= x <= a for x, a, b in zip(t, c, n, strict=True)):  # t in box(c, n)
                         out.add(move(c, n))
-            out.add(hover(t))
-        return frozenset(out)
+            hit = self._syncs[key] = frozenset(out)
+        return hit
 
     def zone(self, k: int) -> frozenset[Cell]:
         """Every cell obstacle k can sweep in some round."""
@@ -584,7 +590,7 @@ class NavPlan:
         return out
 
     def _free(self, c: Cell) -> bool:
-        return self.world.grid.in_bounds(c) and self.world.grid.passable(c)
+        return c in self.world.grid.free_cells
 
     def battery_sync(self, reserve: bool):
         """The battery's wait for the next tick; on the reserve it blocks every move and hover."""

@@ -70,15 +70,29 @@ def neighbors(grid: Grid, cell: Sequence[int], blocked_extra: frozenset[Cell] = 
     if not grid.in_bounds(cell):
         raise InvalidArgument(f"neighbors: {cell} is not a cell of grid {grid.name!r} of shape {grid.shape}")
 
-    def free(c: Cell) -> bool:
-        return grid.passable(c) and c not in blocked_extra
+    free = grid.free_cells
+    if blocked_extra:
+        free = _Without(free, blocked_extra)
+    if cell not in free:
+        return iter(())
+    shifted = _SHIFTS[grid.dims]
+    return iter([(shifted(cell, m.delta), m.cost) for m in moves(grid.dims)
+                 if all(shifted(cell, off) in free for off in m.support)])
 
-    def shifted(off: Cell) -> Cell:
-        return tuple(a + b for a, b in zip(cell, off, strict=True))
 
-    legal = [] if not free(cell) else [(shifted(m.delta), m.cost) for m in moves(grid.dims)
-                                       if all(free(shifted(off)) for off in m.support)]
-    return iter(legal)
+class _Without:
+    """The cells of `cells` not in `removed`, as a membership test."""
+
+    __slots__ = ("cells", "removed")
+
+    def __init__(self, cells: frozenset[Cell], removed: frozenset[Cell]):
+        self.cells, self.removed = cells, removed
+
+    def __contains__(self, c: Cell) -> bool:
+        return c in self.cells and c not in self.removed
+
+
+_SHIFTS = {2: lambda c, d: (c[0] + d[0], c[1] + d[1]), 3: lambda c, d: (c[0] + d[0], c[1] + d[1], c[2] + d[2])}
 
 
 class _Compiled:

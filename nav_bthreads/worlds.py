@@ -87,6 +87,7 @@ class Grid:
     occupied: np.ndarray
     cell_size: float = 1.0
     name: str = "grid"
+    free_cells: frozenset[Cell] = field(init=False, compare=False)  # every free cell, made with the grid
 
     def __post_init__(self):
         occ = np.array(self.occupied, dtype=bool)
@@ -98,6 +99,7 @@ class Grid:
                                   f"got {self.cell_size!r}")
         occ.setflags(write=False)
         object.__setattr__(self, "occupied", occ)
+        object.__setattr__(self, "free_cells", frozenset(map(tuple, np.argwhere(~occ).tolist())))
         object.__setattr__(self, "cell_size", size)
         object.__setattr__(self, "name", str(self.name))
 
@@ -117,7 +119,7 @@ class Grid:
 
     def passable(self, cell: Sequence[int]) -> bool:
         """True if `cell` is inside the grid and free."""
-        return self.in_bounds(cell) and not self.occupied[tuple(cell)]
+        return tuple(cell) in self.free_cells
 
     def crop(self, origin: Sequence[int], shape: Sequence[int]) -> Grid:
         """The sub-grid of `shape` cells whose cell (0, 0[, 0]) is `origin` of this grid.

@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import enum
 import functools
+import itertools
 import struct
 import types
 from typing import Any
@@ -110,8 +111,10 @@ class Immutables:
         if t is tuple or t is frozenset:
             ok = all(ck(x, frame_cells) for x in v)
         elif t is Sync:
+            cost = v.cost
             ok = (ck(v.request, frame_cells) and ck(v.wait_for, frame_cells) and ck(v.block, frame_cells)
-                  and all(ck(k, frame_cells) and ck(c, frame_cells) for k, c in v.cost.items()))
+                  and (set(map(type, cost)) | set(map(type, cost.values())) <= _ATOMIC  # sync()'s: at C speed
+                       or all(ck(k, frame_cells) and ck(c, frame_cells) for k, c in cost.items())))
         elif t is EventSet:
             ok = ck(v.predicate, frame_cells)
         elif t is types.FunctionType:
@@ -282,9 +285,7 @@ class Keys:
             for x in (v.request, v.wait_for, v.block):
                 enc(x, out, memo)
             out.append(len(v.cost))
-            for k, x in v.cost.items():
-                enc(k, out, memo)
-                enc(x, out, memo)
+            self._enc_all(tuple(itertools.chain.from_iterable(v.cost.items())), out, memo)
         elif t is EventSet:
             out += (T_EVENTSET, v.name)
             enc(v.predicate, out, memo)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+from ..bthreads import Sync
 from ..events import Event
 from ..program import StateSpec
 from .thread import ThreadCompiler
@@ -43,11 +44,10 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
         s = n.sync
         sync = evaluated.get(id(s))
         if sync is None:  # what it requests, waits for (its reactions, less its requests), blocks; hot; costs
-            req = frozenset(index[e] for e in s.request)
+            req = frozenset(map(index.__getitem__, s.request))
             sync = evaluated[id(s)] = (
-                req, frozenset(index[e] for e in n.reacts) - req,
-                frozenset(index[e] for e in c.members(s.block, known, "block", k)), s.hot,
-                frozenset((index[e], v) for e, v in s.cost.items() if e in index and v != 0.0))
+                req, frozenset(map(index.__getitem__, n.reacts)) - req,
+                frozenset(map(index.__getitem__, c.members(s.block, known, "block", k))), s.hot, _costs(s, index))
         labels.append((n.design, *sync))
     edges = [sorted((index[e], t) for e, t in n.edges.items()) for n in c.nodes]
     block_of = refine(labels, edges)
@@ -76,6 +76,15 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
         nxt = {e: order[block_of[t]] for e, t in edges[k]}
         specs.append(StateSpec(req, wait, block, nxt, hot, None, dict(cost), text))
     return 0, specs
+
+
+def _costs(s: Sync, index: dict[Event, int]) -> frozenset[tuple[int, float]]:
+    """A sync's nonzero costs on events of the alphabet, by event index."""
+    cost = dict(zip(map(index.get, s.cost), s.cost.values(), strict=True))
+    cost.pop(None, None)
+    if 0.0 in cost.values():
+        cost = {e: v for e, v in cost.items() if v != 0.0}
+    return frozenset(cost.items())
 
 
 def _varying(shown: list[dict[str, Any]], live: list[bool]) -> list[str]:

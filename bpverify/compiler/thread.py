@@ -33,6 +33,7 @@ from .keys import CannotCopy, Copier, Keys, Unkeyable
 __all__ = ["ThreadCompiler", "Shared", "CannotResume"]
 
 
+_YOUNG_MAX = 1_000_000  # objects allocated (and kept) since the last collection
 _ITERATOR_TYPES = tuple({type(iter(x)) for x in ([], (), range(1), "", {}, set(), b"")}
                         | {type(x) for x in ({}.keys().__iter__(), {}.values().__iter__(), {}.items().__iter__(),
                                              enumerate(()), zip(), reversed([]), map(abs, ()), filter(None, ()))}
@@ -468,7 +469,8 @@ class ThreadCompiler:
             done += 1
             s.audit.step(self, k, e)
             if self.transitions & 1023 == 0:
-                gc.collect(1)  # the young generations only: the states kept so far are not traversed again
+                if gc.get_count()[0] > _YOUNG_MAX:  # cyclic garbage of user code: the young generations only
+                    gc.collect(1)
                 s.watchdog.check()
                 if s.progress is not None:
                     s.progress(self.spec.name, len(self.nodes), self.transitions)
