@@ -21,6 +21,7 @@ experiment's run row carries as its ``scenario`` object.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,7 +198,7 @@ def _load(path: Path) -> Grid:
 def _near(grid: Grid, c: tuple[int, ...], r: int) -> list[tuple[int, ...]]:
     """The cells of `grid` within Chebyshev distance `r` of `c`."""
     ranges = [range(max(0, x - r), min(s, x + r + 1)) for x, s in zip(c, grid.shape, strict=True)]
-    return [tuple(int(v) for v in p) for p in np.stack(np.meshgrid(*ranges, indexing="ij"), -1).reshape(-1, len(c))]
+    return list(itertools.product(*ranges))
 
 
 def _largest_part(grid: Grid, free: list[tuple[int, ...]]) -> list[tuple[int, ...]]:

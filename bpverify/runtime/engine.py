@@ -64,6 +64,15 @@ def _masks(rows: np.ndarray, events: np.ndarray, n_events: int) -> list[int]:
     return [int.from_bytes(r.tobytes(), "little") for r in packed]
 
 
+def _rows(where: np.ndarray, events: np.ndarray, values: np.ndarray) -> list[dict]:
+    """Per row s of a (S, L) table: {global event: values[s, j]} over the columns j where `where[s, j]`."""
+    out: list[dict] = [{} for _ in range(len(where))]
+    rows, cols = np.nonzero(where)
+    for s, e, v in zip(rows.tolist(), events[cols].tolist(), values[rows, cols].tolist(), strict=True):
+        out[s][e] = v
+    return out
+
+
 class _Tables:
     """The precomputed tables of one program, shared by every engine that runs it."""
 
@@ -82,15 +91,13 @@ class _Tables:
             block = _masks(b.block, ev, n)
             self.block.append([everything if f is not None else m for m, f in zip(block, b.fail, strict=True)])
             moves = b.request | b.wait_for
-            self.next.append([{int(ev[j]): int(b.next[s, j]) for j in np.flatnonzero(moves[s])}
-                              for s in range(b.n_states)])
+            self.next.append(_rows(moves, ev, b.next))
             for j in np.flatnonzero(moves.any(axis=0)):
                 touch[int(ev[j])].append(i)
             if b.cost is None:
                 cost.append(None)
             else:
-                cost.append([{int(ev[j]): float(b.cost[s, j]) for j in np.flatnonzero(b.cost[s])}
-                             for s in range(b.n_states)])
+                cost.append(_rows(b.cost != 0, ev, b.cost))
                 for j in np.flatnonzero(b.cost.any(axis=0)):
                     costers[int(ev[j])].append(i)
         self.touch = [tuple(t) for t in touch]

@@ -62,8 +62,8 @@ def _positive(name: str, value: float, fix: str) -> float:
 
 
 def _vector(name: str, value: ArrayLike) -> np.ndarray:
-    arr = np.array(value, dtype=np.float64)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+    arr = value.copy() if type(value) is np.ndarray and value.dtype == np.float64 else np.array(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
         raise InvalidArgument(f"{name} must be 3 finite numbers (x, y, z in metres), got {name}={value!r}")
     return arr
 
@@ -725,7 +725,7 @@ class Vehicle:
         cmd = _limit(cmd, limit)
         v_cmd = v + cmd * dt
         top = par.max_speed - par.max_disturbance * dt  # the gust may add this much in a step
-        if np.linalg.norm(v_cmd) > top:  # speed governor: inactive within the declared envelope
+        if _norm(v_cmd) > top:  # speed governor: inactive within the declared envelope
             cmd = _limit((_limit(v_cmd, top) - v) / dt, limit)
         acc = cmd + par.drag * gust
         p_new = p + v * dt + acc * (dt * dt / 2)
@@ -739,7 +739,7 @@ class Vehicle:
                 self._segments.clear()
             else:
                 v_new[2] = max(v_new[2], 0.0)
-        self._odometry += float(np.linalg.norm(p_new - p))
+        self._odometry += _norm(p_new - p)
         self._p, self._v, self._a = p_new, v_new, acc
         while self._segments and (self._segments[0].t_rest <= self._t or
                                   (len(self._segments) > 1 and self._segments[1].t0 <= self._t)):
@@ -753,5 +753,10 @@ class Vehicle:
 
 
 def _limit(vec: np.ndarray, norm: float) -> np.ndarray:
-    n = float(np.linalg.norm(vec))
+    n = _norm(vec)
     return vec * (norm / n) if n > norm else vec
+
+
+def _norm(vec: np.ndarray) -> float:
+    """The Euclidean norm of a 3-vector (a fraction of `np.linalg.norm`'s overhead)."""
+    return math.sqrt(float(vec @ vec))

@@ -141,12 +141,13 @@ class SimVehicle:
                     v.fly_through(reference, through)
                     reference = None
             x = v.step(dt, reference, wind, offset)
-            response = step @ response + np.outer(b, offset) if integrated else np.zeros((2, 3))
+            response = step @ response + b[:, None] * offset if integrated else np.zeros((2, 3))
             t = v.time
             phase = v.phase
             seen = x + offset
             if phase in (Phase.TAKING_OFF, Phase.FLYING):
-                err = float(np.linalg.norm(seen - v.reference - response[0] - offset))
+                miss = seen - v.reference - response[0] - offset
+                err = math.sqrt(float(miss @ miss))
                 if err > self.bound + 1e-9 and not self._tracking_alarm:
                     self._tracking_alarm = True
                     alarms.append((t, "tracking", f"tracking error {err:.4f} m (the estimate's offset from the "
