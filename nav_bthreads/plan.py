@@ -77,7 +77,7 @@ class NavOptions:
     hold_rounds: int = 2  # rounds a "hold" command hovers
     influence: float = 2.5  # potential field: radius of influence rho, in cells
     uav_radius: float = 0.3  # potential field: the UAV body's radius, in cells (r = uav_radius + field_margin)
-    field_margin: float = 0.75  # cells added to the body: an obstacle cell's half-width (D is to its centre) + 0.25
+    field_margin: float = 0.5  # cells added to the body: an obstacle cell's half-width (D is to its centre)
     repulsion: float = 4.0  # eta in U = eta * (1/d - 1/rho)^2
     lookahead: int = 2  # rounds of obstacle motion the keep-clear b-threads stay out of (1 or 2)
     period: float = 2.0  # s: the control period the patrols' schedules are computed for (the preflight holds it)
@@ -102,7 +102,8 @@ class NavOptions:
 
     @property
     def critical_radius(self) -> float:
-        """r in the critical angle sin(xi) = r / D: the UAV body's radius plus the field's margin, in cells."""
+        """r in the critical angle sin(xi) = r / D of a static obstacle: the UAV body's radius plus the field's
+        margin, in cells (a moving one adds the radius reserved for its body: `NavPlan.moving_radius`)."""
         return self.uav_radius + self.field_margin
 
 
@@ -643,14 +644,21 @@ class NavPlan:
                 out.add(move(c, t))
         return frozenset(out)
 
+    @property
+    def moving_radius(self) -> float:
+        """r in the critical angle of a moving obstacle, in cells: `NavOptions.critical_radius` plus the radius
+        reserved for the obstacle's body and the perception's error (`NavOptions.body_radius`, m)."""
+        return self.options.critical_radius + self.options.body_radius / self.world.grid.cell_size
+
     def field_costs(self, o: Cell) -> dict[Event, float]:
         """The potential field U of a dynamic obstacle at `o`, on the UAV actions it affects: a move c -> n
-        repelled by `o` (`field_kernel`) costs U; hovering at c within rho of `o` costs eta * (1/|o - c| - 1/rho)^2.
+        repelled by `o` (`field_kernel` with r = `moving_radius`) costs U; hovering at c within rho of `o` costs
+        eta * (1/|o - c| - 1/rho)^2.
         """
         key = ("field", o)
         if key in self._syncs:
             return self._syncs[key]
-        rho, eta = self.options.influence, self.options.repulsion
+        rho, eta, r = self.options.influence, self.options.repulsion, self.moving_radius
         out: dict[Event, float] = {}
         for c in (c for c in self._near(o, math.ceil(rho)) if self._free(c) and self.flyable(c)):
             delta = tuple(a - b for a, b in zip(o, c, strict=True))
@@ -659,27 +667,27 @@ class NavPlan:
                 continue
             out[hover(c)] = eta * (1.0 / dist - 1.0 / rho) ** 2
             for n, _ in self.steps(c, frozenset(), frozenset()):
-                if u := self.field_kernel(tuple(b - a for a, b in zip(c, n, strict=True))).get(delta):
+                if u := self.field_kernel(tuple(b - a for a, b in zip(c, n, strict=True)), r).get(delta):
                     out[move(c, n)] = u
         self._syncs[key] = out
         return out
 
-    def field_kernel(self, d: Cell) -> dict[Cell, float]:
+    def field_kernel(self, d: Cell, r: float) -> dict[Cell, float]:
         """The field on a move by the offset `d`: U(c -> c + d) of an obstacle at c + delta, for every offset
         delta that repels the move (the rest give 0).
 
         An obstacle repels the move when the UAV at c is within the radius of influence rho of it (D = |delta|
         < rho), it lies inside the move's critical angle — the cone around d of half-angle xi with sin(xi) =
-        r / D, r = `NavOptions.critical_radius` (the UAV's body radius plus a margin; xi = 90 degrees once D
-        <= r) — and the move ends within rho of it: U = eta * (1/|delta - d| - 1/rho)^2 (a distance below 0.25
-        counts as 0.25). The field is the seed's with D and d measured between cell centres, so it is a
-        function of the offsets alone.
+        r / D (`r`: the UAV's body radius plus a margin, `NavOptions.critical_radius` or `moving_radius`; xi =
+        90 degrees once D <= r) — and the move ends within rho of it: U = eta * (1/|delta - d| - 1/rho)^2 (a
+        distance below 0.25 counts as 0.25). The field is the seed's with D and d measured between cell centres,
+        so it is a function of the offsets alone.
         """
-        key = ("kernel", d)
+        key = ("kernel", d, r)
         hit = self._syncs.get(key)
         if hit is None:
             opts = self.options
-            rho, eta, r, step = opts.influence, opts.repulsion, opts.critical_radius, math.hypot(*d)
+            rho, eta, step = opts.influence, opts.repulsion, math.hypot(*d)
             hit = {}
             for delta in self._near(tuple(0 for _ in d), math.ceil(rho)):
                 dist, gap = math.hypot(*delta), math.dist(delta, d)
@@ -699,7 +707,7 @@ class NavPlan:
         per cell (`_wall_field`)."""
         d = tuple(b - a for a, b in zip(c, n, strict=True))
         u = float(self._wall_field[d][c])
-        push = self.field_kernel(d)
+        push = self.field_kernel(d, self.options.critical_radius)
         for h in known:
             u = max(u, push.get(tuple(a - b for a, b in zip(h, c, strict=True)), 0.0))
         return u
@@ -717,7 +725,7 @@ class NavPlan:
         out = {}
         for m in moves(grid.dims):
             field_d = np.zeros(grid.shape)
-            for delta, u in self.field_kernel(m.delta).items():
+            for delta, u in self.field_kernel(m.delta, self.options.critical_radius).items():
                 np.maximum(field_d, u * padded[tuple(slice(pad + x, pad + x + size)
                                                      for x, size in zip(delta, grid.shape, strict=True))], out=field_d)
             out[m.delta] = field_d

@@ -73,11 +73,11 @@ NEEDS_RESUME = pytest.mark.skipif(native.load() is None, reason="the _resume ext
 MODES = pytest.mark.parametrize("resume", [pytest.param(True, marks=NEEDS_RESUME), False], ids=["resume", "replay"])
 
 
-def field_by_definition(obstacles, c: tuple, n: tuple, r: float = 1.05, rho: float = 2.5, eta: float = 4.0) -> float:
+def field_by_definition(obstacles, c: tuple, n: tuple, r: float = 0.8, rho: float = 2.5, eta: float = 4.0) -> float:
     """The static field U(c -> n) written from its definition, for the `obstacles` (cells): an obstacle o repels
     the move when the UAV at c is within rho of it, the angle between n - c and o - c is at most the critical
     angle asin(min(1, r / |o - c|)), and n is within rho of it; the obstacles repel as their nearest such cell,
-    eta * (1/|o - n| - 1/rho)^2. (r = 1.05: NavOptions' body radius 0.3 plus its margin 0.75.)"""
+    eta * (1/|o - n| - 1/rho)^2. (r = 0.8: NavOptions' body radius 0.3 plus its margin 0.5, half a cell.)"""
     import math
 
     best = 0.0

@@ -7,6 +7,7 @@ import itertools
 import json
 import math
 
+import numpy as np
 import pytest
 from helpers import ROOT, field_by_definition
 
@@ -107,13 +108,14 @@ def _flown(tmp_path, avoidance: bool):
 
 
 def test_the_field_pushes_the_route_off_the_pillar(tmp_path):
-    """nav_pillar: plain A* flies beside the pillar; the field's route keeps a cell of air, 2 sqrt 2 - 2 cells
-    longer. Oracles: Dijkstra over (length, field cost) written from the definition; the flown routes."""
+    """nav_pillar: plain A* flies right under the L-shaped pillar; the field picks, among the shortest routes,
+    one a row further off. Oracles: Dijkstra over (length, field cost) and Bellman-Ford over length + field,
+    written from the definition; the flown routes and clearances."""
     world = load_world(WORLDS / "pillar.world")
     occupied = world.grid.occupied
     walls = obstacle_cells(occupied)
-    pillar = (6, 4)
-    assert occupied[pillar] and sum(occupied[1:-1, 1:-1].ravel()) == 1
+    pillar = {(3, 3), (3, 4), (4, 4)}
+    assert {tuple(int(x) + 1 for x in c) for c in np.argwhere(occupied[1:-1, 1:-1])} == pillar
     field = {}
 
     def u(c, n):
@@ -136,7 +138,7 @@ def test_the_field_pushes_the_route_off_the_pillar(tmp_path):
                 heapq.heappush(heap, (*cand, n))
     shortest, field_of_shortest = best[goal]
     least = least_costs(occupied, start, lambda a, b, step: step + u(a, b))[goal]
-    assert least < field_of_shortest - 0.9  # no shortest route is a least-cost route of the field
+    assert least == pytest.approx(field_of_shortest) == pytest.approx(shortest)  # a shortest route has no field
 
     assert check_model(PILLAR, {}, CheckOptions()).verdict == "verified"
     assert check_model(PILLAR, {"avoidance": False}, CheckOptions()).verdict == "verified"
@@ -148,14 +150,15 @@ def test_the_field_pushes_the_route_off_the_pillar(tmp_path):
     def length(route):
         return sum(math.dist(a, b) for a, b in itertools.pairwise(route))
 
-    def gap(route):
-        return min(max(abs(a - b) for a, b in zip(c, pillar, strict=True)) for c in route)
+    def air(route):  # the least distance between a cell of the route and one of the pillar, centre to centre
+        return min(math.dist(c, p) for c in route for p in pillar)
 
-    assert length(plain_route) == pytest.approx(shortest) and gap(plain_route) == 1
-    assert sum(math.dist(a, b) + u(a, b) for a, b in itertools.pairwise(pushed_route)) == pytest.approx(least)
-    assert gap(pushed_route) == 2 and length(pushed_route) == pytest.approx(shortest + 2 * math.sqrt(2) - 2)
+    assert length(plain_route) == pytest.approx(shortest) == pytest.approx(length(pushed_route))
+    assert sum(u(a, b) for a, b in itertools.pairwise(plain_route)) > 1.0  # plain A* flies into the field
+    assert sum(u(a, b) for a, b in itertools.pairwise(pushed_route)) == 0.0
+    assert air(plain_route) == 1.0 and air(pushed_route) == pytest.approx(math.sqrt(2))
     assert len(pushed_route) == len(plain_route)  # as many rounds
-    assert plain.min_clearance == pytest.approx(0.2, abs=0.01) and pushed.min_clearance > 1.0
+    assert plain.min_clearance < 0.2 and pushed.min_clearance > 0.4
 
 
 def test_a_winding_corridor_is_flown_as_plain_a_star_flies_it(tmp_path):
@@ -207,7 +210,9 @@ def test_the_stall_rule_counts_held_rounds():
 
 
 def test_the_critical_radius_is_the_body_and_a_margin():
-    assert NavOptions().critical_radius == pytest.approx(1.05)
+    assert NavOptions().critical_radius == pytest.approx(0.8)
     assert NavOptions(uav_radius=0.5, field_margin=0.25).critical_radius == pytest.approx(0.75)
+    world = parse_world("world w\ncell_size 2.0\nmap\n#####\n#S.G#\n#####\n", "w")
+    assert NavPlan(world).moving_radius == pytest.approx(0.8 + 0.25 / 2)  # a moving body's reserve, in cells
     with pytest.raises(ValueError, match="uav_radius"):
         NavOptions(uav_radius=-0.1)

@@ -87,8 +87,9 @@ def test_the_replan_watches_only_where_a_drone_can_hold_the_uav():
 
 
 def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
-    """nav_trap: a drone beside the short gap; its field holds the UAV in the gap. Without the replan the UAV
-    hovers there until the battery sends it home, which the strict mission rejects."""
+    """nav_trap: a drone beside the short gap; its field holds the UAV at the gap. Without the replan the UAV
+    hovers in it or steps back and forth there until the battery sends it home, which the strict mission
+    rejects."""
     r = check(TRAP, replan=False)
     (v,) = r.violations
     assert (v["kind"], v["bthread"], v["strategy"]) == ("hot-terminal", "mission", "priority")
@@ -96,7 +97,7 @@ def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
     low = trace.index("battery_low")
     actions = [e for e in trace[:low] if e.startswith(("move", "hover"))]
     held = actions[actions.index("move((5,2),(5,3))") + 1:]
-    assert len(held) > 20 and set(held) == {"hover((5,3))"}  # held in the gap, no progress
+    assert len(held) > 20 and set(held) <= {"hover((5,3))", "move((5,3),(5,2))", "move((5,2),(5,3))"}  # no progress
     assert trace[-3] == "land((1,1))"  # home, not the goal
     r = check(TRAP)
     assert r.verdict == "verified" and r.complete and r.expected
@@ -131,7 +132,7 @@ def test_the_route_corridor_is_flown_and_proved():
     assert plan.route[0] == world.start and plan.route[-1] == world.goal
     assert all(n in plan.corridor for c in plan.corridor for n, _ in plan.steps(c, frozenset(), frozenset()))
     assert NavPlan(world).corridor is None
-    program, violations = _crossing(corridor=1)
+    program, violations = _crossing(corridor=1, battery_slack=24)  # waits at the patrols inside the corridor
     assert violations == []
     free, _ = _crossing()
     assert 0 < sum(e.startswith("move") for e in program.events) < sum(e.startswith("move") for e in free.events)
