@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import chdtri
 
 from .sensors import GPS, Barometer, Lidar
 from .world import NavWorld
@@ -28,6 +29,7 @@ _WINDOW = 10  # fixes whose mean innovation the drift gate tests
 _MIN_RAYS = 8  # rays across an axis a lidar fix needs
 _INCIDENCE = 0.5  # least |cos| between a ray and the normal of the face it hits (60 degrees)
 _TOLERANCE = 0.001  # m a lidar fix may err beyond its standard errors (rounding)
+_CONSISTENCY = 1e-6  # the chance a consistent axis's residuals are taken for inconsistent ones
 _RECHECK = 0.9  # of its gate: when the error the lidar predicts is beyond, it checks at once
 _RECHECK_FIXES = 10  # fixes after which the lidar checks the estimate anyway
 
@@ -59,15 +61,21 @@ class ScanMatcher:
 
     Seen from the estimate, a return lands at ``q = estimate + range * u`` (u the ray's direction). Each is
     matched with the nearest cell face across x and across y that the map shows (a world's hidden obstacles
-    are not on it) and that the ray can hit: entering a blocked cell from a free one, at an incidence within
-    60 degrees. A return matching both (a corner) or neither is not used, nor a dropout, nor a return within
-    4 noise standard deviations of ``max_range`` (where noise is cut). If the vehicle is truly at ``estimate
-    - e`` and the ray hit that face, ``q`` lies ``e_k`` beyond it along its axis k, plus range noise: the
-    point-to-plane residual. The faces are axis-aligned planes, so the least-squares offset (Gauss-Newton
-    converges in one step) is the mean residual of each axis, once the residuals beyond 3 robust standard
-    deviations (1.4826 MAD, at least the range noise's) of their median are dropped: returns from dynamic or
-    hidden obstacles near a face, or from another face near a corner. The standard error is the residuals'
-    spread, at least the range noise's, over the square root of their number.
+    are not on it until the lidar has found them: `chart`) and that the ray can hit: entering a blocked cell
+    from a free one, at an incidence within 60 degrees. A return matching both (a corner) or neither is not
+    used, nor a dropout, nor a return within 4 noise standard deviations of ``max_range`` (where noise is
+    cut). If the vehicle is truly at ``estimate - e`` and the ray hit that face, ``q`` lies ``e_k`` beyond it
+    along its axis k, plus range noise: the point-to-plane residual. The faces are axis-aligned planes, so the
+    least-squares offset (Gauss-Newton converges in one step) is the mean residual of each axis, once the
+    residuals beyond 3 robust standard deviations (1.4826 MAD, at least the range noise's) of their median are
+    dropped: returns from dynamic or hidden obstacles near a face, or from another face near a corner. The
+    standard error is the residuals' spread, at least the range noise's, over the square root of their number.
+
+    One position error moves every return of an axis by the same amount, so the residuals kept must agree
+    within the range noise (and the 1 mm rounding tolerance): an axis whose residuals fail the chi-square test
+    of that (each residual's variance taken as their mean; at the 1e-6 level) has no fix. Its rays did not hit
+    the faces they were matched with (the side of an obstacle the map does not show, a face of another level),
+    and their mean is no position.
 
     Parameters
     ----------
@@ -76,9 +84,12 @@ class ScanMatcher:
         The lidar whose scans are matched (its directions, range and range noise).
     min_rays : int
         Rays an axis needs for a fix.
+    height_error : float
+        How far the estimate's height may be off (m). In 3D a return is matched only with a face that the map
+        shows at every height within that of the estimate's (near a level's floor, the scan may be in either).
     """
 
-    def __init__(self, world: NavWorld, lidar: Lidar, min_rays: int = _MIN_RAYS):
+    def __init__(self, world: NavWorld, lidar: Lidar, min_rays: int = _MIN_RAYS, height_error: float = 0.0):
         self.cell, self.min_rays = world.cell_size, int(min_rays)
         self.noise, self.max_range = lidar.noise_std, lidar.max_range
         d = self.dims = world.dims
@@ -97,6 +108,15 @@ class ScanMatcher:
         self._spread = lidar.noise_std * np.abs(u[:, :2])  # of a residual, by the range noise
         self._ahead = np.where(u[:, :2] > 0, 1.0, -1.0)
         self._axes = np.arange(2)
+        self._levels = (0.0,) if d == 2 else (-height_error / self.cell, height_error / self.cell)  # in cells
+        # the chi-square quantile of n - 1 degrees of freedom the consistency test allows, by n
+        self._consistent = np.concatenate([[0.0], chdtri(np.arange(1, len(u)), _CONSISTENCY)]) if len(u) > 1 \
+            else np.zeros(1)
+
+    def chart(self, cells: Iterable[tuple[int, ...]]) -> None:
+        """Put `cells` (grid indices: hidden obstacles the lidar has found) on the map the scans are matched to."""
+        for cell in cells:
+            self._grid[int((np.asarray(cell) + 1) @ self._strides)] = True
 
     def match(self, estimate: np.ndarray, ranges: np.ndarray) -> MapFix:
         """Match the scan `ranges` (`Lidar.scan` order), taken where the vehicle truly is, against the map
@@ -107,13 +127,18 @@ class ScanMatcher:
         q = np.asarray(estimate, dtype=np.float64)[:d] / c + np.where(seen, r / c, 0.0)[:, None] * self._dirs[:, 0]
         face = np.round(q[:, :2])  # the nearest boundary across x and across y, in cells
         residual = q[:, :2] - face  # (n, 2)
-        cells = q[:, None, :] - (residual * self._back)[:, :, None] * self._dirs  # (n, 2, d): where the ray meets it
-        np.floor(cells, out=cells)
-        cells += 1  # indices in the padded grid
-        cells[:, k, k] = face + (self._ahead > 0)  # the cell beyond the face
-        fits = self._blocked(cells)
-        cells[:, k, k] -= self._ahead  # the cell before it
-        fits &= ~self._blocked(cells) & self._steep & seen[:, None]
+        meet = q[:, None, :] - (residual * self._back)[:, :, None] * self._dirs  # (n, 2, d): where the ray meets it
+        fits = self._steep & seen[:, None]
+        for dz in self._levels:  # a face at every level the scan may be at
+            cells = meet.copy()
+            if dz:
+                cells[..., 2] += dz
+            np.floor(cells, out=cells)
+            cells += 1  # indices in the padded grid
+            cells[:, k, k] = face + (self._ahead > 0)  # the cell beyond the face
+            fits &= self._blocked(cells)
+            cells[:, k, k] -= self._ahead  # the cell before it
+            fits &= ~self._blocked(cells)
         fits &= ~fits[:, ::-1]  # not a corner
         residual *= c
         offset, std, rays = np.full(2, np.nan), np.full(2, np.nan), np.zeros(2, dtype=np.int64)
@@ -126,10 +151,14 @@ class ScanMatcher:
             keep = dev <= max(3 * 1.4826 * np.partition(dev, len(e) // 2)[len(e) // 2], 3 * self.noise, 1e-6 * c)
             e, spread = e[keep], spread[keep]
             n = len(e)
-            if n >= self.min_rays:
-                mean = e.sum() / n
-                var = max((e @ e - n * mean * mean) / (n - 1), spread @ spread / n)  # of one residual
-                offset[axis], std[axis], rays[axis] = mean, math.sqrt(var / n), n
+            if n < self.min_rays:
+                continue
+            mean = e.sum() / n
+            scatter = float((e - mean) @ (e - mean))
+            if scatter > self._consistent[n - 1] * (spread @ spread / n + _TOLERANCE ** 2):
+                continue  # the residuals disagree: not one position error
+            var = max(scatter / (n - 1), spread @ spread / n)  # of one residual
+            offset[axis], std[axis], rays[axis] = mean, math.sqrt(var / n), n
         return MapFix(offset, std, rays)
 
     def _blocked(self, idx: np.ndarray) -> np.ndarray:

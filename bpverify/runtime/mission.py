@@ -660,12 +660,13 @@ class _Flight:
                                            [tr.position(0.0) for tr in self.tracks], config.lidar_noise,
                                            perception_margin(config, self.world.dims))
         self.perceived = {"scans": 0, "max_error": 0.0, "max_age": 0.0, "unseen_rounds": 0}
-        matcher = ScanMatcher(self.world, self.lidar)
+        self.matcher = ScanMatcher(self.world, self.lidar,
+                                   height_error=estimation_allowance(config.position_noise, self.world.dims))
 
         def locate(t: float, truth: np.ndarray, estimate: np.ndarray) -> MapFix:
             ranges = self.lidar.scan(truth, self.world.occupied, self.world.cell_size, *self._bodies(t), rng_fix)
             self._log_scan(t, truth, self.lidar, ranges, "map")
-            return matcher.match(estimate, ranges)
+            return self.matcher.match(estimate, ranges)
 
         estimator = PoseEstimator(config.position_noise, rng_gps, config.gps_jump, dims=self.world.dims,
                                   locate=locate)
@@ -1087,7 +1088,9 @@ class _Flight:
         self._log_scan(t, truth, self.searcher, ranges, "hidden")
         cells = self.searcher.detections(self.port.estimate(), ranges, self.world.cell_size, self.world.shape,
                                          self.allowance)
-        self.detected |= cells & self.world.hidden
+        found = (cells & self.world.hidden) - self.detected
+        self.matcher.chart(found)  # the map fixes match against what the lidar has found
+        self.detected |= found
 
     def _world_event(self, ev: Event, t: float) -> bool:
         """Check `ev` with the monitor and step it; False (and the alarm raised) if the model does not allow it."""
