@@ -169,11 +169,12 @@ def test_no_false_alarm_from_the_lidar_under_moderate_faults(crossing):
     assert not [r for r in results if r.alarms or r.notices]
 
 
-def scan_world(rows: list[str]) -> NavWorld:
-    """A `NavWorld` of a map drawn as rows of ``#`` and ``.`` (row j is y = j), cell size 1 m, flown at 1.5 m."""
+def scan_world(rows: list[str], hidden: tuple = ()) -> NavWorld:
+    """A `NavWorld` of a map drawn as rows of ``#`` and ``.`` (row j is y = j), cell size 1 m, flown at 1.5 m;
+    the `hidden` cells among the blocked ones are not on the map."""
     occupied = np.array([[ch == "#" for ch in row] for row in rows]).T
     grid = SimpleNamespace(dims=2, cell_size=1.0, shape=occupied.shape, occupied=occupied)
-    return NavWorld(SimpleNamespace(world=SimpleNamespace(grid=grid), hidden=()), 1.5)
+    return NavWorld(SimpleNamespace(world=SimpleNamespace(grid=grid), hidden=hidden), 1.5)
 
 
 def test_scan_matching_finds_the_offset_through_occlusion_dropout_and_noise():
@@ -206,6 +207,98 @@ def test_without_mapped_structure_in_range_the_lidar_cannot_stand_in():
     assert reports[:10] == [None] * 10
     message, fatal = reports[10]
     assert fatal and "GPS jump" in message and "sees too little mapped structure across x" in message
+
+
+# Scenario 115 of `bpverify experiment --seed 0` around its false GPS alarm: a street below a block (y = 10,
+# 11), a wall far to the left, and a hidden obstacle at (6, 9) beside the UAV flying down x = 5.5. Rays hitting
+# the hidden cell's left face land near the block's lower face, which they were matched with before: a y
+# offset of up to 0.28 m with no GPS fault.
+BESIDE_HIDDEN = ["............", "............", "#...........", "#...........", "#...........", "............",
+                 "............", "............", "............", "......#.....", "......####..", "......####.."]
+
+
+def beside_hidden(charted: bool, jump=None):
+    """The scenario-115 geometry with 10 % dropout and 0.1 m GPS noise: its map fix ``fix(truth, estimate)``
+    (the hidden cell on the matcher's map when `charted`) and an estimator checked by it (with the GPS `jump`)."""
+    world = scan_world(BESIDE_HIDDEN, hidden=((6, 9),))
+    lidar = Lidar(180, 10.0, dropout=0.1)
+    matcher = ScanMatcher(world, lidar)
+    if charted:
+        matcher.chart([(6, 9)])
+    rng = np.random.default_rng(3)
+
+    def fix(truth, estimate):
+        return matcher.match(estimate, lidar.scan(truth, world.occupied, 1.0, rng=rng))
+
+    estimator = PoseEstimator(0.1, np.random.default_rng(0), jump=jump, dims=2,
+                              locate=lambda t, truth, estimate: fix(truth, estimate))
+    return fix, estimator
+
+
+def down_the_street(t: float) -> np.ndarray:
+    """Where the UAV is at `t` (s): from (5.507, 10.5) down to where scenario 115 raised its alarm, (5.507,
+    8.997), at 0.5 m/s, then hovering."""
+    return np.array([5.507, max(10.5 - 0.5 * t, 8.997), 1.5])
+
+
+@pytest.mark.parametrize("charted", [False, True], ids=["unseen", "found"])
+def test_a_hidden_obstacle_beside_the_uav_is_no_gps_jump(charted):
+    """No GPS fault: whether or not the lidar has found the hidden obstacle yet, its faces never pass for the
+    map's, so no fix is off the truth and nothing is reported (the oracle: the truth the scans are taken at)."""
+    fix, estimator = beside_hidden(charted)
+    rng = np.random.default_rng(5)
+    for y in np.arange(10.5, 8.45, -0.05):
+        truth, error = np.array([5.5, y, 1.5]), np.append(rng.normal(0.0, 0.03, 2), 0.0)
+        found = fix(truth, truth + error)
+        known = np.isfinite(found.offset)
+        assert np.all(np.abs(found.offset[known] - error[:2][known]) <= 5 * found.std[known] + 1e-6), y
+    assert [estimator.update(0.1 * i, down_the_street(0.1 * i)) for i in range(300)] == [None] * 300
+
+
+@pytest.mark.parametrize("charted", [False, True], ids=["unseen", "found"])
+@pytest.mark.parametrize("jump", [(0.0, 0.5), (0.5, 0.0), (0.15, 0.0)], ids=["across", "along", "small"])
+def test_a_gps_jump_beside_a_hidden_obstacle_is_still_caught(charted, jump):
+    """The same flight with a GPS jump at 2 s: 0.5 m across or along the street, found within a second (by the
+    GPS gates); 0.15 m along it, below those gates, found by the lidar's fix on the wall or the hidden cell."""
+    _, estimator = beside_hidden(charted, jump=(2.0, jump))
+    reports = [(0.1 * i, estimator.update(0.1 * i, down_the_street(0.1 * i))) for i in range(60)]
+    t, (message, _) = next((t, r) for t, r in reports if r is not None)
+    assert 2.0 <= t < (3.0 if max(jump) == 0.5 else 4.0) and "GPS jump" in message
+    assert max(jump) == 0.5 or message.startswith("the lidar's fix on the map")
+
+
+# Scenario 237 (seed 0) around its false GPS alarm: an 8 x 8 x 3 world, the levels z = 0, 1, 2 from the
+# bottom up (row j of a level is y = j), a hidden obstacle at (4, 6, 2). The UAV descends from level 2 to
+# level 1 at (3.48, 7.0): a planar scan truly at z = 2.003, read from an estimate at 1.997, hit the hidden
+# cell's side and was matched with a face of level 1's block (4, 5, 1), 0.28 m off.
+LEVELS_237 = [[".###....", "#.#####.", "..##..#.", "..#.....", "#.#...#.", "....##..", "..##.#..", "##..#..#"],
+              [".###....", "...####.", "..##..#.", "..#.....", "..#...#.", "....#...", "..#..#..", ".#..#..#"],
+              ["........", "........", "........", "........", "........", "........", "....#...", "........"]]
+
+
+def test_a_scan_at_a_levels_floor_is_matched_with_the_faces_of_both_levels():
+    """Scans taken around the floor of level 2 (and amid level 1), read from estimates up to 0.05 m off in
+    height: no fix off the truth, whether or not the lidar has found the hidden obstacle (the oracle: the truth
+    and the error)."""
+    occupied = np.array([[[ch == "#" for ch in row] for row in level] for level in LEVELS_237]).transpose(2, 1, 0)
+    grid = SimpleNamespace(dims=3, cell_size=1.0, shape=occupied.shape, occupied=occupied)
+    world = NavWorld(SimpleNamespace(world=SimpleNamespace(grid=grid), hidden=((4, 6, 2),)), 1.5)
+    lidar = Lidar(180, 10.0, dropout=0.1)
+    rng = np.random.default_rng(6)
+    for charted in (False, True):
+        matcher = ScanMatcher(world, lidar, height_error=estimation_allowance(0.1, 3))
+        if charted:
+            matcher.chart([(4, 6, 2)])
+        fixes = 0
+        for y in np.arange(6.9, 7.31, 0.05):
+            for z in (1.5, 1.95, 1.997, 2.003, 2.05):
+                truth = np.array([3.484, y, z])
+                error = np.append(rng.normal(0.0, 0.03, 2), rng.uniform(-0.05, 0.05))
+                found = matcher.match(truth + error, lidar.scan(truth, occupied, 1.0, rng=rng))
+                known = np.isfinite(found.offset)
+                fixes += known.sum()
+                assert np.all(np.abs(found.offset[known] - error[:2][known]) <= 5 * found.std[known] + 1e-6), (y, z)
+        assert fixes > 0
 
 
 def test_any_strategy_is_safe(crossing, hidden):
