@@ -108,10 +108,9 @@ class ScanMatcher:
         self._spread = lidar.noise_std * np.abs(u[:, :2])  # of a residual, by the range noise
         self._ahead = np.where(u[:, :2] > 0, 1.0, -1.0)
         self._axes = np.arange(2)
-        self._levels = (0.0,) if d == 2 else (-height_error / self.cell, height_error / self.cell)  # in cells
-        # the chi-square quantile of n - 1 degrees of freedom the consistency test allows, by n
-        self._consistent = np.concatenate([[0.0], chdtri(np.arange(1, len(u)), _CONSISTENCY)]) if len(u) > 1 \
-            else np.zeros(1)
+        h = height_error / self.cell if d == 3 else 0.0
+        self._levels = np.linspace(-h, h, math.ceil(2 * h) + 1)  # heights (cells) the scan may be at, < 1 apart
+        self._consistent = chdtri(np.maximum(np.arange(len(u)), 1), _CONSISTENCY)  # chi-square quantile, by n - 1
 
     def chart(self, cells: Iterable[tuple[int, ...]]) -> None:
         """Put `cells` (grid indices: hidden obstacles the lidar has found) on the map the scans are matched to."""
