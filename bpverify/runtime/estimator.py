@@ -2,9 +2,9 @@
 
 GPS and barometer fixes (`PoseEstimator`), taken at the true position, are blended into the estimate at
 `gps_rate`; the vehicle tracks its reference in that estimate. Lidar scans matched against the static map
-(`ScanMatcher`) check the estimate. A GPS whose fixes are implausible, or disagree with the map beyond the
-estimation allowance (a GPS jump), is ignored from then on; the lidar's fixes stand in for it while they
-are precise enough, else the flight must fail safe.
+and the hidden obstacles the lidar has found (`ScanMatcher`) check the estimate. A GPS whose fixes are
+implausible, or disagree with the map beyond the estimation allowance (a GPS jump), is ignored from then on;
+the lidar's fixes stand in for it while they are precise enough, else the flight must fail safe.
 """
 
 from __future__ import annotations
