@@ -21,10 +21,11 @@ WIDTH, HEIGHT = 1200, 800
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
-    """A small recorded flight with a hidden wall and an alarm (obstacle 0 leaves its route at 5 s): the fail-safe."""
+    """A small recorded flight with a hidden wall and an alarm (obstacle 0 leaves its route at 5 s for (6,1), away
+    from where the fail-safe is marked): the fail-safe."""
     d = tmp_path_factory.mktemp("view")
     (d / "small.py").write_text(SMALL_NAV_MODEL, encoding="utf-8")
-    result = fly(load_mission(d / "small.py", {"hidden": True}), MissionConfig(deviations=((0, 5.0, None),)),
+    result = fly(load_mission(d / "small.py", {"hidden": True}), MissionConfig(deviations=((0, 5.0, (6, 1)),)),
                  record=d / "run.jsonl")
     assert result.outcome == "failsafe"
     rows = [json.loads(line) for line in (d / "run.jsonl").read_text().splitlines()]
