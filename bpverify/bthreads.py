@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import weakref
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -79,15 +80,13 @@ def sync(request: Any = None, wait_for: Any = None, block: Any = None, hot: bool
     # the sync they are interned with keeps them alive, and equal events given as other objects only miss
     s = _SYNCS.get(key)
     if s is None:
-        if len(_SYNCS) >= _MAX_SYNCS:
-            _SYNCS.clear()
         s = _SYNCS[key] = Sync(req, wait, blk, hot, MappingProxyType(costs))
     return s
 
 
 _EVENT, _FLOAT = frozenset({Event}), frozenset({float})
-_SYNCS: dict[tuple, Sync] = {}  # equal sync statements are one object (the compiler keys each object once)
-_MAX_SYNCS = 100_000
+_SYNCS: weakref.WeakValueDictionary[tuple, Sync] = weakref.WeakValueDictionary()  # equal sync statements are
+# one object while one is in use (the compiler keys each object once); a statement no one holds is let go
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
-"""Navigation, the static potential field: a hall with a pillar on the straight way to the goal
-(nav_bthreads/worlds/pillar.world). Plain A* (``-p avoidance=false``) flies right beside the pillar, through
-(6,3); with the field of the pillar and the walls (the default) the route keeps a cell of air between them,
-through (6,2), in as many rounds and 0.83 cells longer.
+"""Navigation, the static potential field: a hall with an L-shaped pillar beside the diagonal way to the goal
+(nav_bthreads/worlds/pillar.world). Plain A* (``-p avoidance=false``) flies right under the pillar, through
+(3,5) and (4,5); with the field of the pillar and the walls (the default) the route keeps a row further off,
+through (3,6) and (4,6), as short and in as many rounds.
 
 Proved for every strategy: no collision with the pillar or the walls, geofence, battery; for the runtime's
 priority strategy: the UAV lands at the goal, the only ending accepted."""

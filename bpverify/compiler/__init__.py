@@ -97,9 +97,6 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
     finally:
         _finish(comps)
         if collecting:
-            if not gc.get_freeze_count():  # what the compile kept joins the oldest generation untraversed
-                gc.freeze()
-                gc.unfreeze()
             gc.enable()
     return dataclasses.replace(compiled, compile_seconds=time.perf_counter() - t0)
 

@@ -225,14 +225,15 @@ class Mission:
     params: dict
 
 
-_LOADED: dict[tuple, Mission] = {}
+_LOADED: dict[tuple, Mission] = {}  # the last missions loaded, at most _LOADED_MAX (an experiment loads hundreds)
+_LOADED_MAX = 8
 
 
 def load_mission(path: str | os.PathLike, params: dict | None = None,
                  progress: Callable[[str, int, int], None] | None = None) -> Mission:
-    """Load and compile a navigation model file (memoised per process by file, contents' time and params; the
-    tables come from the compile cache when `bpverify check` compiled them). `progress` is the compiler's
-    callback (b-thread, local states, transitions), called only when it compiles.
+    """Load and compile a navigation model file (the last `_LOADED_MAX` memoised per process by file, contents'
+    time and params; the tables come from the compile cache when `bpverify check` compiled them). `progress` is
+    the compiler's callback (b-thread, local states, transitions), called only when it compiles.
 
     Raises `ModelError` when the model is not a navigation model (its b-program has no ``meta["plan"]``).
     """
@@ -251,6 +252,8 @@ def load_mission(path: str | os.PathLike, params: dict | None = None,
         if not isinstance(plan, NavPlan):
             raise ModelError(f"{p}: not a navigation model: its b-program has no NavPlan in meta['plan'] "
                              f"(build it with nav_bthreads.program.navigation_program)")
+        if len(_LOADED) >= _LOADED_MAX:
+            del _LOADED[next(iter(_LOADED))]
         _LOADED[key] = Mission(str(path), model.program, plan, model.used)
     return _LOADED[key]
 
