@@ -166,3 +166,15 @@ def test_a_model_that_is_not_navigation_is_an_error(tmp_path, capsys):
     (tmp_path / "small.py").write_text(SMALL_NAV_MODEL)
     assert main(["experiment", str(ROOT / "models" / "two_taps.py"), "--runs", "1", "--jobs", "1"]) == 2
     assert "not a navigation model" in capsys.readouterr().err
+
+
+def test_a_worker_that_dies_is_an_error_not_a_hang(tmp_path, capsys):
+    """A scenario that kills its worker process (as the kernel's out-of-memory killer does) ends the experiment
+    with exit 2 and a message; the parent, which also loads the model, is not killed."""
+    (tmp_path / "dying.py").write_text(SMALL_NAV_MODEL.replace(
+        "def model(", "import multiprocessing, os\n\n\ndef model(", 1).replace(
+        '    text = WORLD if hidden', '    if multiprocessing.current_process().name != "MainProcess":\n'
+        '        os._exit(3)\n    text = WORLD if hidden', 1))
+    code = main(["experiment", str(tmp_path / "dying.py"), "--runs", "2", "--jobs", "2", "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and "a worker process died" in err and "runs.jsonl" in err

@@ -24,6 +24,8 @@ import multiprocessing
 import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -201,15 +203,18 @@ def run_experiment(model: str | os.PathLike, runs: int, seed: int = 0, jobs: int
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     log = (out / "runs.jsonl").open("w", encoding="utf-8") if out is not None else None
-    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 and engine == "local" else None
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) \
+        if jobs > 1 and engine == "local" else None
     rows: list[dict] = []
     start = time.perf_counter()
+    done = 0
     try:
         if engine == "ray":
             results = _ray_rows(tasks, address)
         else:
-            results = pool.imap(_run_scenario, tasks) if pool else map(_run_scenario, tasks)
-        for done, scenario_rows in enumerate(results, 1):
+            results = pool.map(_run_scenario, tasks) if pool else map(_run_scenario, tasks)
+        for scenario_rows in results:
+            done += 1
             rows += scenario_rows
             if log:
                 for row in scenario_rows:
@@ -217,9 +222,13 @@ def run_experiment(model: str | os.PathLike, runs: int, seed: int = 0, jobs: int
                 log.flush()
             if progress:
                 _progress(done, runs, time.perf_counter() - start, rows)
+    except BrokenProcessPool:
+        kept = f"; the rows of the first {done} are in {out / 'runs.jsonl'}" if log else ""
+        raise BPError(f"experiment: a worker process died (killed, out of memory?) while scenario {done} or a "
+                      f"later one ran{kept}") from None
     finally:
         if pool:
-            pool.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
         if log:
             log.close()
         if progress:
