@@ -575,7 +575,7 @@ class NavPlan:
         hit = self._syncs.get(key)
         if hit is None:
             out = {hover(t)}
-            for c in filter(self._free, self._near(t, 1)):
+            for c in filter(self.world.grid.passable, self._near(t, 1)):
                 for n, _ in self.steps(c, frozenset(), frozenset()):
                     if all(a <= x <= b or b <= x <= a for x, a, b in zip(t, c, n, strict=True)):  # t in box(c, n)
                         out.add(move(c, n))
@@ -660,7 +660,7 @@ class NavPlan:
             return self._syncs[key]
         rho, eta, r = self.options.influence, self.options.repulsion, self.moving_radius
         out: dict[Event, float] = {}
-        for c in (c for c in self._near(o, math.ceil(rho)) if self._free(c) and self.flyable(c)):
+        for c in (c for c in self._near(o, math.ceil(rho)) if self.world.grid.passable(c) and self.flyable(c)):
             delta = tuple(a - b for a, b in zip(o, c, strict=True))
             dist = math.hypot(*delta)
             if dist == 0 or dist >= rho:
@@ -737,9 +737,6 @@ class NavPlan:
         for x in t:
             out = [c + (x + d,) for c in out for d in range(-r, r + 1)]
         return out
-
-    def _free(self, c: Cell) -> bool:
-        return c in self.world.grid.free_cells
 
     def battery_sync(self, reserve: bool):
         """The battery's wait for the next tick; on the reserve it blocks every move and hover."""
