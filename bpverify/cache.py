@@ -1,8 +1,9 @@
 """The compile cache: compiled tables kept on disk, so that a model checked once flies without compiling again.
 
 An entry is found by a key over everything this process decides the tables by (the model file's bytes and
-resolved path, the parameters used, the compile options, the Python and numpy versions, and a hash of
-bpverify's own ``.py`` and ``.c`` files), and holds, besides the `CompiledProgram`, the files the compile
+resolved path, the parameters used, the compile options, the Python and numpy versions, the process's string
+hashing (``PYTHONHASHSEED``: it decides the order a set of strings iterates in), and a hash of bpverify's own
+``.py`` and ``.c`` files), and holds, besides the `CompiledProgram`, the files the compile
 depended on with their hashes: every project module loaded (each module in `sys.modules` outside the
 standard library and site-packages) and every file opened while the model was imported, built and compiled.
 A lookup hashes those files again: any change is a miss, and so is an entry that cannot be read.
@@ -187,6 +188,9 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_HASHING = hash("bpverify: the string hashing of this process")  # one value per PYTHONHASHSEED
+
+
 def _name(path: Path, params: Mapping, settings: Mapping) -> tuple[str, str]:
     """The entry's file name and the prefix it shares with older entries of the same model, parameters and
     settings (which it replaces)."""
@@ -195,14 +199,15 @@ def _name(path: Path, params: Mapping, settings: Mapping) -> tuple[str, str]:
 
     prefix = short([str(path.resolve()), _plain(dict(params)), _plain(dict(settings))])
     rest = short([_FORMAT, hashlib.sha256(path.read_bytes()).hexdigest(), sys.version,
-                  sys.implementation.cache_tag, np.__version__, _bpverify_source()])
+                  sys.implementation.cache_tag, np.__version__, _bpverify_source(), _HASHING])
     return f"{prefix}-{rest}.pickle", prefix
 
 
 def source_key(path: Path, params: Mapping, settings: Mapping) -> str:
     """The key the cache files a model's tables under (model file bytes and resolved path, parameters, compile
-    settings, Python, numpy and bpverify versions): what a certificate names as its source. The files the
-    compile read are not in it: a change to one makes the cache miss, and the recompiled tables then show it."""
+    settings, Python, numpy and bpverify versions, string hashing): what a certificate names as its source. The
+    files the compile read are not in it: a change to one makes the cache miss, and the recompiled tables then
+    show it."""
     return _name(path, params, settings)[0].removesuffix(".pickle")
 
 

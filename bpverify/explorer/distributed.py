@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ..__main__ import HASH_SEED
 from ..errors import BPError
 from ..program import CompiledProgram
 from . import compiled, vector
@@ -279,9 +280,10 @@ def connect(address: str | None = None, n_workers: int | None = None, shards: bo
     if connected:
         import bpverify
 
-        # The workers must run the driver's bpverify: a cluster gets it shipped (a runtime environment, some
-        # 2 s per start); a local instance inherits the driver's PYTHONPATH with it in front (its
-        # processes start during ray.init and keep the environment they were started with).
+        # The workers must run the driver's bpverify and hash strings as it does (bpverify.__main__): a cluster
+        # gets it shipped (a runtime environment, some 2 s per start); a local instance inherits the driver's
+        # PYTHONPATH with it in front, and its PYTHONHASHSEED (its processes start during ray.init and keep the
+        # environment they were started with).
         package = Path(bpverify.__file__).parent
         quiet = {"include_dashboard": False, "logging_level": logging.WARNING, "log_to_driver": False}
         saved = os.environ.get("PYTHONPATH")
@@ -291,7 +293,10 @@ def connect(address: str | None = None, n_workers: int | None = None, shards: bo
                 ray.init(address="local", num_cpus=n_workers or os.cpu_count() or 1, **quiet)
             else:
                 _probe(address)
-                ray.init(address=address, runtime_env={"py_modules": [str(package)]}, **quiet)
+                seed = os.environ.get("PYTHONHASHSEED", "")  # the cluster's workers hash strings as the driver does
+                env = {"py_modules": [str(package)],
+                       "env_vars": {"PYTHONHASHSEED": seed if seed.isdigit() else HASH_SEED}}
+                ray.init(address=address, runtime_env=env, **quiet)
         except Exception as exc:  # noqa: BLE001 - Ray raises many kinds; each becomes one clear line
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             where = "start a local Ray instance" if address is None else f"connect to the Ray cluster at {address}"
