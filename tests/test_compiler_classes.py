@@ -1,10 +1,12 @@
 """One test per class of compiler bug an independent review found, each a hand-written program whose correct
 result is derived by hand (and agrees with the oracle of unfold.py), in both compile modes."""
 
+import os
 import re
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 from bthread_gen import load_source
@@ -379,6 +381,64 @@ def test_cli_refusal_in_a_fresh_process():
     assert run.returncode == 2, run
     assert "Traceback" not in run.stdout + run.stderr
     assert re.search(r"b-thread counter.*CONFIG|CONFIG.*b-thread counter", run.stdout + run.stderr)
+
+
+# Shared state that one branch leaves behind for another: the path through A writes it once, and the path
+# through B, explored after it in the same process, would read it. Alone, the B path fails.
+BRANCH_LEFT = {
+    "environment-variable": ("os.environ['BPV_BRANCH_FLAG'] = '1'", "os.environ.get('BPV_BRANCH_FLAG') == '1'",
+                             r"global environ of module os"),
+    "library-module-attribute": ("textwrap.bpv_seen = True", "getattr(textwrap, 'bpv_seen', False)",
+                                 r"names bound in module textwrap"),
+    "new-global": ("global seen; seen = True", "'seen' in globals()", r"names bound in the globals of"),
+    "user-module-attribute": ("{helper}.flag = True", "getattr({helper}, 'flag', False)",
+                              r"names bound in module {helper}"),
+}
+
+
+def _branch_case(case: str) -> tuple[str, str]:
+    helper = load_source('"""A module of the user\'s."""\n', "helper").__name__
+    write, read, what = (x.format(helper=helper) for x in BRANCH_LEFT[case])
+    return f'''
+        import textwrap
+        import {helper}
+
+
+        @bthread
+        def t():
+            e = yield sync(request=[A, B])
+            if e == A:
+                {write}
+            yield sync(request=C)
+            if e == B:
+                assert {read}, "left behind by the A path"
+
+
+        def model():
+            return BProgram([t()])
+        ''', what
+
+
+@MODES
+@pytest.mark.parametrize("case", sorted(BRANCH_LEFT))
+def test_state_left_behind_by_another_branch_is_refused(case, resume, monkeypatch):
+    monkeypatch.delenv("BPV_BRANCH_FLAG", raising=False)
+    monkeypatch.delattr(textwrap, "bpv_seen", raising=False)  # left by the other mode's run
+    text, what = _branch_case(case)
+    module = load(text, case.replace("-", "_"))
+    oracle = ("import importlib.util, sys\n"  # the B path alone, in a fresh interpreter: it fails
+              f"spec = importlib.util.spec_from_file_location('m', {module.__file__!r})\n"
+              "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)\n"
+              "g = m.model().bthreads[0].instantiate(); next(g); g.send(m.B)\n"
+              "try:\n    g.send(m.C)\nexcept AssertionError:\n    print('fails')\n")
+    env = {k: v for k, v in os.environ.items() if k != "BPV_BRANCH_FLAG"}
+    run = subprocess.run([sys.executable, "-c", oracle], capture_output=True, text=True, timeout=60, env=env,
+                         cwd=Path(module.__file__).parent)
+    assert run.stdout.strip() == "fails", run
+    with pytest.raises(CompileError) as info:
+        compile_program(module.model(), resume=resume)
+    assert re.search(r"b-thread t ", str(info.value)) and re.search(what, str(info.value)), info.value
+    assert module.__file__ in str(info.value)
 
 
 # -- 5. crashes and wrong refusals -----------------------------------------------------------------------------

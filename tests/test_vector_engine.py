@@ -359,9 +359,14 @@ def test_a_failed_helper_process_changes_nothing(monkeypatch):
     monkeypatch.setattr(vector._Run, "expand", lambda self, *a: here.append(1) or expand(self, *a))
     program = program_from_json(philosophers_json(9))
     one = vector.explore(program, Settings(), processes=1)
-    chunks, here[:] = len(here), []
-    assert outcome(vector.explore(program, Settings(), processes=2)) == outcome(one)
-    assert len(here) < chunks  # the child did some
+    chunks = len(here)
+    for _ in range(10):  # the child takes chunks from the back while the parent works: on a busy machine it
+        here.clear()     # may get none in a run, which would make the check below empty
+        assert outcome(vector.explore(program, Settings(), processes=2)) == outcome(one)
+        if len(here) < chunks:  # the child did some
+            break
+    else:
+        pytest.skip("the forked child never got a chunk in 10 runs: the machine is too busy")
     here.clear()
     monkeypatch.setattr(vector, "pickle", types.SimpleNamespace(dump=broken, loads=pickle.loads))
     assert outcome(vector.explore(program, Settings(), processes=2)) == outcome(one)

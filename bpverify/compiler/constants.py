@@ -114,17 +114,24 @@ class Constants:
         self._watched: set[tuple] = set()
         self._names: set[str] = set()
         self._modules: dict[int, tuple[str, types.ModuleType, set[str]]] = {}
+        self._spaces: dict[int, tuple[str, str, dict]] = {}  # namespaces read: (b-thread, what, the dict)
         for spec in specs:
             self._roots(spec)
         done = 0
         while done < len(self.watch):
             done = self._grow(done)
             for owner, module, watched in self._modules.values():
+                space = module.__dict__
+                self._spaces.setdefault(id(space), (owner, f"module {module.__name__}", space))
                 for name in sorted(self._names - watched):
-                    if hasattr(module, name):
+                    if name in space:
                         watched.add(name)
-                        self._watch((id(module.__dict__), name), owner, f"global {name} of module {module.__name__}",
-                                    functools.partial(getattr, module, name))
+                        self._watch((id(space), name), owner, f"global {name} of module {module.__name__}",
+                                    functools.partial(space.get, name, _ABSENT))
+        names = frozenset(self._names)  # a name some code reads, bound later (a new global or attribute), counts
+        for owner, what, space in self._spaces.values():
+            self._watch(("names", id(space)), owner, f"the names bound in {what}",
+                        functools.partial(_bound, space, names))
         self.names = {i: f"constant {k}" for k, i in enumerate(self.objects)}  # for the reported keys (freeze.py)
         self._keys = _SnapshotKeys({})
         self.baseline = [self._encode(read) for _, _, read in self.watch]
@@ -157,6 +164,7 @@ class Constants:
         names = _code_names(func.__code__)
         self._names |= names
         g = func.__globals__
+        self._spaces.setdefault(id(g), (owner, f"the globals of {g.get('__file__') or g.get('__name__', '?')}", g))
         for name in sorted(names):
             if name in g:
                 self._watch((id(g), name), owner, f"global {name}{reader}", functools.partial(g.get, name, _ABSENT))
@@ -197,9 +205,8 @@ class Constants:
                 return []
             self._watch(("class", id(v)), owner, f"class {v.__qualname__}", functools.partial(_class_attributes, v))
             return list(_class_attributes(v).values())
-        if isinstance(v, types.ModuleType):
-            if _user_file(getattr(v, "__file__", None)):
-                self._modules.setdefault(id(v), (owner, v, set()))
+        if isinstance(v, types.ModuleType):  # library modules too: their attributes that some code names
+            self._modules.setdefault(id(v), (owner, v, set()))
             return []
         out = [type(v)]
         d = getattr(v, "__dict__", None)
@@ -238,6 +245,11 @@ def _contents(cell: types.CellType) -> Any:
 
 def _value(v: Any) -> Any:
     return v
+
+
+def _bound(space: dict, names: frozenset[str]) -> tuple[str, ...]:
+    """Which of `names` are bound in the namespace `space`."""
+    return tuple(sorted(names & space.keys()))
 
 
 _CLASS_CACHES = ("__dict__", "__weakref__", "__doc__", "__slotnames__")  # __slotnames__: copyreg's cache
