@@ -17,7 +17,6 @@ import heapq
 import math
 import pathlib
 import time
-import weakref
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -176,14 +175,9 @@ class _Compiled:
         return out
 
 
-_COMPILED: weakref.WeakKeyDictionary[Grid, _Compiled] = weakref.WeakKeyDictionary()
-
-
 def _compiled(grid: Grid) -> _Compiled:
-    comp = _COMPILED.get(grid)
-    if comp is None:
-        comp = _COMPILED[grid] = _Compiled(grid)
-    return comp
+    """`grid` compiled for search, made once per grid (`Grid.search`)."""
+    return grid.search
 
 
 def astar(grid: Grid, start: Sequence[int], goal: Sequence[int], blocked_extra: frozenset[Cell] = frozenset(),

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 from functools import cache, cached_property
 from itertools import product
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -107,6 +108,13 @@ class Grid:
     def dims(self) -> int:
         """Number of dimensions, 2 or 3."""
         return self.occupied.ndim
+
+    @cached_property
+    def search(self) -> Any:
+        """The grid compiled for the planner's searches (`nav_bthreads.planner`), made on first use."""
+        from .planner import _Compiled  # the planner builds on this module
+
+        return _Compiled(self)
 
     @property
     def shape(self) -> tuple[int, ...]:

@@ -385,38 +385,45 @@ def test_cli_refusal_in_a_fresh_process():
 
 # Shared state that one branch leaves behind for another: the path through A writes it once, and the path
 # through B, explored after it in the same process, would read it. Alone, the B path fails.
-BRANCH_LEFT = {
-    "environment-variable": ("os.environ['BPV_BRANCH_FLAG'] = '1'", "os.environ.get('BPV_BRANCH_FLAG') == '1'",
+BRANCH_LEFT = {  # (module-level setup, what the A path writes, what the B path asserts, what the refusal names)
+    "environment-variable": ("", "os.environ['BPV_BRANCH_FLAG'] = '1'", "os.environ.get('BPV_BRANCH_FLAG') == '1'",
                              r"global environ of module os"),
-    "library-module-attribute": ("textwrap.bpv_seen = True", "getattr(textwrap, 'bpv_seen', False)",
+    "library-module-attribute": ("", "textwrap.bpv_seen = True", "getattr(textwrap, 'bpv_seen', False)",
                                  r"names bound in module textwrap"),
-    "new-global": ("global seen; seen = True", "'seen' in globals()", r"names bound in the globals of"),
-    "user-module-attribute": ("{helper}.flag = True", "getattr({helper}, 'flag', False)",
+    "new-global": ("", "global seen; seen = True", "'seen' in globals()", r"names bound in the globals of"),
+    "user-module-attribute": ("", "{helper}.flag = True", "getattr({helper}, 'flag', False)",
                               r"names bound in module {helper}"),
+    "function-attribute": ("def helper():\n    pass", "helper.flag = True", "getattr(helper, 'flag', False)",
+                           r"global helper changed"),
+    "memoryview": ("BUFFER = bytearray(b'ab')\nVIEW = memoryview(BUFFER)", "VIEW[0] = 120", "VIEW[0] == 120",
+                   r"global VIEW holds a memoryview object, whose changes cannot be watched"),
+    "weak-dictionary": ("import weakref\nclass Key:\n    pass\nKEY = Key()\nSEEN = weakref.WeakKeyDictionary()",
+                        "SEEN[KEY] = 1", "KEY in SEEN", r"global SEEN holds .*, whose changes cannot be watched"),
 }
 
 
 def _branch_case(case: str) -> tuple[str, str]:
     helper = load_source('"""A module of the user\'s."""\n', "helper").__name__
-    write, read, what = (x.format(helper=helper) for x in BRANCH_LEFT[case])
+    setup, write, read, what = (x.format(helper=helper) for x in BRANCH_LEFT[case])
     return f'''
-        import textwrap
-        import {helper}
+import textwrap
+import {helper}
+{setup}
 
 
-        @bthread
-        def t():
-            e = yield sync(request=[A, B])
-            if e == A:
-                {write}
-            yield sync(request=C)
-            if e == B:
-                assert {read}, "left behind by the A path"
+@bthread
+def t():
+    e = yield sync(request=[A, B])
+    if e == A:
+        {write}
+    yield sync(request=C)
+    if e == B:
+        assert {read}, "left behind by the A path"
 
 
-        def model():
-            return BProgram([t()])
-        ''', what
+def model():
+    return BProgram([t()])
+''', what
 
 
 @MODES

@@ -87,3 +87,43 @@ def test_refusals_and_silence_are_errors(mission):
         port = server.port
     with pytest.raises(MavlinkError, match="no heartbeat"):
         MavlinkVehicle(f"udpout:127.0.0.1:{port}", params, (0, 0, 0), timeout=0.5)
+
+
+def test_a_lost_acknowledgement_is_sent_again_and_done_once(mission, monkeypatch):
+    """UDP may drop the ack (a busy reader's full buffer): the client sends the command again, and the
+    vehicle answers the retransmission without doing it twice (a second take-off would be refused)."""
+    params = vehicle_for(mission.plan, VehicleParams())
+    with VehicleServer(params, start_of(mission, params), time_scale=20.0) as server:
+        send, dropped, done = server.conn.mav.command_ack_send, [], []
+        handle = server._handle
+
+        def lossy(command, result):
+            if command not in dropped:  # the first ack of every command is lost
+                dropped.append(command)
+                return None
+            return send(command, result)
+
+        def counting(msg):
+            if msg.get_type() == "COMMAND_LONG":
+                done.append((msg.command, msg.confirmation))
+            handle(msg)
+
+        monkeypatch.setattr(server.conn.mav, "command_ack_send", lossy)
+        monkeypatch.setattr(server, "_handle", counting)
+        client = MavlinkVehicle(server.url, params, start_of(mission, params))
+        client.takeoff()
+        assert server.armed and server.vehicle.phase in (Phase.TAKING_OFF, Phase.FLYING)
+        assert sorted(dropped) == [22, 400]  # take-off and arm: each lost once, each retransmitted
+        assert all(any(c == cmd and k > 0 for c, k in done) for cmd in (22, 400))
+        client.close()
+
+
+def test_a_vehicle_that_streams_but_never_acknowledges_is_an_error(mission, monkeypatch):
+    """Positions keep coming, the acknowledgement never does: an error after the timeout, not a wait for ever."""
+    params = vehicle_for(mission.plan, VehicleParams())
+    with VehicleServer(params, start_of(mission, params), time_scale=20.0) as server:
+        monkeypatch.setattr(server.conn.mav, "command_ack_send", lambda *a: None)
+        client = MavlinkVehicle(server.url, params, start_of(mission, params), timeout=1.5)
+        with pytest.raises(MavlinkError, match="no acknowledgement of command 400 within 1.5 s"):
+            client.takeoff()
+        client.close()

@@ -29,8 +29,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..bthreads import BThreadSpec, Memo
 from ..cache import library_dirs
+from ..errors import CompileError
 from . import native
 from .keys import T_CONST, Keys, Unkeyable
 
@@ -73,6 +76,13 @@ def _cached_properties(cls: type) -> frozenset[str]:
 class _SnapshotKeys(Keys):
     """Keys by value, where memo tables and cached properties not yet computed do not count."""
 
+    def key(self, values: tuple) -> tuple:
+        """A snapshot, with no verdict kept by identity from the last one: an object found immutable then (a
+        function without attributes, say) may have been changed since."""
+        self._interned.clear()
+        self.imm.known.clear()
+        return super().key(values)
+
     def _enc_object(self, v: Any, t: type, out: list, memo: dict[int, int]) -> None:
         if isinstance(v, Memo):
             out += (T_CONST, "memo")
@@ -92,7 +102,7 @@ class _SnapshotKeys(Keys):
 
 
 _BY_IDENTITY = (functools.cached_property, property, classmethod, staticmethod, types.MappingProxyType,
-                type(threading.Lock()), type(threading.RLock()))  # descriptors and library internals
+                type(threading.Lock()), type(threading.RLock()), np.ufunc)  # descriptors and library internals
 
 
 class _View:
@@ -115,6 +125,8 @@ class Constants:
         self._names: set[str] = set()
         self._modules: dict[int, tuple[str, types.ModuleType, set[str]]] = {}
         self._spaces: dict[int, tuple[str, str, dict]] = {}  # namespaces read: (b-thread, what, the dict)
+        self._lenient: set[int] = set()  # watches of library attributes: one not written by value goes by identity
+        self._where: dict[str, str] = {}  # b-thread -> FILE:LINE of its function
         for spec in specs:
             self._roots(spec)
         done = 0
@@ -123,9 +135,12 @@ class Constants:
             for owner, module, watched in self._modules.values():
                 space = module.__dict__
                 self._spaces.setdefault(id(space), (owner, f"module {module.__name__}", space))
+                library = not _user_file(getattr(module, "__file__", None))
                 for name in sorted(self._names - watched):
                     if name in space:
                         watched.add(name)
+                        if library:
+                            self._lenient.add(len(self.watch))
                         self._watch((id(space), name), owner, f"global {name} of module {module.__name__}",
                                     functools.partial(space.get, name, _ABSENT))
         names = frozenset(self._names)  # a name some code reads, bound later (a new global or attribute), counts
@@ -135,10 +150,18 @@ class Constants:
         self.names = {i: f"constant {k}" for k, i in enumerate(self.objects)}  # for the reported keys (freeze.py)
         self._keys = _SnapshotKeys({})
         self.baseline = [self._encode(read) for _, _, read in self.watch]
+        for k, ((who, what, _), before) in enumerate(zip(self.watch, self.baseline, strict=True)):
+            if isinstance(before, str) and k not in self._lenient:
+                raise CompileError(
+                    f"b-thread {who} ({self._where.get(who, '?')}): {what} holds {before.split(': ', 1)[1]}, whose "
+                    "changes cannot be watched; share only values bpverify can compare (numbers, strings, tuples, "
+                    "lists, dicts, frozen dataclasses, numpy arrays), and keep lazily computed tables in a "
+                    "bpverify.Memo or a functools.cached_property")
 
     def _roots(self, spec: BThreadSpec) -> None:
         func = getattr(spec.func, "__wrapped__", spec.func)
         code = func.__code__
+        self._where.setdefault(spec.name, f"{code.co_filename}:{code.co_firstlineno}")
         self._globals_of(spec.name, func, "")
         for name, cell in zip(code.co_freevars, func.__closure__ or (), strict=False):
             self.objects[id(cell)] = cell  # the frame's free variables: shared by every copy
@@ -219,10 +242,12 @@ class Constants:
         return out
 
     def _encode(self, read: Callable[[], Any]) -> tuple | str:
+        """The watched value's snapshot; for one that cannot be written by value, its identity and why."""
+        v = read()
         try:
-            return self._keys.key((read(),))
+            return self._keys.key((v,))
         except (Unkeyable, RecursionError) as exc:
-            return f"unwatchable: {exc}"
+            return f"unwatchable {id(v)}: {exc or 'a value nested too deeply'}"
 
     def changed(self) -> tuple[str, str] | None:
         """(b-thread, what) of the first watched value that differs from the snapshot; None when none does."""

@@ -60,6 +60,7 @@ def ned_to_world(ned: Sequence[float], origin: Sequence[float]) -> np.ndarray:
 
 
 _POSITION_ONLY = 0b0000_1101_1111_1000  # ignore velocity, acceleration, yaw and yaw rate
+_RESEND = 0.5  # s without an acknowledgement before a command is sent again
 
 
 class VehicleServer:
@@ -99,6 +100,7 @@ class VehicleServer:
         self.mavlink = mavutil.mavlink
         self.armed = False
         self.reference: np.ndarray | None = None
+        self._last_command: tuple | None = None  # ((command, param1, param7), result) of the last one done
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name=f"mavlink-vehicle-{port}", daemon=True)
 
@@ -157,6 +159,10 @@ class VehicleServer:
         if kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.coordinate_frame == m.MAV_FRAME_LOCAL_NED:
             self.reference = ned_to_world((msg.x, msg.y, msg.z), self.origin)
         elif kind == "COMMAND_LONG":
+            key = (msg.command, msg.param1, msg.param7)
+            if msg.confirmation > 0 and self._last_command is not None and self._last_command[0] == key:
+                self.conn.mav.command_ack_send(msg.command, self._last_command[1])  # a retransmission: the
+                return                                                             # same answer, done once
             ok = False
             if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
                 ok = v.phase in (Phase.GROUNDED, Phase.LANDED)
@@ -176,7 +182,9 @@ class VehicleServer:
                 if ok:
                     v.halt()
                     self.reference = None
-            self.conn.mav.command_ack_send(msg.command, m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED)
+            result = m.MAV_RESULT_ACCEPTED if ok else m.MAV_RESULT_DENIED
+            self._last_command = (key, result)
+            self.conn.mav.command_ack_send(msg.command, result)
 
 
 class MavlinkVehicle:
@@ -235,17 +243,24 @@ class MavlinkVehicle:
             return self._vehicle_time, p, ned_to_world((msg.vx, msg.vy, msg.vz), np.zeros(3))
         return None
 
-    def _poll_until(self, done, what: str) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    def _poll_until(self, done, what: str, resend=None) -> list[tuple[float, np.ndarray, np.ndarray]]:
+        """Read messages until `done()`; `resend()` is called every `_RESEND` s meanwhile (a command whose
+        acknowledgement, or itself, UDP lost). Raises `MavlinkError` after `timeout` s, messages or not."""
         out = []
-        deadline = time.monotonic() + self.timeout
+        now = time.monotonic()
+        deadline, again = now + self.timeout, now + _RESEND
         while not done():
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is not None:
                 sample = self._take(msg)
                 if sample is not None:
                     out.append(sample)
-            elif time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 raise MavlinkError(f"the vehicle sent no {what} within {self.timeout:g} s")
+            if resend is not None and now > again:
+                resend()
+                again = now + _RESEND
         return out
 
     @property
@@ -285,8 +300,15 @@ class MavlinkVehicle:
     def _command(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self._acks.pop(command, None)
-        self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component, command, 0, *p)
-        self._poll_until(lambda: command in self._acks, f"acknowledgement of command {command}")
+        sent = [0]
+
+        def send() -> None:  # MAVLink's retransmission: the same command, its confirmation counted up
+            self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component, command,
+                                            min(sent[0], 255), *p)
+            sent[0] += 1
+
+        send()
+        self._poll_until(lambda: command in self._acks, f"acknowledgement of command {command}", send)
         if self._acks[command] != self.mavlink.MAV_RESULT_ACCEPTED:
             raise MavlinkError(f"the vehicle refused command {command} (result {self._acks[command]})")
 
