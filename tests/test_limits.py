@@ -43,10 +43,11 @@ def cli(tmp_path, *argv) -> tuple[int, list[dict], str, float]:
     return p.returncode, json.loads(p.stdout)["results"] if p.stdout else [], p.stderr, wall
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def startup(tmp_path_factory) -> float:
     """Wall seconds of a trivial check in a fresh process, beyond the 0.5 s it takes on an idle machine
-    (a loaded machine starts Python slower; the limits are measured past that)."""
+    (a loaded machine starts Python slower; the limits are measured past that), taken just before each
+    test: the load changes while the suite runs."""
     folder = tmp_path_factory.mktemp("startup")
     (folder / "good.py").write_text(GOOD)
     return max(0.0, cli(folder, folder / "good.py")[3] - 0.5)
