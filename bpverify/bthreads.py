@@ -116,6 +116,9 @@ def bthread(func: Callable | None = None, *, name: str | None = None, env: bool 
     """
 
     def wrap(f: Callable) -> Callable[..., BThreadSpec]:
+        if inspect.isasyncgenfunction(f) or inspect.iscoroutinefunction(f):
+            raise InvalidArgument(f"@bthread expects a generator function, but {f.__qualname__} is an `async def`; "
+                                  "write it as a plain `def` that yields sync(...)")
         if not inspect.isgeneratorfunction(f):
             raise InvalidArgument(
                 f"@bthread expects a generator function, but {f.__qualname__} has no yield; "

@@ -6,12 +6,14 @@ Each is compared, in both compile modes, with the unfolding oracle (unfold.py), 
 PYTEST_DONT_REWRITE: the b-threads use plain `assert`, whose messages must stay as written.
 """
 
+import re
+
 import numpy as np
 import pytest
 from helpers import MODES, summary
 from unfold import unfold_program
 
-from bpverify import BProgram, Event, bthread, sync
+from bpverify import BProgram, Event, InvalidArgument, bthread, sync
 from bpverify.compiler import CompileReport, compile_program
 from bpverify.lts_json import program_to_json
 
@@ -179,3 +181,15 @@ def test_loops_over_sequences_resume():
     report = CompileReport()
     compile_program(BProgram([for_over_sequences()], name="loops"), resume=True, report=report)
     assert report == []
+
+
+@pytest.mark.parametrize("source, says", [
+    ("def t():\n    return 1", "has no yield"),
+    ("async def t():\n    yield 1", "is an `async def`"),
+    ("async def t():\n    return 1", "is an `async def`"),
+])
+def test_bthread_refuses_what_is_not_a_generator_function(source, says):
+    scope: dict = {}
+    exec(source, scope)  # noqa: S102 - the function under test
+    with pytest.raises(InvalidArgument, match=re.escape(says)):
+        bthread(scope["t"])
