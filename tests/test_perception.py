@@ -15,7 +15,7 @@ FAULTS = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
 
 
 def tracker_for(lidar, known, starts, noise=0.0):
-    return ObstacleTracker(lidar.directions, known, 1.0, 0.12, [0.2] * len(starts), starts, noise, 0.0)
+    return ObstacleTracker(lidar, known, 1.0, 0.12, [0.2] * len(starts), starts, noise, 0.0)
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.01])

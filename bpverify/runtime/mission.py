@@ -58,7 +58,7 @@ from .engine import STRATEGIES, Engine, bits
 from .estimator import MapFix, PoseEstimator, ScanMatcher, estimation_allowance
 from .failsafe import Body, Situation, intruder_of, plan_failsafe
 from .monitor import Alarm, Monitor
-from .obstacles import cells_gap
+from .obstacles import boxes_gap
 from .perception import ObstacleTracker
 from .refinement import (
     RefinementParams,
@@ -658,11 +658,11 @@ class _Flight:
             known = self.world.occupied.copy()
             for cell in self.world.hidden:
                 known[cell] = False
-            self.tracker = ObstacleTracker(self.scanner.directions, known, self.world.cell_size,
+            self.tracker = ObstacleTracker(self.scanner, known, self.world.cell_size,
                                            config.obstacle_radius, [tr.speed for tr in self.tracks],
                                            [tr.position(0.0) for tr in self.tracks], config.lidar_noise,
                                            perception_margin(config, self.world.dims))
-        self.perceived = {"scans": 0, "max_error": 0.0, "max_age": 0.0, "unseen_rounds": 0}
+        self.perceived = {"scans": 0, "max_error": 0.0, "max_age": 0.0, "unseen_rounds": 0, "unsound": 0}
         self.matcher = ScanMatcher(self.world, self.lidar,
                                    height_error=estimation_allowance(config.position_noise, self.world.dims))
 
@@ -677,7 +677,10 @@ class _Flight:
         wind = WindGusts(config.gust, rng_wind) if config.gust > 0 else None
         self.envelope: Envelope = envelope(config.vehicle_model, vp, config.airframe, self.world.cell_size,
                                            self.world.dims)
-        self.pass_speed = _uav_params(config, vp, self.envelope, self.world.cell_size, self.world.dims).pass_speed
+        rp = _uav_params(config, vp, self.envelope, self.world.cell_size, self.world.dims)
+        self.pass_speed = rp.pass_speed
+        self.brake = 0.0 if rp.pass_speed is None else rp.pass_speed / flow_axis_limits(rp)[0]
+        self.descent = _descent_time(vp, vp.radius + config.obstacle_radius + rp.tracking_error)
         self.exit = np.zeros(3)  # the velocity the last move ends with (continuous reference)
         self.port: VehiclePort = vehicle or make_vehicle(config.vehicle_model, vp, self.world.ground(plan.flight_start),
                                                          estimator, wind, config.airframe, self.world.cell_size,
@@ -696,6 +699,7 @@ class _Flight:
         self.objects: Sequence[Event] = objects
         self.state = self.engine.initial
         self.cell = plan.flight_start  # the UAV's cell as the model knows it
+        self.came_from = plan.flight_start  # the cell the current move started from
         self.reference: np.ndarray | None = None
         self.detected: set = set()
         self.reported: frozenset = frozenset()
@@ -777,6 +781,8 @@ class _Flight:
                 self._other_system_event(ev)
                 continue
             self.idle = 0
+            if self.tracker is not None and ev.name in ("move", "hover") and self._before_move(ev):
+                break
             self._command(ev)
             if ev.name == "land":
                 return self._land(ev)
@@ -871,6 +877,7 @@ class _Flight:
             port.takeoff()
             self.takeoff_time = port.time
         elif ev.name in ("move", "hover"):
+            self.came_from = self.cell
             if self.pass_speed is None:
                 port.goto(self.reference)
             else:
@@ -964,29 +971,72 @@ class _Flight:
             for tr, ob in zip(self.tracks, obstacles, strict=True):
                 if self.tracker is None:  # the ground truth
                     (excess, i), seen, u = tr.corridor_excess(ob), ob, 0.0
-                else:  # what the lidar saw, grown by how uncertain it is, where that can matter to the UAV
-                    seen, u = self.tracker.tracks[tr.k].centre[None], self.tracker.uncertainty(tr.k, t)
-                    (excess, _), i = tr.corridor_excess(seen, u), len(s.t) - 1
-                    if excess > 0 and not self._within_reach(seen[0], tr.radius + u):
-                        excess = 0.0  # unseen or uncertain far from the UAV: no danger yet, the track waits
+                else:  # where the lidar leaves it possible, where that can reach the UAV's move in time
+                    excess, seen, u = self._threat(tr, t)
+                    i = len(s.t) - 1
                     seen = seen[[0] * len(s.t)]
                 if excess > 0:
                     p = seen[i]
-                    how = "" if self.tracker is None else f" (as the lidar saw it, uncertain by {u:.2f} m)"
-                    self._raise("obstacle-track",
-                                f"obstacle {tr.k} at ({', '.join(f'{x:.2f}' for x in p[:self.world.dims])}){how} "
-                                f"reaches {excess:.2f} m beyond the cells the model lets it sweep this round, from "
-                                f"{fmt_cell(tr.here)} to {' or '.join(fmt_cell(c) for c in tr.options())}",
+                    at = f"({', '.join(f'{x:.2f}' for x in p[:self.world.dims])})"
+                    sweep = f"from {fmt_cell(tr.here)} to {' or '.join(fmt_cell(c) for c in tr.options())}"
+                    message = (f"obstacle {tr.k} at {at} reaches {excess:.2f} m beyond the cells the model lets it "
+                               f"sweep this round, {sweep}") if self.tracker is None else (
+                        f"obstacle {tr.k} may be at {at} (the lidar leaves it possible there), outside the cells "
+                        f"the model lets it sweep this round ({sweep}) and {u:.2f} m from the UAV's move: within "
+                        f"the fail-safe's {self._horizon():.1f} s it could reach {excess:.2f} m into it")
+                    self._raise("obstacle-track", message,
                                 f"obstacle {tr.k} follows its modelled route at its world's speed",
                                 time_=float(s.t[i]))
                     break
         return False
 
-    def _within_reach(self, centre: np.ndarray, radius: float) -> bool:
-        """Whether a ball at `centre` meets the cells the UAV may sweep this round or the next (within two
-        cells of its cell)."""
-        corner = tuple(x - 2 for x in self.cell)
-        return cells_gap(corner, centre, self.world.cell_size, span=5) <= radius
+    def _before_move(self, ev: Event) -> bool:
+        """Whether a centre the lidar leaves possible outside an obstacle's modelled cells could meet the move
+        `ev` is about to start (within the move, its braking and the descent after it): then alarm now,
+        while the fail-safe that finishes the last move is still clear (the check of the last interval)."""
+        move = (self.cell, tuple(ev.data[-1]))
+        t = self.port.time
+        for tr in self.tracks:
+            excess, seen, gap = self._threat(tr, t, move, self.period + self.brake)
+            if excess > 0:
+                at = f"({', '.join(f'{x:.2f}' for x in seen[0][:self.world.dims])})"
+                self._raise("obstacle-track",
+                            f"obstacle {tr.k} may be at {at} (the lidar leaves it possible there), outside the cells "
+                            f"the model lets it sweep, {gap:.2f} m from the move {ev} about to start: within the "
+                            f"fail-safe's {self._horizon(self.period + self.brake):.1f} s it could reach "
+                            f"{excess:.2f} m into it", f"obstacle {tr.k} follows its modelled route at its world's "
+                                                      f"speed", str(ev))
+                return True
+        return False
+
+    def _horizon(self, ahead: float | None = None) -> float:
+        """How long (s) the fail-safe that finishes the current move may take from an alarm raised a check
+        interval late: until the reference rests (`ahead` s, or the vehicle's ``rest_time``; a period and
+        the braking from the pass speed when it has none), then the descent below the obstacles."""
+        if ahead is None:
+            rest = getattr(self.port, "rest_time", None)
+            ahead = self.period + self.brake if rest is None else max(0.0, rest - self.port.time)
+        return ahead + self.descent + _TICK
+
+    def _threat(self, tr: ObstacleTrack, t: float, move: tuple | None = None, ahead: float | None = None
+                ) -> tuple[float, np.ndarray, float]:
+        """The lidar's monitor of obstacle `tr` at `t` (runtime assurance): of the centres its region leaves
+        possible, those whose body is beyond the cells the model lets it sweep are outside the proof; the
+        excess (m) is how far the nearest of them could reach into the box of the UAV's current move (the
+        cells it came from and flies to, where every fail-safe finishing or halting that move stays) within
+        the fail-safe's horizon at the obstacle's speed (> 0: alarm). Also that centre and its gap (m).
+        `move` (from, to) and `ahead` (s until it rests) name a move about to be sent instead."""
+        points, slack = self.tracker.possible(tr.k, t)
+        out = tr.excesses(points, slack) > 0
+        if not out.any():
+            return -math.inf, self.tracker.bound(tr.k, t)[0][None], math.inf
+        lo, hi = move or (self.came_from, self.cell)
+        gaps = boxes_gap(lo, hi, points[out], self.world.cell_size)
+        i = int(np.argmin(gaps))
+        reach = slack + tr.radius + tr.speed * self._horizon(ahead)
+        centre = self.tracker.tracks[tr.k].centre.copy()
+        centre[: self.world.dims] = points[out][i]
+        return reach - float(gaps[i]), centre[None], float(gaps[i])
 
     def _perceive(self) -> None:
         """A tracking scan (at the true position, of the true bodies, read from the estimate), and how far
@@ -1004,6 +1054,8 @@ class _Flight:
             if track.seen == t:
                 err = float(np.linalg.norm((track.centre - centres[k])[: self.world.dims]))
                 self.perceived["max_error"] = max(self.perceived["max_error"], err)
+            # the region's promise, against the ground truth (a statistic: nothing the runtime decides)
+            self.perceived["unsound"] += not self.tracker.regions[k].contains(centres[k])
 
     def _collision_reason(self) -> str:
         c = self.collision or {}
@@ -1048,20 +1100,21 @@ class _Flight:
             pos = tr.position(t)
             return next((c for c in tr.options() if tr.could_be(pos, _TOUCH, c)), tr.settled(pos))
         track = self.tracker.tracks[tr.k]
-        u = self.tracker.uncertainty(tr.k, t)
+        points, slack = self.tracker.possible(tr.k, t)
         age = t - track.seen
         self.perceived["max_age"] = max(self.perceived["max_age"], age)
         self.perceived["unseen_rounds"] += age >= self.period
         expected = tr.options()
-        return next((c for c in expected if tr.could_be(track.centre, u, c)), tr.settled(track.centre))
+        return next((c for c in expected if tr.could_be_any(points, slack, c)),
+                    tr.settled(self.tracker.bound(tr.k, t)[0]))
 
     def _observed_body(self, tr: ObstacleTrack, t: float) -> tuple[np.ndarray, float]:
         """Where obstacle `tr` is seen at `t` (ground truth, or its lidar track) and how far from there its body
         can reach within a period: its speed, its radius, the track's uncertainty and a 0.05 m margin."""
         if self.tracker is None:
             return tr.position(t), tr.speed * self.period + tr.radius + 0.05
-        track = self.tracker.tracks[tr.k]
-        return track.centre, tr.speed * self.period + tr.radius + self.tracker.uncertainty(tr.k, t) + 0.05
+        centre, u = self.tracker.bound(tr.k, t)
+        return centre, tr.speed * self.period + tr.radius + u + 0.05
 
     def _sense(self, t: float) -> bool:
         """Scan; report hidden obstacles found within the model's lidar range (rescanning while one in range
@@ -1093,6 +1146,8 @@ class _Flight:
                                          self.allowance)
         found = (cells & self.world.hidden) - self.detected
         self.matcher.chart(found)  # the map fixes match against what the lidar has found
+        if self.tracker is not None:
+            self.tracker.chart(found)
         self.detected |= found
 
     def _world_event(self, ev: Event, t: float) -> bool:
@@ -1179,9 +1234,13 @@ class _Flight:
         for tr in self.tracks:
             if self.tracker is None:
                 centre, u = tr.position(t), 0.0
-            else:
-                centre, u = self.tracker.tracks[tr.k].centre, self.tracker.uncertainty(tr.k, t)
-            inside = self.modelled and tr.k != named and tr.corridor_excess(centre[None], u)[0] <= 0
+                inside = tr.corridor_excess(centre[None], u)[0] <= 0
+            else:  # the region's part the fail-safe's manoeuvres (a few cells, its horizon) can meet
+                points, slack = self.tracker.possible(tr.k, t)
+                inside = not (tr.excesses(points, slack) > 0).any()
+                near = 3 * self.world.cell_size + tr.speed * 3 * self._horizon() + tr.radius
+                centre, u = self.tracker.bound(tr.k, t, port.estimate(), near)
+            inside = self.modelled and tr.k != named and inside
             bodies.append(Body(tr.k, np.asarray(centre, dtype=np.float64), tr.radius + u + 0.05, tr.speed, inside,
                                tr.steps, tr.pos if tr.kind == "patrol" else tr.here))
         tracking = self.envelope.tracking_error + self.envelope.estimate_gain * self.allowance

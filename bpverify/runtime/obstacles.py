@@ -17,7 +17,7 @@ import numpy as np
 
 from bpverify.errors import InvalidArgument
 
-__all__ = ["MovingObstacle", "cells_gap", "obstacle_arrays", "settled_cell"]
+__all__ = ["MovingObstacle", "boxes_gap", "cells_gap", "obstacle_arrays", "settled_cell"]
 
 
 def _number(name: str, value: float, positive: bool = True) -> float:
@@ -237,6 +237,20 @@ def cells_gap(corner: Sequence[int], point: Sequence[float], cell_size: float, s
     p = np.asarray(point, dtype=np.float64)[:len(corner)]
     gap = np.maximum(np.maximum(lo - p, p - (lo + span * cell_size)), 0.0)
     return math.sqrt(float(gap @ gap))
+
+
+def boxes_gap(lo: Sequence[int], hi: Sequence[int], points: np.ndarray, cell_size: float) -> np.ndarray:
+    """Distance (m) from each row of `points` (n, >= d) to the box of cells from `lo` to `hi` (inclusive), over
+    the cells' d axes (0 inside).
+
+    >>> boxes_gap((0, 0), (1, 0), np.array([[2.5, 0.5], [1.0, 1.5]]), 1.0)
+    array([0.5, 0.5])
+    """
+    a = np.minimum(lo, hi) * cell_size
+    b = (np.maximum(lo, hi) + 1) * cell_size
+    p = np.asarray(points, dtype=np.float64)[:, : len(lo)]
+    gap = np.maximum(np.maximum(a - p, p - b), 0.0)
+    return np.sqrt((gap * gap).sum(axis=1))
 
 
 def obstacle_arrays(obstacles: Iterable[MovingObstacle], t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,34 +1,55 @@
-"""The dynamic obstacles as the lidar sees them: returns off the known map, clustered, fitted, tracked.
+"""The dynamic obstacles as the lidar sees them: returns off the known map, clustered, fitted, tracked as
+regions.
 
 A scan is read from the vehicle's *estimate* (where the autopilot believes the lidar is): each finite
 return is a point ``estimate + range * direction``. Points whose ray ends on a cell the known map shows
-blocked (hidden obstacles are not on it) are the map's. The rest are clustered (consecutive rays whose
-points lie within a body's diameter), and each cluster is fitted with a ball (a circle in 2D) of the known
-body radius by Gauss-Newton; a fit whose residuals exceed the range noise is not a body (a wall face of a
-hidden obstacle, say). Fitted centres are associated with the tracks, nearest first, within each track's
-gate. A track knows where it last saw its obstacle and when: its *uncertainty* at time t is the fit's error
-bound, plus how far the obstacle may have flown since at its world's speed, plus the estimate's allowance
-(the points are read from the estimate). What the model must hear and what the monitor must check are
-decided on those tracks (`bpverify.runtime.mission`), never on the simulator's ground truth.
+blocked (hidden obstacles are not on it until the search found them) are the map's. The rest are clustered
+(consecutive rays whose points lie within a body's diameter), and each cluster is fitted with a ball (a
+circle in 2D) of the known body radius by Gauss-Newton; a fit whose residuals exceed the range noise is not
+a body (a wall face of a hidden obstacle, say). In 3D a cluster on one scan line does not fix the centre
+along the scan surface's normal: `_fit_line` sweeps that offset and keeps every centre the points allow,
+with the hull's half-width as the error bound.
+
+Each obstacle has a `Region` (`bpverify.runtime.regions`): where its centre may be given everything the
+lidar saw and did not see. Every scan grows it by the obstacle's speed times the time since the last, then
+clears the centres the scan's rays crossed without a return short of them; a fit is the obstacle's only
+when its ball (error bound plus the estimate's allowance) meets that obstacle's region and no other's (so a
+body is never taken for another: each true centre is in its own region), and then the region shrinks to
+the ball. What the model must hear and what the monitor must check are decided on those regions
+(`bpverify.runtime.mission`), never on the simulator's ground truth.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ObstacleTracker", "Track"]
+from .regions import Region, blocked_cells
+from .sensors import Lidar
+
+__all__ = ["ObstacleTracker", "Track", "line_fit_error"]
 
 _FIT_ITERATIONS = 8
 _MIN_POINTS = 3  # returns a cluster needs to be fitted
+_SWEEP = 40  # offsets along a scan surface's normal per body radius, for a cluster on one scan line
+_TOLERANCE = 0.002  # m of residual allowed beyond four standard deviations of the range noise
+
+
+def line_fit_error(radius: float, noise: float) -> float:
+    """The error bound (m) of `ObstacleTracker`'s fit of a ball crossed by one scan line through its centre's
+    height (the worst case, the points on a great circle): the offsets along the surface's normal whose
+    residuals stay within the tolerance reach ``sqrt(r^2 - (r - tol)^2)``, plus half a sweep step and four
+    standard errors of the in-surface fit (at most ``2 (noise + 2 mm)`` each over a short arc)."""
+    tol = 4 * noise + _TOLERANCE + radius / _SWEEP / 2
+    return math.sqrt(max(radius * radius - (radius - tol) ** 2, 0.0)) + radius / _SWEEP / 2 + 4 * 2 * (noise + 0.002)
 
 
 @dataclass
 class Track:
-    """What the lidar last saw of one obstacle: its centre (m), when (s), and the fit's error bound (m)."""
+    """What the lidar last saw of one obstacle: its fitted centre (m), when (s), and the fit's error bound (m)."""
 
     centre: np.ndarray
     seen: float
@@ -37,12 +58,13 @@ class Track:
 
 
 class ObstacleTracker:
-    """Tracks of K dynamic obstacles from lidar scans.
+    """Tracks (and regions) of K dynamic obstacles from lidar scans.
 
     Parameters
     ----------
-    directions : numpy.ndarray
-        The lidar's unit ray directions (N, 3), in the order of its ranges.
+    lidar : Lidar
+        The tracking lidar (full circle of azimuths, one or more scan lines): its rays, in the order of its
+        ranges.
     known : numpy.ndarray
         The known occupancy grid (hidden obstacles cleared).
     cell_size : float
@@ -58,37 +80,76 @@ class ObstacleTracker:
         The bound on the position estimate's error (m).
     """
 
-    def __init__(self, directions: np.ndarray, known: np.ndarray, cell_size: float, radius: float,
+    def __init__(self, lidar: Lidar, known: np.ndarray, cell_size: float, radius: float,
                  speeds: Sequence[float], starts: Sequence[Sequence[float]], noise: float, allowance: float):
-        self.dirs = np.asarray(directions, dtype=np.float64)
-        self.known, self.cell, self.radius = known, float(cell_size), float(radius)
+        self.dirs = np.asarray(lidar.directions, dtype=np.float64)
+        self.n_az = lidar.n_rays
+        self.lines = np.arcsin(np.clip(self.dirs[:: self.n_az, 2], -1.0, 1.0))
+        self.known, self.cell, self.radius = known.copy(), float(cell_size), float(radius)
         self.dims = known.ndim
         self.speeds = [float(v) for v in speeds]
         self.noise, self.allowance = float(noise), float(allowance)
         self.tracks = [Track(np.asarray(s, dtype=np.float64).copy(), 0.0, 0.0) for s in starts]
+        extent = np.array(known.shape) * self.cell
+        step = self.cell / (25 if self.dims == 2 else 20)
+        self.regions = [Region(extent, step, s, 0.0) for s in starts]
         self.scans = 0
+        self.last = 0.0
 
-    def uncertainty(self, k: int, t: float) -> float:
-        """How far (m) obstacle k's centre may be from its track at time `t`."""
-        tr = self.tracks[k]
-        return tr.error + self.speeds[k] * max(0.0, t - tr.seen) + self.allowance
+    def chart(self, cells: Iterable[tuple[int, ...]]) -> None:
+        """Hidden static obstacles the search found: their returns are the map's from now on."""
+        for c in cells:
+            self.known[tuple(c)] = True
+
+    def possible(self, k: int, t: float) -> tuple[np.ndarray, float]:
+        """Where obstacle k's centre may be at time `t`: grid points (n, dims) and the slack (m) around them."""
+        reg = self.regions[k]
+        return reg.points(), reg.slack + self.speeds[k] * max(0.0, t - self.last)
+
+    def bound(self, k: int, t: float, near=None, within: float = math.inf) -> tuple[np.ndarray, float]:
+        """A ball (centre (3,), radius) holding obstacle k's possible centres at `t` (`Region.bound`); the
+        centre's coordinates beyond the world's axes are the last fit's."""
+        c, r = self.regions[k].bound(near, within)
+        centre = self.tracks[k].centre.copy()
+        centre[: self.dims] = c
+        return centre, r + self.speeds[k] * max(0.0, t - self.last)
 
     def update(self, t: float, estimate: np.ndarray, ranges: np.ndarray) -> None:
         """Take one scan (`Lidar.scan` order) taken at time `t`, read from `estimate`."""
         self.scans += 1
         d = self.dims
+        est = np.asarray(estimate, dtype=np.float64)
+        for k, reg in enumerate(self.regions):
+            reg.grow(self.speeds[k] * max(0.0, t - self.last))
+        self.last = t
+
+        def blocked(points: np.ndarray) -> np.ndarray:
+            return blocked_cells(points, est, self.dirs, self.lines, self.n_az, ranges, self.radius,
+                                 self.regions[0].half, self.noise)
+
+        for reg in self.regions:
+            reg.clear(blocked, self.allowance)
         ok = np.isfinite(ranges) & (ranges > 0)
         if not ok.any():
             return
         idx = np.flatnonzero(ok)
-        pts = np.asarray(estimate, dtype=np.float64)[None, :] + ranges[ok, None] * self.dirs[ok]
-        beyond = np.floor((pts[:, :d] + 0.02 * self.dirs[ok, :d]) / self.cell).astype(np.int64)
-        inside = np.all((beyond >= 0) & (beyond < np.array(self.known.shape)), axis=1)
-        on_map = np.zeros(len(pts), dtype=bool)
-        on_map[inside] = self.known[tuple(beyond[inside].T)]
-        keep = ~on_map
+        pts = est[None, :] + ranges[ok, None] * self.dirs[ok]
+        keep = ~self._on_map(pts[:, :d])
         centres = [c for c in self._clusters(idx[keep], pts[keep]) if c is not None]
         self._associate(t, centres)
+
+    def _on_map(self, pts: np.ndarray) -> np.ndarray:
+        """Whether each point (n, dims) may be a return off the known map: a blocked cell lies within the
+        estimate's allowance and 2 cm of it (the corners of that box), or it is outside the map."""
+        m = self.allowance + 0.02
+        shape = np.array(self.known.shape)
+        out = np.zeros(len(pts), dtype=bool)
+        for corner in np.ndindex(*(2,) * self.dims):
+            cells = np.floor((pts + m * (2 * np.array(corner) - 1)) / self.cell).astype(np.int64)
+            inside = np.all((cells >= 0) & (cells < shape), axis=1)
+            out |= ~inside
+            out[inside] |= self.known[tuple(cells[inside].T)]
+        return out
 
     def _clusters(self, rays: np.ndarray, pts: np.ndarray):
         """Fitted centres (and error bounds) of the clusters of consecutive rays' points."""
@@ -99,7 +160,11 @@ class ObstacleTracker:
         breaks = np.flatnonzero(gap) + 1
         for group in np.split(np.arange(len(pts)), breaks):
             if len(group) >= _MIN_POINTS:
-                yield self._fit(pts[group], self.dirs[rays[group]])
+                r = rays[group]
+                if self.dims == 3 and len(np.unique(r // self.n_az)) == 1:
+                    yield self._fit_line(pts[group], self.dirs[r])
+                else:
+                    yield self._fit(pts[group], self.dirs[r])
 
     def _fit(self, pts: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, float] | None:
         """The centre of a ball of the body radius through `pts` (least squares), with an error bound; None
@@ -133,23 +198,73 @@ class ObstacleTracker:
         centre[:d] = c
         return centre, 4 * spread
 
+    def _fit_line(self, pts: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """A ball of the body radius through points of one scan line: for offsets s along the scan surface's
+        normal n (over [-r, r]), the least-squares centre in the surface's two other directions; every
+        offset whose residuals stay within the tolerance (four noise widths, 2 mm, and half a step: a
+        residual moves at most as fast as the centre) is possible. The centre is the middle of their hull,
+        the error bound its half-width plus half a step and four standard errors of the in-surface fit.
+        None when no offset fits or the points are too few to fix the in-surface directions."""
+        r = self.radius
+        u = _unit(dirs.mean(axis=0))
+        t = _unit(np.cross((0.0, 0.0, 1.0), u))
+        n = np.cross(u, t)
+        ds = r / _SWEEP
+        tol = 4 * self.noise + _TOLERANCE + ds / 2
+        base = pts.mean(axis=0) + r * u
+        found: list[np.ndarray] = []
+        spread = 0.0
+        for half in (np.arange(0, _SWEEP + 1), -np.arange(1, _SWEEP + 1)):
+            ab = np.zeros(2)
+            for i in half:
+                ab, worst, cov = _fit_plane(pts, base + i * ds * n, u, t, r, ab)
+                if cov is None:
+                    return None
+                if worst <= tol:
+                    found.append(base + i * ds * n + ab[0] * u + ab[1] * t)
+                    spread = max(spread, (self.noise + 0.002) * math.sqrt(float(np.trace(cov))))
+        if not found:
+            return None
+        hull = np.array(found)
+        centre = (hull.min(axis=0) + hull.max(axis=0)) / 2
+        error = float(np.linalg.norm(hull - centre, axis=1).max()) + ds / 2 + 4 * spread
+        return (centre, error) if error <= 2 * r else None
+
     def _associate(self, t: float, found: list[tuple[np.ndarray, float]]) -> None:
-        """Each fitted centre to the nearest track whose gate it is in, nearest pairs first."""
-        pairs = []
-        for j, (centre, _) in enumerate(found):
-            for k, tr in enumerate(self.tracks):
-                dist = float(np.linalg.norm((centre - tr.centre)[: self.dims]))
-                if dist <= self.uncertainty(k, t) + 4 * self.noise + 0.05:
-                    pairs.append((dist, k, j))
-        used_k, used_j = set(), set()
-        for _, k, j in sorted(pairs):
-            if k in used_k or j in used_j:
+        """A fitted centre is obstacle k's when its ball (error bound plus the estimate's allowance) meets k's
+        region and no other's; then k's region shrinks to that ball."""
+        for centre, error in found:
+            reach = error + self.allowance
+            owners = [k for k, reg in enumerate(self.regions) if reg.meets(centre, reach)]
+            if len(owners) != 1:
                 continue
-            used_k.add(k)
-            used_j.add(j)
-            centre, error = found[j]
+            k = owners[0]
+            self.regions[k].reset(centre, reach)
             tr = self.tracks[k]
             tr.centre, tr.seen, tr.error, tr.sightings = centre, t, error, tr.sightings + 1
+
+
+def _fit_plane(pts: np.ndarray, origin: np.ndarray, u: np.ndarray, t: np.ndarray, radius: float,
+               ab: np.ndarray) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """Gauss-Newton for centres ``origin + a u + b t`` of a ball of `radius` through `pts`, from `ab`: the
+    solution, its largest residual, and the inverse normal matrix (None when singular)."""
+    basis = np.stack([u, t], axis=1)  # (3, 2)
+    for _ in range(_FIT_ITERATIONS):
+        off = origin + basis @ ab - pts
+        dist = np.maximum(np.linalg.norm(off, axis=1), 1e-12)
+        jac = (off / dist[:, None]) @ basis
+        step, *_ = np.linalg.lstsq(jac, radius - dist, rcond=None)
+        ab = ab + step
+        if np.linalg.norm(step) < 1e-10:
+            break
+    off = origin + basis @ ab - pts
+    dist = np.maximum(np.linalg.norm(off, axis=1), 1e-12)
+    jac = (off / dist[:, None]) @ basis
+    try:
+        cov = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        cov = None
+    return ab, float(np.abs(dist - radius).max()), cov
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

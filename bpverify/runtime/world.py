@@ -27,7 +27,7 @@ from bpverify.errors import InvalidArgument
 from nav_bthreads.events import box
 
 from ..events import Event
-from .obstacles import MovingObstacle, cells_gap, settled_cell
+from .obstacles import MovingObstacle, boxes_gap, cells_gap, settled_cell
 
 __all__ = ["UAV_ACTIONS", "NavWorld", "ObstacleTrack", "describe_event", "fmt_cell"]
 
@@ -211,6 +211,14 @@ class ObstacleTrack:
             return here < big + uncertainty
         return here + uncertainty >= big and cells_gap(cell, centre, c) <= uncertainty
 
+    def could_be_any(self, centres: np.ndarray, uncertainty: float, cell: Cell) -> bool:
+        """Whether `could_be` holds for some row of `centres` (n, >= dims)."""
+        c, big = self.world.cell_size, self.world.plan.options.body_radius
+        here = boxes_gap(self.here, self.here, centres, c)
+        if tuple(cell) == self.here:
+            return bool((here < big + uncertainty).any())
+        return bool(((here + uncertainty >= big) & (boxes_gap(cell, cell, centres, c) <= uncertainty)).any())
+
     def deviate(self, t: float, towards: Sequence[int]) -> None:
         """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed."""
         self.body.deviate(t, towards)
@@ -236,6 +244,12 @@ class ObstacleTrack:
         cells); the body is grown by `margin` (m: how uncertain the positions are). Returns the largest
         excess over `positions` (<= 0 while inside) and its index.
         """
+        best = self.excesses(positions, margin)
+        i = int(np.argmax(best))
+        return float(best[i]), i
+
+    def excesses(self, positions: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """`corridor_excess` of each row of `positions` (n,)."""
         d, c, r = self.world.dims, self.world.cell_size, self.radius + margin
         key = (self.here, self.steps)
         if self._segments is None or self._segments[0] != key:
@@ -246,10 +260,7 @@ class ObstacleTrack:
             self._segments = (key, lo, hi)
         _, lo, hi = self._segments
         p = positions[:, None, :d]  # (n, 1, d)
-        out = np.maximum(lo - (p - r), (p + r) - hi).max(axis=2)  # (n, m): beyond the box, per box
-        best = out.min(axis=1)
-        i = int(np.argmax(best))
-        return float(best[i]), i
+        return (np.maximum(lo - (p - r), (p + r) - hi).max(axis=2)).min(axis=1)  # beyond each box; the best box
 
 
 def describe_event(event: Event | str, allowed: list) -> str:
