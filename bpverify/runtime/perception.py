@@ -87,6 +87,8 @@ class ObstacleTracker:
         self.lines = np.arcsin(np.clip(self.dirs[:: self.n_az, 2], -1.0, 1.0))
         self.known, self.cell, self.radius = known.copy(), float(cell_size), float(radius)
         self.dims = known.ndim
+        units = self.dirs[:, : self.dims]
+        self.units = units / np.linalg.norm(units, axis=1)[:, None]  # over the world's axes
         self.speeds = [float(v) for v in speeds]
         self.noise, self.allowance = float(noise), float(allowance)
         self.tracks = [Track(np.asarray(s, dtype=np.float64).copy(), 0.0, 0.0) for s in starts]
@@ -124,7 +126,7 @@ class ObstacleTracker:
         self.last = t
 
         def blocked(points: np.ndarray) -> np.ndarray:
-            return blocked_cells(points, est, self.dirs, self.lines, self.n_az, ranges, self.radius,
+            return blocked_cells(points, est, self.units, self.lines, self.n_az, ranges, self.radius,
                                  self.regions[0].half, self.noise)
 
         for reg in self.regions:

@@ -69,15 +69,19 @@ class Region:
 
     def contains(self, point) -> bool:
         """Whether `point` is in the region (within `slack` of a grid point)."""
-        p = self.points()
-        q = np.asarray(point, dtype=np.float64)[: self.dims]
-        return len(p) > 0 and float(np.min(np.linalg.norm(p - q, axis=1))) <= self.slack + 1e-9
+        return self.meets(point, 0.0)
 
     def meets(self, centre, radius: float) -> bool:
         """Whether the ball of `radius` around `centre` meets the region."""
-        p = self.points()
         q = np.asarray(centre, dtype=np.float64)[: self.dims]
-        return len(p) > 0 and float(np.min(np.linalg.norm(p - q, axis=1))) <= self.slack + radius
+        r = self.slack + radius + 1e-9
+        lo = np.maximum(np.floor((q - r) / self.step).astype(int), self._span[0])
+        hi = np.minimum(np.floor((q + r) / self.step).astype(int) + 1, self._span[1])
+        if np.any(hi <= lo):
+            return False
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        idx = np.argwhere(self.cells[box])
+        return len(idx) > 0 and float(np.min(np.linalg.norm((idx + lo + 0.5) * self.step - q, axis=1))) <= r
 
     def bound(self, near=None, within: float = math.inf) -> tuple[np.ndarray, float]:
         """A ball (centre, radius) holding the region; with `near`, only its part within `within` of `near`
@@ -107,8 +111,11 @@ class Region:
             return
         reach = self.slack + allowance + self.half
         box, sub = self._box(reach + self.step)
-        pts = (np.indices(sub.shape).reshape(self.dims, -1).T + [s.start for s in box] + 0.5) * self.step
-        free = blocked(pts).reshape(sub.shape)
+        # only the grid points within `reach` of the region's matter
+        wanted = ndimage.distance_transform_edt(~sub, sampling=self.step) <= reach + self.step
+        idx = np.argwhere(wanted)
+        free = np.zeros(sub.shape, dtype=bool)
+        free[tuple(idx.T)] = blocked((idx + [s.start for s in box] + 0.5) * self.step)
         # a centre is cleared when every grid point within `reach` of it is free (the distance to the
         # nearest point that is not, over the padded box, exceeds `reach`)
         gap = ndimage.distance_transform_edt(np.pad(free, 1), sampling=self.step)[
@@ -178,39 +185,34 @@ class Region:
         self._changed(box)
 
 
-def blocked_cells(points: np.ndarray, origin: np.ndarray, lidar_dirs: np.ndarray, lines: np.ndarray,
-                  n_az: int, ranges: np.ndarray, radius: float, half: float, noise: float) -> np.ndarray:
+def blocked_cells(points: np.ndarray, origin: np.ndarray, units: np.ndarray, lines: np.ndarray, n_az: int,
+                  ranges: np.ndarray, radius: float, half: float, noise: float) -> np.ndarray:
     """For each grid point (n, d), whether a body of `radius` centred anywhere within `half` of it would have
     met one of the scan's rays before its return, seen from `origin` (d = 2: planar, bodies as cylinders;
-    d = 3: balls). Each point is tested against the rays nearest its bearing (5 azimuths on each of the 3
+    d = 3: balls). Each point is tested against the rays nearest its bearing (3 azimuths on each of the 3
     nearest scan lines); a ray with no return tests nothing.
 
-    `lidar_dirs` are the rays (``len(lines) * n_az``, 3), line by line, each line a full circle of `n_az`
-    azimuths starting at 0; `lines` the lines' elevations (rad)."""
-    d = points.shape[1]
-    q = points - origin[None, :d]
-    az = np.arctan2(q[:, 1], q[:, 0])
-    i0 = np.rint(az / (2 * math.pi / n_az)).astype(np.int64)
-    if d == 2:
-        rows = [np.zeros(len(q), dtype=np.int64)]
-    else:
-        el = np.arctan2(q[:, 2], np.hypot(q[:, 0], q[:, 1]))
-        j0 = np.searchsorted(lines, el)
-        rows = [np.clip(j0 + dj, 0, len(lines) - 1) for dj in (-1, 0, 1)]
-    out = np.zeros(len(q), dtype=bool)
-    margin = _NOISE_SIGMAS * noise + _ROUNDING
+    `units` are the rays' unit directions over the d axes (``len(lines) * n_az``, d), line by line, each line
+    a full circle of `n_az` azimuths starting at 0; `lines` the lines' elevations (rad, increasing)."""
+    n, d = points.shape
+    out = np.zeros(n, dtype=bool)
     reach = radius - half
-    if reach <= 0:
+    if reach <= 0 or n == 0:
         return out
+    q = points - origin[None, :d]
+    i0 = np.rint(np.arctan2(q[:, 1], q[:, 0]) / (2 * math.pi / n_az)).astype(np.int64)
+    if d == 2:
+        rows = [0]
+    else:
+        j0 = np.searchsorted(lines, np.arctan2(q[:, 2], np.hypot(q[:, 0], q[:, 1])))
+        rows = [np.clip(j0 + dj, 0, len(lines) - 1) for dj in (-1, 0, 1)]
+    qq = (q * q).sum(axis=1)
+    limit = ranges - (_NOISE_SIGMAS * noise + _ROUNDING)  # inf where no return: tests nothing
     for j in rows:
-        for di in (-2, -1, 0, 1, 2):
+        for di in (-1, 0, 1):
             ray = j * n_az + (i0 + di) % n_az
-            r = ranges[ray]
-            u = lidar_dirs[ray, :d]
-            u = u / np.linalg.norm(u, axis=1)[:, None]
-            along = (q * u).sum(axis=1)
-            perp = np.linalg.norm(q - along[:, None] * u, axis=1)
-            ok = np.isfinite(r) & (along - half > radius) & (perp < reach)
-            entry = along + half - np.sqrt(np.maximum(radius * radius - (perp + half) ** 2, 0.0))
-            out |= ok & (entry < r - margin)
+            along = (q * units[ray]).sum(axis=1)
+            perp = np.sqrt(np.maximum(qq - along * along, 0.0)) + half
+            entry = along + half - np.sqrt(np.maximum(radius * radius - perp * perp, 0.0))
+            out |= (along - half > radius) & (perp < radius) & (entry < limit[ray]) & np.isfinite(limit[ray])
     return out
