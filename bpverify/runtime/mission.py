@@ -59,7 +59,7 @@ from .estimator import MapFix, PoseEstimator, ScanMatcher, estimation_allowance
 from .failsafe import Body, Situation, intruder_of, plan_failsafe
 from .monitor import Alarm, Monitor
 from .obstacles import boxes_gap
-from .perception import ObstacleTracker
+from .perception import ObstacleTracker, line_fit_error
 from .refinement import (
     RefinementParams,
     RefinementResult,
@@ -443,11 +443,15 @@ def _schedule_fact(plan, k: int, route, speed: float, radius: float, period: flo
 def perception_margin(config: MissionConfig, dims: int) -> float:
     """The bound (m) on how far a lidar track's centre may be from the body's, seen within the last scan
     interval: the estimate's allowance (the points are read from the estimate), four standard errors of a
-    fit of the range noise (plus 2 mm of rounding) over a short arc, and a scan interval's flight at the
-    world's speed is added by the tracker itself."""
+    fit of the range noise (plus 2 mm of rounding) over a short arc — in 3D at least the bound of a body
+    crossed by one scan line (`line_fit_error`) — and a scan interval's flight at the world's speed is
+    added by `preflight`."""
     if config.perception == "truth":
         return 0.0
-    return estimation_allowance(config.position_noise, dims) + 4 * 2 * (config.lidar_noise + 0.002)
+    fit = 4 * 2 * (config.lidar_noise + 0.002)
+    if dims == 3:  # a body crossed by one scan line (`line_fit_error`)
+        fit = max(fit, line_fit_error(config.obstacle_radius, config.lidar_noise))
+    return estimation_allowance(config.position_noise, dims) + fit
 
 
 def _descent_time(vp: VehicleParams, drop: float) -> float:

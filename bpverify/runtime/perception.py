@@ -36,15 +36,18 @@ _FIT_ITERATIONS = 8
 _MIN_POINTS = 3  # returns a cluster needs to be fitted
 _SWEEP = 40  # offsets along a scan surface's normal per body radius, for a cluster on one scan line
 _TOLERANCE = 0.002  # m of residual allowed beyond four standard deviations of the range noise
+_SPREAD = 4.0  # the largest standard error of a one-line fit's in-surface centre, in (noise + 2 mm)s
 
 
 def line_fit_error(radius: float, noise: float) -> float:
     """The error bound (m) of `ObstacleTracker`'s fit of a ball crossed by one scan line through its centre's
     height (the worst case, the points on a great circle): the offsets along the surface's normal whose
     residuals stay within the tolerance reach ``sqrt(r^2 - (r - tol)^2)``, plus half a sweep step and four
-    standard errors of the in-surface fit (at most ``2 (noise + 2 mm)`` each over a short arc)."""
+    standard errors of the in-surface fit (the fit refuses a cluster whose standard error exceeds
+    ``_SPREAD (noise + 2 mm)``)."""
     tol = 4 * noise + _TOLERANCE + radius / _SWEEP / 2
-    return math.sqrt(max(radius * radius - (radius - tol) ** 2, 0.0)) + radius / _SWEEP / 2 + 4 * 2 * (noise + 0.002)
+    return math.sqrt(max(radius * radius - (radius - tol) ** 2, 0.0)) + radius / _SWEEP / 2 + \
+        4 * _SPREAD * (noise + 0.002)
 
 
 @dataclass
@@ -224,12 +227,12 @@ class ObstacleTracker:
                     return None
                 if worst <= tol:
                     found.append(base + i * ds * n + ab[0] * u + ab[1] * t)
-                    spread = max(spread, (self.noise + 0.002) * math.sqrt(float(np.trace(cov))))
-        if not found:
+                    spread = max(spread, math.sqrt(float(np.trace(cov))))
+        if not found or spread > _SPREAD:
             return None
         hull = np.array(found)
         centre = (hull.min(axis=0) + hull.max(axis=0)) / 2
-        error = float(np.linalg.norm(hull - centre, axis=1).max()) + ds / 2 + 4 * spread
+        error = float(np.linalg.norm(hull - centre, axis=1).max()) + ds / 2 + 4 * spread * (self.noise + 0.002)
         return (centre, error) if error <= 2 * r else None
 
     def _associate(self, t: float, found: list[tuple[np.ndarray, float]]) -> None:
