@@ -1030,14 +1030,17 @@ class _Flight:
         cells it came from and flies to, where every fail-safe finishing or halting that move stays) within
         the fail-safe's horizon at the obstacle's speed (> 0: alarm). Also that centre and its gap (m).
         `move` (from, to) and `ahead` (s until it rests) name a move about to be sent instead."""
-        points, slack = self.tracker.possible(tr.k, t)
-        out = tr.excesses(points, slack) > 0
-        if not out.any():
-            return -math.inf, self.tracker.bound(tr.k, t)[0][None], math.inf
         lo, hi = move or (self.came_from, self.cell)
-        gaps = boxes_gap(lo, hi, points[out], self.world.cell_size)
+        c = self.world.cell_size
+        reach = self.tracker.slack(tr.k, t) + tr.radius + tr.speed * self._horizon(ahead)
+        # only the centres within `reach` of the move's box can reach into it (the others' excess is < 0)
+        a, b = np.minimum(lo, hi) * c - reach, (np.maximum(lo, hi) + 1) * c + reach
+        points, slack = self.tracker.possible_within(tr.k, t, a, b)
+        out = tr.excesses(points, slack) > 0 if len(points) else np.zeros(0, dtype=bool)
+        if not out.any():
+            return -math.inf, self.tracker.tracks[tr.k].centre[None].copy(), math.inf
+        gaps = boxes_gap(lo, hi, points[out], c)
         i = int(np.argmin(gaps))
-        reach = slack + tr.radius + tr.speed * self._horizon(ahead)
         centre = self.tracker.tracks[tr.k].centre.copy()
         centre[: self.world.dims] = points[out][i]
         return reach - float(gaps[i]), centre[None], float(gaps[i])

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .regions import Region, blocked_cells
+from .regions import Region, Scan
 from .sensors import Lidar
 
 __all__ = ["ObstacleTracker", "Track", "line_fit_error"]
@@ -111,6 +111,14 @@ class ObstacleTracker:
         reg = self.regions[k]
         return reg.points(), reg.slack + self.speeds[k] * max(0.0, t - self.last)
 
+    def slack(self, k: int, t: float) -> float:
+        """`possible`'s slack alone (m)."""
+        return self.regions[k].slack + self.speeds[k] * max(0.0, t - self.last)
+
+    def possible_within(self, k: int, t: float, lo, hi) -> tuple[np.ndarray, float]:
+        """`possible`, only the grid points in the box from `lo` to `hi` (m; `Region.points_within`)."""
+        return self.regions[k].points_within(lo, hi), self.slack(k, t)
+
     def bound(self, k: int, t: float, near=None, within: float = math.inf) -> tuple[np.ndarray, float]:
         """A ball (centre (3,), radius) holding obstacle k's possible centres at `t` (`Region.bound`); the
         centre's coordinates beyond the world's axes are the last fit's."""
@@ -128,12 +136,9 @@ class ObstacleTracker:
             reg.grow(self.speeds[k] * max(0.0, t - self.last))
         self.last = t
 
-        def blocked(points: np.ndarray) -> np.ndarray:
-            return blocked_cells(points, est, self.units, self.lines, self.n_az, ranges, self.radius,
-                                 self.regions[0].half, self.noise)
-
+        scan = Scan(est, self.units, self.lines, self.n_az, ranges, self.radius, self.regions[0].half, self.noise)
         for reg in self.regions:
-            reg.clear(blocked, self.allowance)
+            reg.clear(scan, self.allowance)
         ok = np.isfinite(ranges) & (ranges > 0)
         if not ok.any():
             return

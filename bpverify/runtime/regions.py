@@ -20,16 +20,32 @@ grows through walls at its speed.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["Region", "blocked_cells"]
+__all__ = ["Region", "Scan", "blocked_cells"]
 
 _FLUSH = 4  # half-diagonals of slack before the points are dilated (the dilation overshoots by ~2 of them)
 _NOISE_SIGMAS = 6.0  # range noise (standard deviations) a return may be short of the truth
 _ROUNDING = 0.002  # m
+_TILE = 8  # cells per tile edge: `Region.clear` works on the tiles a scan may reach
+
+
+@functools.lru_cache(maxsize=64)
+def _ball_offsets_cached(d: int, step: float, reach: float) -> np.ndarray:
+    m = math.ceil(reach / step + 1e-9)
+    off = np.argwhere(np.ones((2 * m + 1,) * d, dtype=bool)) - m
+    keep = np.sqrt(((off * step) ** 2).sum(axis=1)) <= reach
+    return off[keep]
+
+
+def _ball_offsets(d: int, step: float, reach: float) -> np.ndarray:
+    """The grid offsets (n, d) within `reach` (m) of a grid point (the distance a distance transform of the
+    grid of edge `step` measures)."""
+    return _ball_offsets_cached(d, step, math.ceil(reach * 1e9) / 1e9)  # rounded up: never a smaller ball
 
 
 class Region:
@@ -67,6 +83,17 @@ class Region:
             self._points = (np.argwhere(sub) + lo + 0.5) * self.step
         return self._points
 
+    def points_within(self, lo, hi) -> np.ndarray:
+        """The grid points (n, dims) in the box from `lo` to `hi` (m, per axis; a superset: every point of the
+        region within the box is among them, none outside the box grown by a cell)."""
+        a = np.maximum(np.floor(np.asarray(lo, dtype=np.float64)[: self.dims] / self.step).astype(int), self._span[0])
+        b = np.minimum(np.floor(np.asarray(hi, dtype=np.float64)[: self.dims] / self.step).astype(int) + 1,
+                       self._span[1])
+        if np.any(b <= a):
+            return np.zeros((0, self.dims))
+        return (np.argwhere(self.cells[tuple(slice(int(x), int(y)) for x, y in zip(a, b, strict=True))]) + a
+                + 0.5) * self.step
+
     def contains(self, point) -> bool:
         """Whether `point` is in the region (within `slack` of a grid point)."""
         return self.meets(point, 0.0)
@@ -103,26 +130,75 @@ class Region:
             self._dilate(self.slack + self.half)
             self.slack = self.half
 
-    def clear(self, blocked, allowance: float) -> None:
-        """Remove the centres a scan saw free. `blocked(points) -> bool array` says, for grid points seen from
-        the estimate, whether a body centred anywhere within a half-diagonal of each would have met a ray
-        before its return (`blocked_cells`); the estimate errs by up to `allowance` (m)."""
-        if not len(self.points()):
+    def clear(self, scan: Scan, allowance: float) -> None:
+        """Remove the centres `scan` saw free. ``scan.blocked(points) -> bool array`` says, for grid points seen
+        from the estimate, whether a body centred anywhere within a half-diagonal of each would have met a ray
+        before its return (`blocked_cells`); the estimate errs by up to `allowance` (m). A centre is cleared
+        when every grid point within ``reach = slack + allowance + h`` of it is blocked (and in the grid).
+
+        Only the region's part the rays can reach is worked on: tiles of `_TILE` cells that hold points and
+        that `Scan.maybe` does not rule out give the candidates, the candidates that are blocked themselves
+        the centres to test, and only the tiles around those are tested for the balls of `reach`. The
+        outcome is the same as testing every grid point near the region (`Scan.maybe` only drops what
+        `blocked` would refuse)."""
+        lo, hi = self._span
+        if np.any(hi <= lo) or not scan.any:
             return
         reach = self.slack + allowance + self.half
-        box, sub = self._box(reach + self.step)
-        # only the grid points within `reach` of the region's matter
-        wanted = ndimage.distance_transform_edt(~sub, sampling=self.step) <= reach + self.step
-        idx = np.argwhere(wanted)
-        free = np.zeros(sub.shape, dtype=bool)
-        free[tuple(idx.T)] = blocked((idx + [s.start for s in box] + 0.5) * self.step)
-        # a centre is cleared when every grid point within `reach` of it is free (the distance to the
-        # nearest point that is not, over the padded box, exceeds `reach`)
-        gap = ndimage.distance_transform_edt(np.pad(free, 1), sampling=self.step)[
-            tuple(slice(1, n + 1) for n in free.shape)]
-        sub &= ~(gap > reach)
-        self.cells[box] = sub
-        self._changed(box)
+        T, d, step = _TILE, self.dims, self.step
+        grid = np.array(self.shape)
+        tlo, thi = lo // T, -(-hi // T)
+        sub = np.zeros(tuple((thi - tlo) * T), dtype=bool)
+        a, b = tlo * T, np.minimum(thi * T, grid)
+        sub[tuple(slice(0, int(y - x)) for x, y in zip(a, b, strict=True))] = \
+            self.cells[tuple(slice(int(x), int(y)) for x, y in zip(a, b, strict=True))]
+        nt = thi - tlo
+        tiled = sub.reshape(tuple(x for n in nt for x in (int(n), T)))
+        held = tiled.any(axis=tuple(range(1, 2 * d, 2)))
+        tiles = np.argwhere(held)
+        if not len(tiles):
+            return
+        span = (T - 1) / 2 * step * math.sqrt(d)  # the tile's grid points lie within this of its centre
+        tiles = tiles[scan.maybe((tiles + tlo) * T * step + T / 2 * step, span)]
+        if not len(tiles):
+            return
+        # the region's points in those tiles, blocked themselves: the centres that may be cleared
+        inner = np.argwhere(np.ones((T,) * d, dtype=bool))
+        pts = (tiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # within `sub`
+        pts = pts[sub[tuple(pts.T)]]
+        pts = pts[scan.blocked((pts + a + 0.5) * step)]
+        if not len(pts):
+            return
+        # every grid point within `reach` of them: the tiles around theirs, tested where `maybe` allows
+        m = math.ceil(reach / step + 1e-9)
+        mt = -(-m // T)
+        near = np.zeros(tuple(nt + 2 * mt), dtype=bool)
+        near[tuple((np.unique(pts // T, axis=0) + mt).T)] = True
+        near = ndimage.maximum_filter(near, size=2 * mt + 1, mode="constant")
+        ntiles = np.argwhere(near) - mt  # tile indices relative to `tlo` (may be outside the region's tiles)
+        centres = (ntiles + tlo) * T * step + T / 2 * step
+        ntiles = ntiles[scan.maybe(centres, span)]
+        free = np.zeros(tuple((nt + 2 * mt) * T + 2 * m), dtype=bool)  # `sub`'s cells at offset mt*T + m
+        if len(ntiles):
+            q = (ntiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # relative to `a`
+            g = q + a
+            q = q[np.all((g >= 0) & (g < grid), axis=1)]  # beyond the grid: not free
+            free[tuple((q + mt * T + m).T)] = scan.blocked((q + a + 0.5) * step)
+        ball = _ball_offsets(d, step, reach)
+        flat = np.ravel_multi_index(tuple((pts + mt * T + m).T), free.shape)
+        offs = np.ravel_multi_index(tuple((ball + m).T), free.shape) - np.ravel_multi_index((m,) * d, free.shape)
+        fr = free.ravel()
+        cleared = np.zeros(len(pts), dtype=bool)
+        chunk = max(1, 2_000_000 // len(offs))
+        for i in range(0, len(pts), chunk):
+            cleared[i: i + chunk] = fr[flat[i: i + chunk, None] + offs[None, :]].all(axis=1)
+        if not cleared.any():
+            return
+        gone = pts[cleared] + a
+        self.cells[tuple(gone.T)] = False
+        self._points = None
+        if np.any((gone == lo) | (gone == hi - 1)):  # the bounding box may shrink
+            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True)))
 
     def reset(self, centre, radius: float) -> None:
         """A detection: the centre is within `radius` of `centre` (and still in the region)."""
@@ -183,6 +259,55 @@ class Region:
         gap = ndimage.distance_transform_edt(~sub, sampling=self.step)
         self.cells[box] = gap <= radius
         self._changed(box)
+
+
+class Scan:
+    """One scan's free space, seen from `origin` (`blocked_cells`'s arguments): `blocked` for grid points, and
+    `maybe`, a cheap superset test for balls of them, so that the grid points no ray reaches are never tested.
+
+    A point q is blocked only when some ray with a return at range L has ``|q - origin| < L + 2 radius``
+    (it lies beyond the body's radius along the ray, within it across, and short of ``L + radius``), among
+    the rays `blocked_cells` tests for it: its 3 nearest azimuths (on any scan line)."""
+
+    def __init__(self, origin, units, lines, n_az: int, ranges, radius: float, half: float, noise: float):
+        self.origin, self.units, self.lines, self.n_az = origin, units, lines, n_az
+        self.ranges, self.radius, self.half, self.noise = ranges, radius, half, noise
+        limit = np.asarray(ranges, dtype=np.float64) - (_NOISE_SIGMAS * noise + _ROUNDING)
+        limit = np.where(np.isfinite(limit), limit, -np.inf).reshape(-1, n_az).max(axis=0)  # per azimuth
+        self.any = bool(np.isfinite(limit).any()) and radius > half
+        # a sparse table of maxima over azimuth windows (twice round, for windows across 0)
+        table = [np.concatenate([limit, limit])]
+        while 2 ** len(table) <= n_az:
+            w = 2 ** (len(table) - 1)
+            prev = table[-1]
+            table.append(np.maximum(prev, np.concatenate([prev[w:], np.full(w, -np.inf)])))
+        self._table = np.stack(table)
+        self._top = float(limit.max())
+
+    def blocked(self, points: np.ndarray) -> np.ndarray:
+        return blocked_cells(points, self.origin, self.units, self.lines, self.n_az, self.ranges, self.radius,
+                             self.half, self.noise)
+
+    def maybe(self, centres: np.ndarray, within: float) -> np.ndarray:
+        """For each centre (n, d), whether some grid point within `within` (m) of it may be blocked (False:
+        none is)."""
+        n, d = centres.shape
+        q = centres - self.origin[None, :d]
+        dist = np.sqrt((q * q).sum(axis=1))
+        flat = np.hypot(q[:, 0], q[:, 1])
+        width = 2 * math.pi / self.n_az
+        bearing = np.arctan2(q[:, 1], q[:, 0])
+        spread = np.arcsin(np.clip(within / np.maximum(flat, 1e-12), 0.0, 1.0))
+        first = np.floor((bearing - spread) / width).astype(np.int64) - 1
+        last = np.ceil((bearing + spread) / width).astype(np.int64) + 1
+        count = last - first + 1
+        whole = (flat <= within) | (count >= self.n_az)
+        count = np.clip(count, 1, self.n_az)
+        start = first % self.n_az
+        level = np.floor(np.log2(count)).astype(np.int64)
+        best = np.maximum(self._table[level, start], self._table[level, start + count - 2 ** level])
+        best = np.where(whole, self._top, best)
+        return dist - within < best + 2 * self.radius
 
 
 def blocked_cells(points: np.ndarray, origin: np.ndarray, units: np.ndarray, lines: np.ndarray, n_az: int,
