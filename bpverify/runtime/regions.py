@@ -31,7 +31,8 @@ __all__ = ["Region", "Scan", "blocked_cells"]
 _FLUSH = 4  # half-diagonals of slack before the points are dilated (the dilation overshoots by ~2 of them)
 _NOISE_SIGMAS = 6.0  # range noise (standard deviations) a return may be short of the truth
 _ROUNDING = 0.002  # m
-_TILE = 8  # cells per tile edge: `Region.clear` works on the tiles a scan may reach
+_AROUND = np.array([-1, 0, 1])  # the neighbouring azimuths (and scan lines) `blocked_cells` tests
+_TILES = {2: 5, 3: 4}  # cells per tile edge by dimension: `Region.clear` works on the tiles a scan may reach
 
 
 @functools.lru_cache(maxsize=64)
@@ -40,6 +41,18 @@ def _ball_offsets_cached(d: int, step: float, reach: float) -> np.ndarray:
     off = np.argwhere(np.ones((2 * m + 1,) * d, dtype=bool)) - m
     keep = np.sqrt(((off * step) ** 2).sum(axis=1)) <= reach
     return off[keep]
+
+
+@functools.lru_cache(maxsize=64)
+def _rim_cached(d: int, step: float, reach: float) -> np.ndarray:
+    ball = _ball_offsets_cached(d, step, reach)
+    dirs = np.array([v for v in np.ndindex(*(3,) * d) if any(x != 1 for x in v)], dtype=np.float64) - 1
+    return np.unique(ball[np.argmax(ball @ dirs.T, axis=0)], axis=0)
+
+
+def _rim(d: int, step: float, reach: float) -> np.ndarray:
+    """The ball's (`_ball_offsets`) farthest offsets along the axes and the diagonals."""
+    return _rim_cached(d, step, math.ceil(reach * 1e9) / 1e9)
 
 
 def _ball_offsets(d: int, step: float, reach: float) -> np.ndarray:
@@ -136,17 +149,23 @@ class Region:
         before its return (`blocked_cells`); the estimate errs by up to `allowance` (m). A centre is cleared
         when every grid point within ``reach = slack + allowance + h`` of it is blocked (and in the grid).
 
-        Only the region's part the rays can reach is worked on: tiles of `_TILE` cells that hold points and
+        Only the region's part the rays can reach is worked on: tiles of `_TILES` cells that hold points and
         that `Scan.maybe` does not rule out give the candidates, the candidates that are blocked themselves
         the centres to test, and only the tiles around those are tested for the balls of `reach`. The
         outcome is the same as testing every grid point near the region (`Scan.maybe` only drops what
         `blocked` would refuse)."""
-        lo, hi = self._span
-        if np.any(hi <= lo) or not scan.any:
+        span_lo, span_hi = self._span
+        if np.any(span_hi <= span_lo) or not scan.any:
             return
         reach = self.slack + allowance + self.half
-        T, d, step = _TILE, self.dims, self.step
+        T, d, step = _TILES[self.dims], self.dims, self.step
         grid = np.array(self.shape)
+        # a cleared centre is blocked itself: within the rays' longest return and two radii of the origin
+        far = scan.top + 2 * scan.radius
+        lo = np.maximum(span_lo, np.floor((scan.origin[:d] - far) / step).astype(int))
+        hi = np.minimum(span_hi, np.floor((scan.origin[:d] + far) / step).astype(int) + 1)
+        if np.any(hi <= lo):
+            return
         tlo, thi = lo // T, -(-hi // T)
         sub = np.zeros(tuple((thi - tlo) * T), dtype=bool)
         a, b = tlo * T, np.minimum(thi * T, grid)
@@ -169,11 +188,23 @@ class Region:
         pts = pts[scan.blocked((pts + a + 0.5) * step)]
         if not len(pts):
             return
+        ball = _ball_offsets(d, step, reach)
+        # most fail on the ball's rim: first its farthest point away from the origin, then those along the axes
+        # and the diagonals (necessary conditions, so the same centres survive)
+        rel = (pts + a + 0.5) * step - scan.origin[None, :d]
+        for probes in (ball[np.argmax(ball @ rel.T, axis=0)][:, None, :], _rim(d, step, reach)[None, :, :]):
+            g = pts[:, None, :] + probes + a
+            ok = np.all((g >= 0) & (g < grid), axis=2)
+            ok[ok] = scan.blocked((g[ok] + 0.5) * step)
+            keep = ok.all(axis=1)
+            pts, rel = pts[keep], rel[keep]
+            if not len(pts):
+                return
         # every grid point within `reach` of them: the tiles around theirs, tested where `maybe` allows
         m = math.ceil(reach / step + 1e-9)
         mt = -(-m // T)
         near = np.zeros(tuple(nt + 2 * mt), dtype=bool)
-        near[tuple((np.unique(pts // T, axis=0) + mt).T)] = True
+        near[tuple((pts // T + mt).T)] = True
         near = ndimage.maximum_filter(near, size=2 * mt + 1, mode="constant")
         ntiles = np.argwhere(near) - mt  # tile indices relative to `tlo` (may be outside the region's tiles)
         centres = (ntiles + tlo) * T * step + T / 2 * step
@@ -184,7 +215,6 @@ class Region:
             g = q + a
             q = q[np.all((g >= 0) & (g < grid), axis=1)]  # beyond the grid: not free
             free[tuple((q + mt * T + m).T)] = scan.blocked((q + a + 0.5) * step)
-        ball = _ball_offsets(d, step, reach)
         flat = np.ravel_multi_index(tuple((pts + mt * T + m).T), free.shape)
         offs = np.ravel_multi_index(tuple((ball + m).T), free.shape) - np.ravel_multi_index((m,) * d, free.shape)
         fr = free.ravel()
@@ -197,20 +227,36 @@ class Region:
         gone = pts[cleared] + a
         self.cells[tuple(gone.T)] = False
         self._points = None
-        if np.any((gone == lo) | (gone == hi - 1)):  # the bounding box may shrink
-            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True)))
+        if np.any((gone == span_lo) | (gone == span_hi - 1)):  # the bounding box may shrink
+            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))
 
     def reset(self, centre, radius: float) -> None:
         """A detection: the centre is within `radius` of `centre` (and still in the region)."""
         reach = self.slack + self.half
-        old_box, old = self._box(reach + self.step)
+        old_box, old = self._box(0.0)
         self.cells[old_box] = False
+        self._span = (self._span[0], self._span[0])  # none left
         box = self._ball(np.asarray(centre, dtype=np.float64)[: self.dims], float(radius))
-        # keep what is also within `reach` of the old points (over the old box grown: beyond it, nothing is)
-        gap = ndimage.distance_transform_edt(~np.pad(old, 1), sampling=self.step)
-        near = np.zeros(self.shape, dtype=bool)
-        near[old_box] = gap[tuple(slice(1, n + 1) for n in old.shape)] <= reach
-        kept = self.cells[box] & near[box]
+        # keep what is also within `reach` of the old points: those within `reach` of the ball's box, over a
+        # window that holds them
+        m = math.ceil(reach / self.step) + 1
+        start = np.array([x.start for x in box])
+        stop = np.array([x.stop for x in box])
+        wlo, whi = np.maximum(start - m, 0), np.minimum(stop + m, self.shape)
+        window = np.zeros(tuple(whi - wlo), dtype=bool)
+        olo = np.array([x.start for x in old_box])
+        ohi = np.array([x.stop for x in old_box])
+        a, b = np.maximum(wlo, olo), np.minimum(whi, ohi)
+        if np.all(b > a):
+            window[tuple(slice(int(x - w), int(y - w)) for x, y, w in zip(a, b, wlo, strict=True))] = \
+                old[tuple(slice(int(x - o), int(y - o)) for x, y, o in zip(a, b, olo, strict=True))]
+        if window.any():
+            gap = ndimage.distance_transform_edt(~np.pad(window, 1), sampling=self.step)
+            near = gap[tuple(slice(int(x - w + 1), int(y - w + 1)) for x, y, w in zip(start, stop, wlo,
+                                                                                      strict=True))] <= reach
+            kept = self.cells[box] & near
+        else:
+            kept = np.zeros(tuple(stop - start), dtype=bool)
         if kept.any():
             self.cells[box] = kept
         self.slack = self.half
@@ -253,12 +299,43 @@ class Region:
         return box, self.cells[box].copy()
 
     def _dilate(self, radius: float) -> None:
-        if not len(self.points()):
+        """Set every grid point within `radius` of a point (`_dilated`); the bounding box grows by the ball's
+        extent along each axis."""
+        lo, hi = self._span
+        if np.any(hi <= lo):
             return
+        ball = _ball_offsets(self.dims, self.step, radius)
         box, sub = self._box(radius + self.step)
-        gap = ndimage.distance_transform_edt(~sub, sampling=self.step)
-        self.cells[box] = gap <= radius
-        self._changed(box)
+        self.cells[box] = _dilated(sub, ball)
+        k = ball.max(axis=0)
+        self._span = (np.maximum(lo - k, 0), np.minimum(hi + k, self.shape))
+        self._points = None
+
+
+def _dilated(sub: np.ndarray, ball: np.ndarray) -> np.ndarray:
+    """`sub` dilated by the grid offsets `ball` (symmetric, as `_ball_offsets`), within `sub`'s box: the
+    dilations along the first axis (by each half-width the ball has), shifted along the others and joined."""
+    widths: dict[tuple[int, ...], int] = {}
+    for o in ball:
+        key = tuple(int(x) for x in o[1:])
+        widths[key] = max(widths.get(key, 0), abs(int(o[0])))
+    along = [sub]
+    cur = sub.copy()
+    for w in range(1, max(widths.values()) + 1):
+        if w < len(sub):
+            cur[w:] |= sub[:-w]
+            cur[:-w] |= sub[w:]
+        along.append(cur.copy())
+    out = np.zeros_like(sub)
+    for key, w in widths.items():
+        if any(abs(r) >= n for r, n in zip(key, sub.shape[1:], strict=True)):
+            continue
+        dst = (slice(None),) + tuple(slice(r, n) if r >= 0 else slice(0, n + r)
+                                     for r, n in zip(key, sub.shape[1:], strict=True))
+        src = (slice(None),) + tuple(slice(0, n - r) if r >= 0 else slice(-r, n)
+                                     for r, n in zip(key, sub.shape[1:], strict=True))
+        out[dst] |= along[w][src]
+    return out
 
 
 class Scan:
@@ -267,22 +344,26 @@ class Scan:
 
     A point q is blocked only when some ray with a return at range L has ``|q - origin| < L + 2 radius``
     (it lies beyond the body's radius along the ray, within it across, and short of ``L + radius``), among
-    the rays `blocked_cells` tests for it: its 3 nearest azimuths (on any scan line)."""
+    the rays `blocked_cells` tests for it: its 3 nearest azimuths on its 3 nearest scan lines. `maybe` bounds
+    the azimuths and elevations a ball's points are seen at, and takes the longest return there (a sparse
+    table of maxima over azimuth windows, per scan line), on the lines whose elevation is within the body's
+    angular radius of the ball's (a ray passes within a radius of a point it blocks)."""
 
     def __init__(self, origin, units, lines, n_az: int, ranges, radius: float, half: float, noise: float):
         self.origin, self.units, self.lines, self.n_az = origin, units, lines, n_az
         self.ranges, self.radius, self.half, self.noise = ranges, radius, half, noise
         limit = np.asarray(ranges, dtype=np.float64) - (_NOISE_SIGMAS * noise + _ROUNDING)
-        limit = np.where(np.isfinite(limit), limit, -np.inf).reshape(-1, n_az).max(axis=0)  # per azimuth
+        limit = np.where(np.isfinite(limit), limit, -np.inf).reshape(-1, n_az)  # (lines, azimuths)
         self.any = bool(np.isfinite(limit).any()) and radius > half
-        # a sparse table of maxima over azimuth windows (twice round, for windows across 0)
-        table = [np.concatenate([limit, limit])]
+        # maxima over windows of 2^k azimuths from each (twice round, for windows across 0)
+        table = [np.concatenate([limit, limit], axis=1)]
         while 2 ** len(table) <= n_az:
             w = 2 ** (len(table) - 1)
             prev = table[-1]
-            table.append(np.maximum(prev, np.concatenate([prev[w:], np.full(w, -np.inf)])))
-        self._table = np.stack(table)
-        self._top = float(limit.max())
+            table.append(np.maximum(prev, np.concatenate([prev[:, w:], np.full((len(limit), w), -np.inf)], axis=1)))
+        self._table = np.stack(table)  # (levels, lines, 2 azimuths)
+        self._tops = limit.max(axis=1)
+        self.top = float(self._tops.max())  # the longest return's limit (m; -inf: none)
 
     def blocked(self, points: np.ndarray) -> np.ndarray:
         return blocked_cells(points, self.origin, self.units, self.lines, self.n_az, self.ranges, self.radius,
@@ -305,9 +386,21 @@ class Scan:
         count = np.clip(count, 1, self.n_az)
         start = first % self.n_az
         level = np.floor(np.log2(count)).astype(np.int64)
-        best = np.maximum(self._table[level, start], self._table[level, start + count - 2 ** level])
-        best = np.where(whole, self._top, best)
-        return dist - within < best + 2 * self.radius
+        best = np.maximum(self._table[level, :, start], self._table[level, :, start + count - 2 ** level])  # (n, L)
+        best = np.where(whole[:, None], self._tops[None, :], best)
+        if d == 3 and len(self.lines) > 1:  # the scan lines nearest the elevations the ball is seen at
+            el = np.arctan2(q[:, 2], flat)
+            tilt = np.arcsin(np.clip(within / np.maximum(dist, 1e-12), 0.0, 1.0))
+            low = np.searchsorted(self.lines, el - tilt) - 1
+            high = np.searchsorted(self.lines, el + tilt) + 1
+            rows = np.arange(len(self.lines))[None, :]
+            # and within the body's angular radius of them (the ray passes within a radius of the point)
+            wide = np.arcsin(np.clip(self.radius / np.maximum(dist - within, 1e-12), 0.0, 1.0))[:, None]
+            off = np.abs(self.lines[None, :] - el[:, None]) - tilt[:, None]
+            near = (((rows >= low[:, None]) & (rows <= high[:, None]) & (off < wide + 1e-9))
+                    | (dist <= within + self.radius)[:, None])
+            best = np.where(near, best, -np.inf)
+        return dist - within < best.max(axis=1) + 2 * self.radius
 
 
 def blocked_cells(points: np.ndarray, origin: np.ndarray, units: np.ndarray, lines: np.ndarray, n_az: int,
@@ -320,24 +413,25 @@ def blocked_cells(points: np.ndarray, origin: np.ndarray, units: np.ndarray, lin
     `units` are the rays' unit directions over the d axes (``len(lines) * n_az``, d), line by line, each line
     a full circle of `n_az` azimuths starting at 0; `lines` the lines' elevations (rad, increasing)."""
     n, d = points.shape
-    out = np.zeros(n, dtype=bool)
-    reach = radius - half
-    if reach <= 0 or n == 0:
-        return out
+    if radius - half <= 0 or n == 0:
+        return np.zeros(n, dtype=bool)
     q = points - origin[None, :d]
     i0 = np.rint(np.arctan2(q[:, 1], q[:, 0]) / (2 * math.pi / n_az)).astype(np.int64)
+    az = (i0[:, None] + _AROUND[None, :]) % n_az  # (n, 3)
     if d == 2:
-        rows = [0]
+        ray = az
     else:
         j0 = np.searchsorted(lines, np.arctan2(q[:, 2], np.hypot(q[:, 0], q[:, 1])))
-        rows = [np.clip(j0 + dj, 0, len(lines) - 1) for dj in (-1, 0, 1)]
-    qq = (q * q).sum(axis=1)
-    limit = ranges - (_NOISE_SIGMAS * noise + _ROUNDING)  # inf where no return: tests nothing
-    for j in rows:
-        for di in (-1, 0, 1):
-            ray = j * n_az + (i0 + di) % n_az
-            along = (q * units[ray]).sum(axis=1)
-            perp = np.sqrt(np.maximum(qq - along * along, 0.0)) + half
-            entry = along + half - np.sqrt(np.maximum(radius * radius - perp * perp, 0.0))
-            out |= (along - half > radius) & (perp < radius) & (entry < limit[ray]) & np.isfinite(limit[ray])
-    return out
+        rows = np.clip(j0[:, None] + _AROUND[None, :], 0, len(lines) - 1)
+        ray = (rows[:, :, None] * n_az + az[:, None, :]).reshape(n, -1)  # (n, 9)
+    u = units[ray]  # (n, k, d)
+    along = q[:, None, 0] * u[:, :, 0]
+    qq = q[:, 0] * q[:, 0]
+    for i in range(1, d):  # the sums in the axes' order
+        along = along + q[:, None, i] * u[:, :, i]
+        qq = qq + q[:, i] * q[:, i]
+    perp = np.sqrt(np.maximum(qq[:, None] - along * along, 0.0)) + half
+    entry = along + half - np.sqrt(np.maximum(radius * radius - perp * perp, 0.0))
+    limit = (ranges - (_NOISE_SIGMAS * noise + _ROUNDING))[ray]  # inf where no return: tests nothing
+    hit = (along - half > radius) & (perp < radius) & (entry < limit) & np.isfinite(limit)
+    return hit.any(axis=1)
