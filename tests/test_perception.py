@@ -134,3 +134,87 @@ def test_a_body_on_one_scan_line_is_fitted_within_its_bound():
         if dz == 0.0:
             assert track.error <= line_fit_error(0.12, 0.0) + 1e-9
         assert tr.regions[0].contains(body)
+
+
+def _world_and_scan(dims, rng, noise=0.0, dropout=0.0):
+    """A small world with walls (and a body), a scan from inside it, and the scan's free space (`Scan`)."""
+    from bpverify.runtime.regions import Scan
+
+    shape = (10, 10) if dims == 2 else (10, 10, 4)
+    occ = np.zeros(shape, dtype=bool)
+    occ[5, 3:8] = True
+    occ[2:4, 7] = True
+    lidar = Lidar(720, 8.0, noise, dropout) if dims == 2 else \
+        Lidar(720, 8.0, noise, dropout, elevations=tuple(np.radians(np.arange(-40, 41, 10))))
+    origin = np.array([2.5, 2.5, 1.5]) + rng.uniform(-0.4, 0.4, 3)
+    ranges = lidar.scan(origin, occ, 1.0, np.array([[6.5, 2.0, 1.6]]), np.array([0.12]), rng)
+    dirs = lidar.directions
+    units = dirs[:, :dims] / np.linalg.norm(dirs[:, :dims], axis=1)[:, None]
+    lines = np.arcsin(np.clip(dirs[:: lidar.n_rays, 2], -1.0, 1.0))
+    step = 1.0 / (25 if dims == 2 else 20)
+    half = step * math.sqrt(dims) / 2
+    return occ, Scan(origin, units, lines, lidar.n_rays, ranges, 0.12, half, noise), step
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_the_scans_cheap_test_never_rules_out_a_blocked_point(dims):
+    """`Scan.maybe` (which lets `Region.clear` skip the tiles no ray reaches) is a superset test: every grid
+    point `blocked_cells` finds blocked is within `within` of a centre `maybe` keeps; and it rules out most of
+    the world (else it would be no use)."""
+    rng = np.random.default_rng(dims)
+    for _ in range(4):
+        occ, scan, step = _world_and_scan(dims, rng, noise=0.01, dropout=0.2)
+        extent = np.array(occ.shape, dtype=np.float64)
+        pts = rng.uniform(0, 1, (20000, dims)) * extent
+        blocked = scan.blocked(pts)
+        assert blocked.sum() > 100
+        for within in (0.0, 0.05, 0.3):
+            off = rng.normal(size=pts.shape)
+            off *= (within * rng.uniform(0, 1, len(pts)) / np.maximum(np.linalg.norm(off, axis=1), 1e-12))[:, None]
+            maybe = scan.maybe(pts + off, within)
+            assert maybe[blocked].all(), f"within {within}: a blocked point ruled out"
+            assert maybe.mean() < 0.8
+
+
+def _reference_clear(cells, step, half, slack, allowance, scan):
+    """`Region.clear` as the distance transform over the whole grid (the definition)."""
+    from scipy import ndimage
+
+    reach = slack + allowance + half
+    pts = (np.argwhere(np.ones(cells.shape, dtype=bool)) + 0.5) * step
+    free = scan.blocked(pts).reshape(cells.shape)
+    gap = ndimage.distance_transform_edt(np.pad(free, 1), sampling=step)[tuple(slice(1, n + 1) for n in cells.shape)]
+    return cells & ~(gap > reach)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_a_regions_clear_and_growth_are_the_distance_transforms(dims):
+    """`Region.clear` (tiles the scan may reach, the blocked candidates' balls) removes exactly the centres the
+    distance transform over the whole grid does, and `Region.grow`'s dilation (shifts along the ball's rows)
+    sets exactly the cells within the dilation radius of a point, for random regions and scans."""
+    from scipy import ndimage
+
+    from bpverify.runtime.regions import Region
+
+    rng = np.random.default_rng(10 + dims)
+    cleared = 0
+    for trial in range(6 if dims == 2 else 2):
+        occ, scan, step = _world_and_scan(dims, rng, noise=0.01 * (trial % 2), dropout=0.2 * (trial % 2))
+        extent = np.array(occ.shape, dtype=np.float64) if dims == 2 else np.array([4.0, 4.0, 3.0])
+        reg = Region(extent, step, np.append(rng.uniform(1.5, 3.5, 2), 1.5)[:dims], rng.uniform(0.4, 1.2))
+        reg.grow(rng.uniform(0.0, 0.1))
+        before = reg.cells.copy()
+        allowance = float(rng.choice([0.0, 0.05]))
+        want = _reference_clear(before, step, reg.half, reg.slack, allowance, scan)
+        reg.clear(scan, allowance)
+        assert (reg.cells == want).all(), f"trial {trial}: {(reg.cells != want).sum()} cells differ"
+        cleared += int(before.sum() - want.sum())
+        if not want.any():
+            continue
+        idx = np.argwhere(want)  # the bounding box stays tight
+        assert (idx.min(axis=0) == reg._span[0]).all() and (idx.max(axis=0) + 1 == reg._span[1]).all()
+        radius = reg.slack + 5 * reg.half
+        reg.grow(4 * reg.half)  # past the flush: dilated by the slack grown and a half-diagonal
+        assert reg.slack == reg.half
+        assert (reg.cells == (ndimage.distance_transform_edt(~want, sampling=step) <= radius)).all()
+    assert cleared > 0
