@@ -231,36 +231,32 @@ class Region:
             self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))
 
     def reset(self, centre, radius: float) -> None:
-        """A detection: the centre is within `radius` of `centre` (and still in the region)."""
+        """A detection: the centre is within `radius` of `centre` (and still in the region): the grid points
+        within ``radius + h`` of `centre` (`_ball`) that are within ``slack + h`` of a point, or all of them
+        when none is."""
         reach = self.slack + self.half
-        old_box, old = self._box(0.0)
-        self.cells[old_box] = False
-        self._span = (self._span[0], self._span[0])  # none left
-        box = self._ball(np.asarray(centre, dtype=np.float64)[: self.dims], float(radius))
-        # keep what is also within `reach` of the old points: those within `reach` of the ball's box, over a
-        # window that holds them
-        m = math.ceil(reach / self.step) + 1
+        box, ball = self._ball_mask(np.asarray(centre, dtype=np.float64)[: self.dims], float(radius))
+        # the old points within `reach` of the ball's box, over a window that holds them (read before clearing)
+        ball_off = _ball_offsets(self.dims, self.step, reach)
+        m = int(np.abs(ball_off).max()) + 1
         start = np.array([x.start for x in box])
         stop = np.array([x.stop for x in box])
         wlo, whi = np.maximum(start - m, 0), np.minimum(stop + m, self.shape)
-        window = np.zeros(tuple(whi - wlo), dtype=bool)
-        olo = np.array([x.start for x in old_box])
-        ohi = np.array([x.stop for x in old_box])
-        a, b = np.maximum(wlo, olo), np.minimum(whi, ohi)
-        if np.all(b > a):
-            window[tuple(slice(int(x - w), int(y - w)) for x, y, w in zip(a, b, wlo, strict=True))] = \
-                old[tuple(slice(int(x - o), int(y - o)) for x, y, o in zip(a, b, olo, strict=True))]
-        if window.any():
-            gap = ndimage.distance_transform_edt(~np.pad(window, 1), sampling=self.step)
-            near = gap[tuple(slice(int(x - w + 1), int(y - w + 1)) for x, y, w in zip(start, stop, wlo,
-                                                                                      strict=True))] <= reach
-            kept = self.cells[box] & near
-        else:
-            kept = np.zeros(tuple(stop - start), dtype=bool)
-        if kept.any():
-            self.cells[box] = kept
+        old = self.cells[tuple(slice(int(x), int(y)) for x, y in zip(wlo, whi, strict=True))]
+        kept = None
+        if old.any():
+            near = _dilated(old, ball_off)[tuple(slice(int(x - w), int(y - w)) for x, y, w in zip(start, stop, wlo,
+                                                                                          strict=True))]
+            kept = ball & near
+        new = kept if kept is not None and kept.any() else ball
+        lo, hi = self._span
+        if np.all(hi > lo):
+            self.cells[tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))] = False
+        self.cells[box] = new
+        idx = np.argwhere(new)
+        self._span = (idx.min(axis=0) + start, idx.max(axis=0) + start + 1)
+        self._points = None
         self.slack = self.half
-        self._changed(box)
 
     # -- the grid -------------------------------------------------------------------------------------------
     def _changed(self, box: tuple[slice, ...]) -> None:
@@ -276,19 +272,27 @@ class Region:
 
     def _ball(self, centre: np.ndarray, radius: float) -> tuple[slice, ...]:
         """Set every grid point within ``radius + h`` of `centre` (so that the ball is within h of them)."""
+        box, mask = self._ball_mask(centre, radius)
+        self.cells[box] |= mask
+        self._changed(box)
+        return box
+
+    def _ball_mask(self, centre: np.ndarray, radius: float) -> tuple[tuple[slice, ...], np.ndarray]:
+        """The grid points within ``radius + h`` of `centre`: a box and its mask (a centre outside the world's
+        box, none within: its nearest grid point)."""
         r = radius + self.half
         lo = np.maximum(np.floor((centre - r) / self.step).astype(int), 0)
         hi = np.minimum(np.ceil((centre + r) / self.step).astype(int) + 1, self.shape)
         box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
-        grids = np.meshgrid(*[(np.arange(s.start, s.stop) + 0.5) * self.step for s in box], indexing="ij")
-        d2 = sum((g - c) ** 2 for g, c in zip(grids, centre, strict=True))
-        self.cells[box] |= d2 <= r * r
-        if not self.cells[box].any():  # a centre outside the world's box: its nearest grid point
+        d2 = 0.0
+        for axis, (s, c) in enumerate(zip(box, centre, strict=True)):
+            g = ((np.arange(s.start, s.stop) + 0.5) * self.step - c) ** 2
+            d2 = d2 + g.reshape((-1,) + (1,) * (self.dims - 1 - axis))
+        mask = np.broadcast_to(d2 <= r * r, tuple(max(0, s.stop - s.start) for s in box))
+        if not mask.any():
             near = np.clip((centre / self.step).astype(int), 0, np.array(self.shape) - 1)
-            self.cells[tuple(near)] = True
-            box = tuple(slice(int(a), int(a) + 1) for a in near)
-        self._changed(box)
-        return box
+            return tuple(slice(int(a), int(a) + 1) for a in near), np.ones((1,) * self.dims, dtype=bool)
+        return box, mask.copy()
 
     def _box(self, margin: float) -> tuple[tuple[slice, ...], np.ndarray]:
         """The bounding box of the points grown by `margin` (m), clipped to the grid, and its cells (a copy)."""
