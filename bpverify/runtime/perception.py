@@ -153,13 +153,12 @@ class ObstacleTracker:
         estimate's allowance and 2 cm of it (the corners of that box), or it is outside the map."""
         m = self.allowance + 0.02
         shape = np.array(self.known.shape)
-        out = np.zeros(len(pts), dtype=bool)
-        for corner in np.ndindex(*(2,) * self.dims):
-            cells = np.floor((pts + m * (2 * np.array(corner) - 1)) / self.cell).astype(np.int64)
-            inside = np.all((cells >= 0) & (cells < shape), axis=1)
-            out |= ~inside
-            out[inside] |= self.known[tuple(cells[inside].T)]
-        return out
+        corners = m * (2 * np.array(list(np.ndindex(*(2,) * self.dims))) - 1)  # (2^d, d)
+        cells = np.floor((pts[:, None, :] + corners[None, :, :]) / self.cell).astype(np.int64)  # (n, 2^d, d)
+        inside = np.all((cells >= 0) & (cells < shape), axis=2)
+        hit = ~inside
+        hit[inside] = self.known[tuple(cells[inside].T)]
+        return hit.any(axis=1)
 
     def _clusters(self, rays: np.ndarray, pts: np.ndarray):
         """Fitted centres (and error bounds) of the clusters of consecutive rays' points."""

@@ -359,15 +359,25 @@ class Scan:
         limit = np.asarray(ranges, dtype=np.float64) - (_NOISE_SIGMAS * noise + _ROUNDING)
         limit = np.where(np.isfinite(limit), limit, -np.inf).reshape(-1, n_az)  # (lines, azimuths)
         self.any = bool(np.isfinite(limit).any()) and radius > half
-        # maxima over windows of 2^k azimuths from each (twice round, for windows across 0)
-        table = [np.concatenate([limit, limit], axis=1)]
-        while 2 ** len(table) <= n_az:
-            w = 2 ** (len(table) - 1)
-            prev = table[-1]
-            table.append(np.maximum(prev, np.concatenate([prev[:, w:], np.full((len(limit), w), -np.inf)], axis=1)))
-        self._table = np.stack(table)  # (levels, lines, 2 azimuths)
+        self._limit = limit
+        self._table: np.ndarray | None = None  # built on the first `maybe`
         self._tops = limit.max(axis=1)
         self.top = float(self._tops.max())  # the longest return's limit (m; -inf: none)
+
+    def _windows(self) -> np.ndarray:
+        """Maxima over windows of 2^k azimuths from each (twice round, for windows across 0): (levels, lines,
+        2 azimuths)."""
+        if self._table is None:
+            n = self.n_az
+            levels = int(math.floor(math.log2(n))) + 1
+            table = np.full((levels, len(self._limit), 2 * n), -np.inf)
+            table[0, :, :n] = table[0, :, n:] = self._limit
+            for k in range(1, levels):
+                w = 2 ** (k - 1)
+                np.maximum(table[k - 1, :, : 2 * n - w], table[k - 1, :, w:], out=table[k, :, : 2 * n - w])
+                table[k, :, 2 * n - w:] = table[k - 1, :, 2 * n - w:]  # (windows past the end: never read)
+            self._table = table
+        return self._table
 
     def blocked(self, points: np.ndarray) -> np.ndarray:
         return blocked_cells(points, self.origin, self.units, self.lines, self.n_az, self.ranges, self.radius,
@@ -390,7 +400,8 @@ class Scan:
         count = np.clip(count, 1, self.n_az)
         start = first % self.n_az
         level = np.floor(np.log2(count)).astype(np.int64)
-        best = np.maximum(self._table[level, :, start], self._table[level, :, start + count - 2 ** level])  # (n, L)
+        table = self._windows()
+        best = np.maximum(table[level, :, start], table[level, :, start + count - 2 ** level])  # (n, L)
         best = np.where(whole[:, None], self._tops[None, :], best)
         if d == 3 and len(self.lines) > 1:  # the scan lines nearest the elevations the ball is seen at
             el = np.arctan2(q[:, 2], flat)
