@@ -10,8 +10,17 @@ A `Region` is the set of grid points (the centres of cells of edge `step`, over 
   ``r - 6 noise`` (up to that many standard deviations of range noise); a ray with no return (dropout, or
   nothing in range) says nothing. Seen from the estimate, which may be off by the allowance a, a centre is
   cleared only when the ball of radius ``slack + a`` around it lies in the union of the rays' blocked sets
-  (`blocked_cells`, then a distance transform);
+  (`blocked_cells`);
 - `reset` to a detection: the fit's ball (error bound plus a) intersected with the region.
+
+What it costs: the work of a scan is bounded by the part of the region the rays can reach, not by the
+region or the map. `clear` looks only at the tiles (`_TILES` cells a side) that hold points within the
+longest return of the origin and that `Scan.maybe` — the longest return among the rays `blocked_cells`
+would test for any point of a tile, from a sparse table of maxima over azimuth windows per scan line —
+does not rule out; of their points only those blocked themselves, then those whose ball's rim is blocked,
+have their whole ball tested. The dilation is the union of the points shifted along the ball's rows, over
+the region's box; `reset` reads the old points on the new ball's window only. Each gives the same cells as
+the distance transform over the whole grid that defines it (tests/test_perception.py checks both).
 
 The world's box bounds it: the obstacles fly between cell centres of the map. Nothing else is assumed of
 the obstacle — not its route, nor the walls (a deviation flies straight), so an unseen obstacle's region
