@@ -41,6 +41,7 @@ _FLUSH = 4  # half-diagonals of slack before the points are dilated (the dilatio
 _NOISE_SIGMAS = 6.0  # range noise (standard deviations) a return may be short of the truth
 _ROUNDING = 0.002  # m
 _AROUND = np.array([-1, 0, 1])  # the neighbouring azimuths (and scan lines) `blocked_cells` tests
+_SMALL = 2048  # cells of a region's box (within the scan's reach) below which `Region.clear` skips the tiles
 _TILES = {2: 5, 3: 4}  # cells per tile edge by dimension: `Region.clear` works on the tiles a scan may reach
 
 
@@ -50,6 +51,12 @@ def _ball_offsets_cached(d: int, step: float, reach: float) -> np.ndarray:
     off = np.argwhere(np.ones((2 * m + 1,) * d, dtype=bool)) - m
     keep = np.sqrt(((off * step) ** 2).sum(axis=1)) <= reach
     return off[keep]
+
+
+@functools.lru_cache(maxsize=8)
+def _inner(T: int, d: int) -> np.ndarray:
+    """The offsets (T^d, d) of a tile's cells from its first."""
+    return np.argwhere(np.ones((T,) * d, dtype=bool))
 
 
 @functools.lru_cache(maxsize=64)
@@ -169,6 +176,8 @@ class Region:
         reach = self.slack + allowance + self.half
         T, d, step = _TILES[self.dims], self.dims, self.step
         grid = np.array(self.shape)
+        span = (T - 1) / 2 * step * math.sqrt(d)  # a tile's grid points lie within this of its centre
+        inner = _inner(T, d)
         # a cleared centre is blocked itself: within the rays' longest return and two radii of the origin
         far = scan.top + 2 * scan.radius
         lo = np.maximum(span_lo, np.floor((scan.origin[:d] - far) / step).astype(int))
@@ -176,24 +185,26 @@ class Region:
         if np.any(hi <= lo):
             return
         tlo, thi = lo // T, -(-hi // T)
-        sub = np.zeros(tuple((thi - tlo) * T), dtype=bool)
-        a, b = tlo * T, np.minimum(thi * T, grid)
-        sub[tuple(slice(0, int(y - x)) for x, y in zip(a, b, strict=True))] = \
-            self.cells[tuple(slice(int(x), int(y)) for x, y in zip(a, b, strict=True))]
-        nt = thi - tlo
-        tiled = sub.reshape(tuple(x for n in nt for x in (int(n), T)))
-        held = tiled.any(axis=tuple(range(1, 2 * d, 2)))
-        tiles = np.argwhere(held)
-        if not len(tiles):
-            return
-        span = (T - 1) / 2 * step * math.sqrt(d)  # the tile's grid points lie within this of its centre
-        tiles = tiles[scan.maybe((tiles + tlo) * T * step + T / 2 * step, span)]
-        if not len(tiles):
-            return
-        # the region's points in those tiles, blocked themselves: the centres that may be cleared
-        inner = np.argwhere(np.ones((T,) * d, dtype=bool))
-        pts = (tiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # within `sub`
-        pts = pts[sub[tuple(pts.T)]]
+        a, nt = tlo * T, thi - tlo
+        window = tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))
+        if int(np.prod(hi - lo)) <= _SMALL:  # few cells: their points directly
+            pts = np.argwhere(self.cells[window]) + (lo - a)
+        else:
+            # the tiles that hold points and that some ray may reach
+            sub = np.zeros(tuple(nt * T), dtype=bool)
+            b = np.minimum(thi * T, grid)
+            sub[tuple(slice(0, int(y - x)) for x, y in zip(a, b, strict=True))] = \
+                self.cells[tuple(slice(int(x), int(y)) for x, y in zip(a, b, strict=True))]
+            held = sub.reshape(tuple(x for n in nt for x in (int(n), T))).any(axis=tuple(range(1, 2 * d, 2)))
+            tiles = np.argwhere(held)
+            if not len(tiles):
+                return
+            tiles = tiles[scan.maybe((tiles + tlo) * T * step + T / 2 * step, span)]
+            if not len(tiles):
+                return
+            pts = (tiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # within `sub`
+            pts = pts[sub[tuple(pts.T)]]
+        # the region's points there, blocked themselves: the centres that may be cleared
         pts = pts[scan.blocked((pts + a + 0.5) * step)]
         if not len(pts):
             return
