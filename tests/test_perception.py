@@ -8,14 +8,14 @@ import pytest
 from helpers import ROOT, SMALL_NAV_MODEL
 
 from bpverify.runtime.mission import MissionConfig, fly, load_mission
-from bpverify.runtime.perception import ObstacleTracker
+from bpverify.runtime.perception import ObstacleTracker, line_fit_error
 from bpverify.runtime.sensors import Lidar
 
 FAULTS = dict(position_noise=0.1, lidar_dropout=0.3, gust=2.0)
 
 
 def tracker_for(lidar, known, starts, noise=0.0):
-    return ObstacleTracker(lidar.directions, known, 1.0, 0.12, [0.2] * len(starts), starts, noise, 0.0)
+    return ObstacleTracker(lidar, known, 1.0, 0.12, [0.2] * len(starts), starts, noise, 0.0)
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.01])
@@ -44,7 +44,7 @@ def test_a_wall_or_a_far_body_is_not_taken_for_the_obstacle():
     ranges = lidar.scan((2.5, 4.5, 1.5), truth, 1.0)
     tr = tracker_for(lidar, known, [(6.5, 4.5, 1.5)])
     tr.update(1.0, np.array([2.5, 4.5, 1.5]), ranges)
-    assert tr.tracks[0].sightings == 0 and tr.uncertainty(0, 3.0) == pytest.approx(0.2 * 3.0)
+    assert tr.tracks[0].sightings == 0 and tr.regions[0].contains((6.5, 4.5))
     far = lidar.scan((2.5, 2.5, 1.5), known, 1.0, np.array([[8.5, 8.5, 1.5]]), np.array([0.12]))
     tr.update(1.0, np.array([2.5, 2.5, 1.5]), far)  # 4.2 m from the track, 0.2 m/s x 1 s of gate
     assert tr.tracks[0].sightings == 0
@@ -68,15 +68,153 @@ def test_seen_through_the_lidar_the_open_world_still_reaches_its_goal(small):
 
 
 def test_occlusion_matters_the_lidar_flight_differs_from_the_truth_and_never_collides():
-    """nav_crossing: the wall with two gaps hides lane 4 from the UAV waiting at lane 2. On ground truth the
-    flight reaches the goal; on lidar tracks the unseen patrol grows uncertain as the UAV nears its lane and
-    the track monitor fails safe — never a collision."""
+    """nav_crossing: the wall with two gaps hides part of lane 4 from the UAV at lane 2. On ground truth every
+    flight reaches the goal; on lidar regions the unseen patrol's region holds its true centre at every scan,
+    the flights differ from the truth's (another path, or a fail-safe when the unseen region could reach the
+    UAV's next move), and no body is ever met."""
     crossing = load_mission(ROOT / "models" / "nav_crossing.py", {})
+    differ = goal = 0
     for seed in range(3):
         truth = fly(crossing, MissionConfig(seed=seed, **FAULTS))
         seen = fly(crossing, MissionConfig(seed=seed, perception="lidar", **FAULTS))
         assert truth.outcome == "reached_goal" and truth.perception is None
-        assert seen.outcome == "failsafe" and seen.collision is None and seen.min_clearance > 0
-        alarm = seen.alarms[0]
-        assert alarm.kind == "obstacle-track" and "as the lidar saw it" in alarm.message
+        assert seen.collision is None and seen.min_clearance > 0 and seen.perception["unsound"] == 0
         assert seen.perception["max_age"] >= 2.0 and math.isfinite(seen.perception["max_error"])
+        goal += seen.outcome == "reached_goal"
+        differ += seen.outcome != truth.outcome or len(seen.times) != len(truth.times) or \
+            not np.allclose(seen.trajectory, truth.trajectory)
+        if seen.outcome == "failsafe":
+            alarm = seen.alarms[0]
+            assert alarm.kind == "obstacle-track" and "the lidar leaves it possible" in alarm.message
+    assert goal >= 1 and differ >= 1
+
+
+@pytest.mark.parametrize("noise,dropout,allowance", [(0.0, 0.0, 0.0), (0.01, 0.3, 0.09)])
+def test_a_region_holds_the_true_centre_and_shrinks_where_the_lidar_sees(noise, dropout, allowance):
+    """A body walks a seeded random path (0.2 m/s, 0.1 s scans) behind and beside a wall, seen from a lidar whose
+    estimate is off by up to `allowance`: after every scan its region holds the true centre (the oracle: the
+    simulator's own position); where the lidar sees the body's surroundings the region stays small, and
+    behind the wall it grows at the body's speed and no faster than the grid's overshoot allows."""
+    rng = np.random.default_rng(7)
+    lidar = Lidar(720, 10.0, noise, dropout)
+    occ = np.zeros((10, 10), dtype=bool)
+    occ[5, 4:8] = True  # a wall hiding the upper right from the lidar
+    origin = np.array([2.5, 1.5, 1.5])
+    body = np.array([7.5, 3.0, 1.5])
+    tr = ObstacleTracker(lidar, occ, 1.0, 0.12, [0.2], [body], noise, allowance)
+    heading = 1.2
+    for n in range(1, 121):
+        heading += rng.normal(0, 0.6)
+        step = 0.02 * np.array([math.cos(heading), math.sin(heading), 0.0])
+        body = np.clip(body + step, 0.5, 9.5)
+        off = rng.uniform(-1, 1, 3) * allowance / math.sqrt(3) * np.array([1, 1, 0])
+        ranges = lidar.scan(origin, occ, 1.0, body[None], np.array([0.12]), rng)
+        tr.update(0.1 * n, origin + off, ranges)
+        assert tr.regions[0].contains(body), f"scan {n}: the true centre left the region"
+        _, r = tr.regions[0].bound()
+        since = 0.1 * n - tr.tracks[0].seen
+        assert r <= 1.5 * 0.2 * since + 0.3, f"scan {n}: the region outgrew the body's reach"
+    assert tr.tracks[0].sightings > 10
+
+
+def test_a_body_on_one_scan_line_is_fitted_within_its_bound():
+    """3D: a ball of 0.12 m crossed by the horizontal scan line at heights from its centre to 9 cm off: the
+    fit's centre is within its own error bound of the truth (closed form: the points lie on the circle of
+    radius sqrt(r^2 - dz^2)); through the centre's height that bound is `line_fit_error`'s."""
+    lidar = Lidar(720, 20.0, elevations=(0.0,))
+    known = np.zeros((10, 10, 4), dtype=bool)
+    for dz in (0.0, 0.03, -0.05, 0.09):
+        body = np.array([6.3, 4.7, 1.5 + dz])
+        ranges = lidar.scan((2.5, 2.5, 1.5), known, 1.0, body[None], np.array([0.12]))
+        tr = ObstacleTracker(lidar, known, 1.0, 0.12, [0.2], [(6.25, 4.75, 1.5)], 0.0, 0.0)
+        tr.update(1.0, np.array([2.5, 2.5, 1.5]), ranges)
+        track = tr.tracks[0]
+        assert track.sightings == 1, dz
+        assert np.linalg.norm(track.centre - body) <= track.error + 1e-9
+        if dz == 0.0:
+            assert track.error <= line_fit_error(0.12, 0.0) + 1e-9
+        assert tr.regions[0].contains(body)
+
+
+def _world_and_scan(dims, rng, noise=0.0, dropout=0.0):
+    """A small world with walls (and a body), a scan from inside it, and the scan's free space (`Scan`)."""
+    from bpverify.runtime.regions import Scan
+
+    shape = (10, 10) if dims == 2 else (10, 10, 4)
+    occ = np.zeros(shape, dtype=bool)
+    occ[5, 3:8] = True
+    occ[2:4, 7] = True
+    lidar = Lidar(720, 8.0, noise, dropout) if dims == 2 else \
+        Lidar(720, 8.0, noise, dropout, elevations=tuple(np.radians(np.arange(-40, 41, 10))))
+    origin = np.array([2.5, 2.5, 1.5]) + rng.uniform(-0.4, 0.4, 3)
+    ranges = lidar.scan(origin, occ, 1.0, np.array([[6.5, 2.0, 1.6]]), np.array([0.12]), rng)
+    dirs = lidar.directions
+    units = dirs[:, :dims] / np.linalg.norm(dirs[:, :dims], axis=1)[:, None]
+    lines = np.arcsin(np.clip(dirs[:: lidar.n_rays, 2], -1.0, 1.0))
+    step = 1.0 / (25 if dims == 2 else 20)
+    half = step * math.sqrt(dims) / 2
+    return occ, Scan(origin, units, lines, lidar.n_rays, ranges, 0.12, half, noise), step
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_the_scans_cheap_test_never_rules_out_a_blocked_point(dims):
+    """`Scan.maybe` (which lets `Region.clear` skip the tiles no ray reaches) is a superset test: every grid
+    point `blocked_cells` finds blocked is within `within` of a centre `maybe` keeps; and it rules out most of
+    the world (else it would be no use)."""
+    rng = np.random.default_rng(dims)
+    for _ in range(4):
+        occ, scan, step = _world_and_scan(dims, rng, noise=0.01, dropout=0.2)
+        extent = np.array(occ.shape, dtype=np.float64)
+        pts = rng.uniform(0, 1, (20000, dims)) * extent
+        blocked = scan.blocked(pts)
+        assert blocked.sum() > 100
+        for within in (0.0, 0.05, 0.3):
+            off = rng.normal(size=pts.shape)
+            off *= (within * rng.uniform(0, 1, len(pts)) / np.maximum(np.linalg.norm(off, axis=1), 1e-12))[:, None]
+            maybe = scan.maybe(pts + off, within)
+            assert maybe[blocked].all(), f"within {within}: a blocked point ruled out"
+            assert maybe.mean() < 0.8
+
+
+def _reference_clear(cells, step, half, slack, allowance, scan):
+    """`Region.clear` as the distance transform over the whole grid (the definition)."""
+    from scipy import ndimage
+
+    reach = slack + allowance + half
+    pts = (np.argwhere(np.ones(cells.shape, dtype=bool)) + 0.5) * step
+    free = scan.blocked(pts).reshape(cells.shape)
+    gap = ndimage.distance_transform_edt(np.pad(free, 1), sampling=step)[tuple(slice(1, n + 1) for n in cells.shape)]
+    return cells & ~(gap > reach)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_a_regions_clear_and_growth_are_the_distance_transforms(dims):
+    """`Region.clear` (tiles the scan may reach, the blocked candidates' balls) removes exactly the centres the
+    distance transform over the whole grid does, and `Region.grow`'s dilation (shifts along the ball's rows)
+    sets exactly the cells within the dilation radius of a point, for random regions and scans."""
+    from scipy import ndimage
+
+    from bpverify.runtime.regions import Region
+
+    rng = np.random.default_rng(10 + dims)
+    cleared = 0
+    for trial in range(6 if dims == 2 else 2):
+        occ, scan, step = _world_and_scan(dims, rng, noise=0.01 * (trial % 2), dropout=0.2 * (trial % 2))
+        extent = np.array(occ.shape, dtype=np.float64) if dims == 2 else np.array([4.0, 4.0, 3.0])
+        reg = Region(extent, step, np.append(rng.uniform(1.5, 3.5, 2), 1.5)[:dims], rng.uniform(0.4, 1.2))
+        reg.grow(rng.uniform(0.0, 0.1))
+        before = reg.cells.copy()
+        allowance = float(rng.choice([0.0, 0.05]))
+        want = _reference_clear(before, step, reg.half, reg.slack, allowance, scan)
+        reg.clear(scan, allowance)
+        assert (reg.cells == want).all(), f"trial {trial}: {(reg.cells != want).sum()} cells differ"
+        cleared += int(before.sum() - want.sum())
+        if not want.any():
+            continue
+        idx = np.argwhere(want)  # the bounding box stays tight
+        assert (idx.min(axis=0) == reg._span[0]).all() and (idx.max(axis=0) + 1 == reg._span[1]).all()
+        radius = reg.slack + 5 * reg.half
+        reg.grow(4 * reg.half)  # past the flush: dilated by the slack grown and a half-diagonal
+        assert reg.slack == reg.half
+        assert (reg.cells == (ndimage.distance_transform_edt(~want, sampling=step) <= radius)).all()
+    assert cleared > 0

@@ -1,0 +1,472 @@
+"""Where an obstacle may be: a set of centres kept from what the lidar saw and what it did not see.
+
+A `Region` is the set of grid points (the centres of cells of edge `step`, over the world's box) within
+`slack` metres of which the obstacle's centre may be. It holds the truth as long as each operation does:
+
+- `grow` by the distance the obstacle may fly (its speed times the time since the last scan): the slack
+  grows; once it is large the points are dilated (every cell whose centre is within ``slack + h`` of a
+  point, h the cell's half-diagonal) and the slack falls back to h;
+- `clear` with a scan's free space: a finite return at range r means no body meets the ray before
+  ``r - 6 noise`` (up to that many standard deviations of range noise); a ray with no return (dropout, or
+  nothing in range) says nothing. Seen from the estimate, which may be off by the allowance a, a centre is
+  cleared only when the ball of radius ``slack + a`` around it lies in the union of the rays' blocked sets
+  (`blocked_cells`);
+- `reset` to a detection: the fit's ball (error bound plus a) intersected with the region.
+
+What it costs: the work of a scan is bounded by the part of the region the rays can reach, not by the
+region or the map. `clear` looks only at the tiles (`_TILES` cells a side) that hold points within the
+longest return of the origin and that `Scan.maybe` — the longest return among the rays `blocked_cells`
+would test for any point of a tile, from a sparse table of maxima over azimuth windows per scan line —
+does not rule out; of their points only those blocked themselves, then those whose ball's rim is blocked,
+have their whole ball tested. The dilation is the union of the points shifted along the ball's rows, over
+the region's box; `reset` reads the old points on the new ball's window only. Each gives the same cells as
+the distance transform over the whole grid that defines it (tests/test_perception.py checks both).
+
+The world's box bounds it: the obstacles fly between cell centres of the map. Nothing else is assumed of
+the obstacle — not its route, nor the walls (a deviation flies straight), so an unseen obstacle's region
+grows through walls at its speed.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = ["Region", "Scan", "blocked_cells"]
+
+_FLUSH = 4  # half-diagonals of slack before the points are dilated (the dilation overshoots by ~2 of them)
+_NOISE_SIGMAS = 6.0  # range noise (standard deviations) a return may be short of the truth
+_ROUNDING = 0.002  # m
+_AROUND = np.array([-1, 0, 1])  # the neighbouring azimuths (and scan lines) `blocked_cells` tests
+_SMALL = 2048  # cells of a region's box (within the scan's reach) below which `Region.clear` skips the tiles
+_TILES = {2: 5, 3: 4}  # cells per tile edge by dimension: `Region.clear` works on the tiles a scan may reach
+
+
+@functools.lru_cache(maxsize=64)
+def _ball_offsets_cached(d: int, step: float, reach: float) -> np.ndarray:
+    m = math.ceil(reach / step + 1e-9)
+    off = np.argwhere(np.ones((2 * m + 1,) * d, dtype=bool)) - m
+    keep = np.sqrt(((off * step) ** 2).sum(axis=1)) <= reach
+    return off[keep]
+
+
+@functools.lru_cache(maxsize=8)
+def _inner(T: int, d: int) -> np.ndarray:
+    """The offsets (T^d, d) of a tile's cells from its first."""
+    return np.argwhere(np.ones((T,) * d, dtype=bool))
+
+
+@functools.lru_cache(maxsize=64)
+def _rim_cached(d: int, step: float, reach: float) -> np.ndarray:
+    ball = _ball_offsets_cached(d, step, reach)
+    dirs = np.array([v for v in np.ndindex(*(3,) * d) if any(x != 1 for x in v)], dtype=np.float64) - 1
+    return np.unique(ball[np.argmax(ball @ dirs.T, axis=0)], axis=0)
+
+
+def _rim(d: int, step: float, reach: float) -> np.ndarray:
+    """The ball's (`_ball_offsets`) farthest offsets along the axes and the diagonals."""
+    return _rim_cached(d, step, math.ceil(reach * 1e9) / 1e9)
+
+
+def _ball_offsets(d: int, step: float, reach: float) -> np.ndarray:
+    """The grid offsets (n, d) within `reach` (m) of a grid point (the distance a distance transform of the
+    grid of edge `step` measures)."""
+    return _ball_offsets_cached(d, step, math.ceil(reach * 1e9) / 1e9)  # rounded up: never a smaller ball
+
+
+class Region:
+    """The possible centres of one obstacle (see the module docstring).
+
+    Parameters
+    ----------
+    extent : sequence of float
+        The world's box (m) per axis, from 0.
+    step : float
+        Grid step (m).
+    centre : array_like
+        Where the obstacle is known to be (its first 2 or 3 coordinates are used).
+    radius : float
+        How far from `centre` it may be (m).
+    """
+
+    def __init__(self, extent, step: float, centre, radius: float):
+        self.dims = len(extent)
+        self.step = float(step)
+        self.shape = tuple(max(1, math.ceil(float(e) / self.step)) for e in extent)
+        self.half = self.step * math.sqrt(self.dims) / 2
+        self.cells = np.zeros(self.shape, dtype=bool)
+        self.slack = self.half
+        self._points: np.ndarray | None = None  # the grid points, until the cells change
+        self._span: tuple[np.ndarray, np.ndarray] = (np.zeros(self.dims, int), np.zeros(self.dims, int))
+        self._ball(np.asarray(centre, dtype=np.float64)[: self.dims], float(radius))
+
+    # -- queries --------------------------------------------------------------------------------------------
+    def points(self) -> np.ndarray:
+        """The grid points (n, dims), m; the obstacle's centre is within `slack` of one of them."""
+        if self._points is None:
+            lo, hi = self._span
+            sub = self.cells[tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))]
+            self._points = (np.argwhere(sub) + lo + 0.5) * self.step
+        return self._points
+
+    def points_within(self, lo, hi) -> np.ndarray:
+        """The grid points (n, dims) in the box from `lo` to `hi` (m, per axis; a superset: every point of the
+        region within the box is among them, none outside the box grown by a cell)."""
+        a = np.maximum(np.floor(np.asarray(lo, dtype=np.float64)[: self.dims] / self.step).astype(int), self._span[0])
+        b = np.minimum(np.floor(np.asarray(hi, dtype=np.float64)[: self.dims] / self.step).astype(int) + 1,
+                       self._span[1])
+        if np.any(b <= a):
+            return np.zeros((0, self.dims))
+        return (np.argwhere(self.cells[tuple(slice(int(x), int(y)) for x, y in zip(a, b, strict=True))]) + a
+                + 0.5) * self.step
+
+    def contains(self, point) -> bool:
+        """Whether `point` is in the region (within `slack` of a grid point)."""
+        return self.meets(point, 0.0)
+
+    def meets(self, centre, radius: float) -> bool:
+        """Whether the ball of `radius` around `centre` meets the region."""
+        q = np.asarray(centre, dtype=np.float64)[: self.dims]
+        r = self.slack + radius + 1e-9
+        lo = np.maximum(np.floor((q - r) / self.step).astype(int), self._span[0])
+        hi = np.minimum(np.floor((q + r) / self.step).astype(int) + 1, self._span[1])
+        if np.any(hi <= lo):
+            return False
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        idx = np.argwhere(self.cells[box])
+        return len(idx) > 0 and float(np.min(np.linalg.norm((idx + lo + 0.5) * self.step - q, axis=1))) <= r
+
+    def bound(self, near=None, within: float = math.inf) -> tuple[np.ndarray, float]:
+        """A ball (centre, radius) holding the region; with `near`, only its part within `within` of `near`
+        (the nearest point alone when none is)."""
+        p = self.points()
+        if near is not None and len(p):
+            gap = np.linalg.norm(p - np.asarray(near, dtype=np.float64)[: self.dims], axis=1)
+            p = p[gap <= within] if (gap <= within).any() else p[[int(np.argmin(gap))]]
+        if not len(p):
+            return np.zeros(self.dims), 0.0
+        c = (p.min(axis=0) + p.max(axis=0)) / 2
+        return c, float(np.linalg.norm(p - c, axis=1).max()) + self.slack
+
+    # -- updates --------------------------------------------------------------------------------------------
+    def grow(self, distance: float) -> None:
+        """The obstacle may have flown `distance` (m) since."""
+        self.slack += max(0.0, float(distance))
+        if self.slack >= _FLUSH * self.half:
+            self._dilate(self.slack + self.half)
+            self.slack = self.half
+
+    def clear(self, scan: Scan, allowance: float) -> None:
+        """Remove the centres `scan` saw free. ``scan.blocked(points) -> bool array`` says, for grid points seen
+        from the estimate, whether a body centred anywhere within a half-diagonal of each would have met a ray
+        before its return (`blocked_cells`); the estimate errs by up to `allowance` (m). A centre is cleared
+        when every grid point within ``reach = slack + allowance + h`` of it is blocked (and in the grid).
+
+        Only the region's part the rays can reach is worked on: tiles of `_TILES` cells that hold points and
+        that `Scan.maybe` does not rule out give the candidates, the candidates that are blocked themselves
+        the centres to test, and only the tiles around those are tested for the balls of `reach`. The
+        outcome is the same as testing every grid point near the region (`Scan.maybe` only drops what
+        `blocked` would refuse)."""
+        span_lo, span_hi = self._span
+        if np.any(span_hi <= span_lo) or not scan.any:
+            return
+        reach = self.slack + allowance + self.half
+        T, d, step = _TILES[self.dims], self.dims, self.step
+        grid = np.array(self.shape)
+        span = (T - 1) / 2 * step * math.sqrt(d)  # a tile's grid points lie within this of its centre
+        inner = _inner(T, d)
+        # a cleared centre is blocked itself: within the rays' longest return and two radii of the origin
+        far = scan.top + 2 * scan.radius
+        lo = np.maximum(span_lo, np.floor((scan.origin[:d] - far) / step).astype(int))
+        hi = np.minimum(span_hi, np.floor((scan.origin[:d] + far) / step).astype(int) + 1)
+        if np.any(hi <= lo):
+            return
+        tlo, thi = lo // T, -(-hi // T)
+        a, nt = tlo * T, thi - tlo
+        window = tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))
+        if int(np.prod(hi - lo)) <= _SMALL:  # few cells: their points directly
+            pts = np.argwhere(self.cells[window]) + (lo - a)
+        else:
+            # the tiles that hold points and that some ray may reach
+            sub = np.zeros(tuple(nt * T), dtype=bool)
+            b = np.minimum(thi * T, grid)
+            sub[tuple(slice(0, int(y - x)) for x, y in zip(a, b, strict=True))] = \
+                self.cells[tuple(slice(int(x), int(y)) for x, y in zip(a, b, strict=True))]
+            held = sub.reshape(tuple(x for n in nt for x in (int(n), T))).any(axis=tuple(range(1, 2 * d, 2)))
+            tiles = np.argwhere(held)
+            if not len(tiles):
+                return
+            tiles = tiles[scan.maybe((tiles + tlo) * T * step + T / 2 * step, span)]
+            if not len(tiles):
+                return
+            pts = (tiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # within `sub`
+            pts = pts[sub[tuple(pts.T)]]
+        # the region's points there, blocked themselves: the centres that may be cleared
+        pts = pts[scan.blocked((pts + a + 0.5) * step)]
+        if not len(pts):
+            return
+        ball = _ball_offsets(d, step, reach)
+        # most fail on the ball's rim: first its farthest point away from the origin, then those along the axes
+        # and the diagonals (necessary conditions, so the same centres survive)
+        rel = (pts + a + 0.5) * step - scan.origin[None, :d]
+        for probes in (ball[np.argmax(ball @ rel.T, axis=0)][:, None, :], _rim(d, step, reach)[None, :, :]):
+            g = pts[:, None, :] + probes + a
+            ok = np.all((g >= 0) & (g < grid), axis=2)
+            ok[ok] = scan.blocked((g[ok] + 0.5) * step)
+            keep = ok.all(axis=1)
+            pts, rel = pts[keep], rel[keep]
+            if not len(pts):
+                return
+        # every grid point within `reach` of them: the tiles around theirs, tested where `maybe` allows
+        m = math.ceil(reach / step + 1e-9)
+        mt = -(-m // T)
+        near = np.zeros(tuple(nt + 2 * mt), dtype=bool)
+        near[tuple((pts // T + mt).T)] = True
+        near = ndimage.maximum_filter(near, size=2 * mt + 1, mode="constant")
+        ntiles = np.argwhere(near) - mt  # tile indices relative to `tlo` (may be outside the region's tiles)
+        centres = (ntiles + tlo) * T * step + T / 2 * step
+        ntiles = ntiles[scan.maybe(centres, span)]
+        free = np.zeros(tuple((nt + 2 * mt) * T + 2 * m), dtype=bool)  # `sub`'s cells at offset mt*T + m
+        if len(ntiles):
+            q = (ntiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # relative to `a`
+            g = q + a
+            q = q[np.all((g >= 0) & (g < grid), axis=1)]  # beyond the grid: not free
+            free[tuple((q + mt * T + m).T)] = scan.blocked((q + a + 0.5) * step)
+        flat = np.ravel_multi_index(tuple((pts + mt * T + m).T), free.shape)
+        offs = np.ravel_multi_index(tuple((ball + m).T), free.shape) - np.ravel_multi_index((m,) * d, free.shape)
+        fr = free.ravel()
+        cleared = np.zeros(len(pts), dtype=bool)
+        chunk = max(1, 2_000_000 // len(offs))
+        for i in range(0, len(pts), chunk):
+            cleared[i: i + chunk] = fr[flat[i: i + chunk, None] + offs[None, :]].all(axis=1)
+        if not cleared.any():
+            return
+        gone = pts[cleared] + a
+        self.cells[tuple(gone.T)] = False
+        self._points = None
+        if np.any((gone == span_lo) | (gone == span_hi - 1)):  # the bounding box may shrink
+            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))
+
+    def reset(self, centre, radius: float) -> None:
+        """A detection: the centre is within `radius` of `centre` (and still in the region): the grid points
+        within ``radius + h`` of `centre` (`_ball`) that are within ``slack + h`` of a point, or all of them
+        when none is."""
+        reach = self.slack + self.half
+        box, ball = self._ball_mask(np.asarray(centre, dtype=np.float64)[: self.dims], float(radius))
+        # the old points within `reach` of the ball's box, over a window that holds them (read before clearing)
+        ball_off = _ball_offsets(self.dims, self.step, reach)
+        m = int(np.abs(ball_off).max()) + 1
+        start = np.array([x.start for x in box])
+        stop = np.array([x.stop for x in box])
+        wlo, whi = np.maximum(start - m, 0), np.minimum(stop + m, self.shape)
+        old = self.cells[tuple(slice(int(x), int(y)) for x, y in zip(wlo, whi, strict=True))]
+        kept = None
+        if old.any():
+            near = _dilated(old, ball_off)[tuple(slice(int(x - w), int(y - w)) for x, y, w in zip(start, stop, wlo,
+                                                                                          strict=True))]
+            kept = ball & near
+        new = kept if kept is not None and kept.any() else ball
+        lo, hi = self._span
+        if np.all(hi > lo):
+            self.cells[tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))] = False
+        self.cells[box] = new
+        idx = np.argwhere(new)
+        self._span = (idx.min(axis=0) + start, idx.max(axis=0) + start + 1)
+        self._points = None
+        self.slack = self.half
+
+    # -- the grid -------------------------------------------------------------------------------------------
+    def _changed(self, box: tuple[slice, ...]) -> None:
+        """The cells changed within `box` only: the points' bounding box (within the old one and `box`), anew."""
+        start, stop = np.array([x.start for x in box]), np.array([x.stop for x in box])
+        lo, hi = self._span
+        if np.any(hi <= lo):  # no points before
+            lo, hi = start, stop
+        lo, hi = np.minimum(lo, start), np.maximum(hi, stop)
+        idx = np.argwhere(self.cells[tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))])
+        self._span = (idx.min(axis=0) + lo, idx.max(axis=0) + lo + 1) if len(idx) else (lo, lo)
+        self._points = None
+
+    def _ball(self, centre: np.ndarray, radius: float) -> tuple[slice, ...]:
+        """Set every grid point within ``radius + h`` of `centre` (so that the ball is within h of them)."""
+        box, mask = self._ball_mask(centre, radius)
+        self.cells[box] |= mask
+        self._changed(box)
+        return box
+
+    def _ball_mask(self, centre: np.ndarray, radius: float) -> tuple[tuple[slice, ...], np.ndarray]:
+        """The grid points within ``radius + h`` of `centre`: a box and its mask (a centre outside the world's
+        box, none within: its nearest grid point)."""
+        r = radius + self.half
+        lo = np.maximum(np.floor((centre - r) / self.step).astype(int), 0)
+        hi = np.minimum(np.ceil((centre + r) / self.step).astype(int) + 1, self.shape)
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        d2 = 0.0
+        for axis, (s, c) in enumerate(zip(box, centre, strict=True)):
+            g = ((np.arange(s.start, s.stop) + 0.5) * self.step - c) ** 2
+            d2 = d2 + g.reshape((-1,) + (1,) * (self.dims - 1 - axis))
+        mask = np.broadcast_to(d2 <= r * r, tuple(max(0, s.stop - s.start) for s in box))
+        if not mask.any():
+            near = np.clip((centre / self.step).astype(int), 0, np.array(self.shape) - 1)
+            return tuple(slice(int(a), int(a) + 1) for a in near), np.ones((1,) * self.dims, dtype=bool)
+        return box, mask.copy()
+
+    def _box(self, margin: float) -> tuple[tuple[slice, ...], np.ndarray]:
+        """The bounding box of the points grown by `margin` (m), clipped to the grid, and its cells (a copy)."""
+        pad = math.ceil(margin / self.step)
+        lo = np.maximum(self._span[0] - pad, 0)
+        hi = np.minimum(self._span[1] + pad, self.shape)
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        return box, self.cells[box].copy()
+
+    def _dilate(self, radius: float) -> None:
+        """Set every grid point within `radius` of a point (`_dilated`); the bounding box grows by the ball's
+        extent along each axis."""
+        lo, hi = self._span
+        if np.any(hi <= lo):
+            return
+        ball = _ball_offsets(self.dims, self.step, radius)
+        box, sub = self._box(radius + self.step)
+        self.cells[box] = _dilated(sub, ball)
+        k = ball.max(axis=0)
+        self._span = (np.maximum(lo - k, 0), np.minimum(hi + k, self.shape))
+        self._points = None
+
+
+def _dilated(sub: np.ndarray, ball: np.ndarray) -> np.ndarray:
+    """`sub` dilated by the grid offsets `ball` (symmetric, as `_ball_offsets`), within `sub`'s box: the
+    dilations along the first axis (by each half-width the ball has), shifted along the others and joined."""
+    widths: dict[tuple[int, ...], int] = {}
+    for o in ball:
+        key = tuple(int(x) for x in o[1:])
+        widths[key] = max(widths.get(key, 0), abs(int(o[0])))
+    along = [sub]
+    cur = sub.copy()
+    for w in range(1, max(widths.values()) + 1):
+        if w < len(sub):
+            cur[w:] |= sub[:-w]
+            cur[:-w] |= sub[w:]
+        along.append(cur.copy())
+    out = np.zeros_like(sub)
+    for key, w in widths.items():
+        if any(abs(r) >= n for r, n in zip(key, sub.shape[1:], strict=True)):
+            continue
+        dst = (slice(None),) + tuple(slice(r, n) if r >= 0 else slice(0, n + r)
+                                     for r, n in zip(key, sub.shape[1:], strict=True))
+        src = (slice(None),) + tuple(slice(0, n - r) if r >= 0 else slice(-r, n)
+                                     for r, n in zip(key, sub.shape[1:], strict=True))
+        out[dst] |= along[w][src]
+    return out
+
+
+class Scan:
+    """One scan's free space, seen from `origin` (`blocked_cells`'s arguments): `blocked` for grid points, and
+    `maybe`, a cheap superset test for balls of them, so that the grid points no ray reaches are never tested.
+
+    A point q is blocked only when some ray with a return at range L has ``|q - origin| < L + 2 radius``
+    (it lies beyond the body's radius along the ray, within it across, and short of ``L + radius``), among
+    the rays `blocked_cells` tests for it: its 3 nearest azimuths on its 3 nearest scan lines. `maybe` bounds
+    the azimuths and elevations a ball's points are seen at, and takes the longest return there (a sparse
+    table of maxima over azimuth windows, per scan line), on the lines whose elevation is within the body's
+    angular radius of the ball's (a ray passes within a radius of a point it blocks)."""
+
+    def __init__(self, origin, units, lines, n_az: int, ranges, radius: float, half: float, noise: float):
+        self.origin, self.units, self.lines, self.n_az = origin, units, lines, n_az
+        self.ranges, self.radius, self.half, self.noise = ranges, radius, half, noise
+        limit = np.asarray(ranges, dtype=np.float64) - (_NOISE_SIGMAS * noise + _ROUNDING)
+        limit = np.where(np.isfinite(limit), limit, -np.inf).reshape(-1, n_az)  # (lines, azimuths)
+        self.any = bool(np.isfinite(limit).any()) and radius > half
+        self._limit = limit
+        self._table: np.ndarray | None = None  # built on the first `maybe`
+        self._tops = limit.max(axis=1)
+        self.top = float(self._tops.max())  # the longest return's limit (m; -inf: none)
+
+    def _windows(self) -> np.ndarray:
+        """Maxima over windows of 2^k azimuths from each (twice round, for windows across 0): (levels, lines,
+        2 azimuths)."""
+        if self._table is None:
+            n = self.n_az
+            levels = int(math.floor(math.log2(n))) + 1
+            table = np.full((levels, len(self._limit), 2 * n), -np.inf)
+            table[0, :, :n] = table[0, :, n:] = self._limit
+            for k in range(1, levels):
+                w = 2 ** (k - 1)
+                np.maximum(table[k - 1, :, : 2 * n - w], table[k - 1, :, w:], out=table[k, :, : 2 * n - w])
+                table[k, :, 2 * n - w:] = table[k - 1, :, 2 * n - w:]  # (windows past the end: never read)
+            self._table = table
+        return self._table
+
+    def blocked(self, points: np.ndarray) -> np.ndarray:
+        return blocked_cells(points, self.origin, self.units, self.lines, self.n_az, self.ranges, self.radius,
+                             self.half, self.noise)
+
+    def maybe(self, centres: np.ndarray, within: float) -> np.ndarray:
+        """For each centre (n, d), whether some grid point within `within` (m) of it may be blocked (False:
+        none is)."""
+        n, d = centres.shape
+        q = centres - self.origin[None, :d]
+        dist = np.sqrt((q * q).sum(axis=1))
+        flat = np.hypot(q[:, 0], q[:, 1])
+        width = 2 * math.pi / self.n_az
+        bearing = np.arctan2(q[:, 1], q[:, 0])
+        spread = np.arcsin(np.clip(within / np.maximum(flat, 1e-12), 0.0, 1.0))
+        first = np.floor((bearing - spread) / width).astype(np.int64) - 1
+        last = np.ceil((bearing + spread) / width).astype(np.int64) + 1
+        count = last - first + 1
+        whole = (flat <= within) | (count >= self.n_az)
+        count = np.clip(count, 1, self.n_az)
+        start = first % self.n_az
+        level = np.floor(np.log2(count)).astype(np.int64)
+        table = self._windows()
+        best = np.maximum(table[level, :, start], table[level, :, start + count - 2 ** level])  # (n, L)
+        best = np.where(whole[:, None], self._tops[None, :], best)
+        if d == 3 and len(self.lines) > 1:  # the scan lines nearest the elevations the ball is seen at
+            el = np.arctan2(q[:, 2], flat)
+            tilt = np.arcsin(np.clip(within / np.maximum(dist, 1e-12), 0.0, 1.0))
+            low = np.searchsorted(self.lines, el - tilt) - 1
+            high = np.searchsorted(self.lines, el + tilt) + 1
+            rows = np.arange(len(self.lines))[None, :]
+            # and within the body's angular radius of them (the ray passes within a radius of the point)
+            wide = np.arcsin(np.clip(self.radius / np.maximum(dist - within, 1e-12), 0.0, 1.0))[:, None]
+            off = np.abs(self.lines[None, :] - el[:, None]) - tilt[:, None]
+            near = (((rows >= low[:, None]) & (rows <= high[:, None]) & (off < wide + 1e-9))
+                    | (dist <= within + self.radius)[:, None])
+            best = np.where(near, best, -np.inf)
+        return dist - within < best.max(axis=1) + 2 * self.radius
+
+
+def blocked_cells(points: np.ndarray, origin: np.ndarray, units: np.ndarray, lines: np.ndarray, n_az: int,
+                  ranges: np.ndarray, radius: float, half: float, noise: float) -> np.ndarray:
+    """For each grid point (n, d), whether a body of `radius` centred anywhere within `half` of it would have
+    met one of the scan's rays before its return, seen from `origin` (d = 2: planar, bodies as cylinders;
+    d = 3: balls). Each point is tested against the rays nearest its bearing (3 azimuths on each of the 3
+    nearest scan lines); a ray with no return tests nothing.
+
+    `units` are the rays' unit directions over the d axes (``len(lines) * n_az``, d), line by line, each line
+    a full circle of `n_az` azimuths starting at 0; `lines` the lines' elevations (rad, increasing)."""
+    n, d = points.shape
+    if radius - half <= 0 or n == 0:
+        return np.zeros(n, dtype=bool)
+    q = points - origin[None, :d]
+    i0 = np.rint(np.arctan2(q[:, 1], q[:, 0]) / (2 * math.pi / n_az)).astype(np.int64)
+    az = (i0[:, None] + _AROUND[None, :]) % n_az  # (n, 3)
+    if d == 2:
+        ray = az
+    else:
+        j0 = np.searchsorted(lines, np.arctan2(q[:, 2], np.hypot(q[:, 0], q[:, 1])))
+        rows = np.clip(j0[:, None] + _AROUND[None, :], 0, len(lines) - 1)
+        ray = (rows[:, :, None] * n_az + az[:, None, :]).reshape(n, -1)  # (n, 9)
+    u = units[ray]  # (n, k, d)
+    along = q[:, None, 0] * u[:, :, 0]
+    qq = q[:, 0] * q[:, 0]
+    for i in range(1, d):  # the sums in the axes' order
+        along = along + q[:, None, i] * u[:, :, i]
+        qq = qq + q[:, i] * q[:, i]
+    perp = np.sqrt(np.maximum(qq[:, None] - along * along, 0.0)) + half
+    entry = along + half - np.sqrt(np.maximum(radius * radius - perp * perp, 0.0))
+    limit = (ranges - (_NOISE_SIGMAS * noise + _ROUNDING))[ray]  # inf where no return: tests nothing
+    hit = (along - half > radius) & (perp < radius) & (entry < limit) & np.isfinite(limit)
+    return hit.any(axis=1)
