@@ -64,7 +64,8 @@ class Audit:
     def step(self, c: ThreadCompiler, k: int, e: Event) -> None:
         self.since.append((c, k, e))
         self.transitions += 1
-        if self.transitions & (self.transitions - 1) == 0:  # after 1, 2, 4, 8, ... transitions
+        n = self.transitions
+        if n & (n - 1) == 0 and n.bit_length() & 1:  # after 1, 4, 16, 64, ... transitions
             self.check()
 
     def check(self) -> None:
