@@ -79,6 +79,7 @@ class CheckResult:
     vacuity: dict | None = None  # what the exploration never exercised (explorer.evidence.vacuity)
     vacuity_error: bool = False  # --vacuity error and something was never exercised
     certificate: dict | None = field(default=None, compare=False, repr=False)  # with CheckOptions.certify
+    bprogram: Any = field(default=None, compare=False, repr=False)  # a Python model's b-program (its plan flies)
 
     @property
     def passed(self) -> bool:
@@ -230,12 +231,12 @@ GRACE = 0.5  # seconds past --max-seconds before the watchdog stops an explorati
 
 
 def _load(path: Path, params: dict, options: CheckOptions, deadline: float | None,
-          phase: list[str]) -> tuple[CompiledProgram, Any, dict, tuple[str, ...], bool, str]:
+          phase: list[str]) -> tuple[CompiledProgram, Any, dict, tuple[str, ...], bool, str, Any]:
     """Load and compile (through the compile cache): (program, declarations, parameters used, compile report,
-    whether the tables were cached, the source key of a certificate)."""
+    whether the tables were cached, the source key of a certificate, the b-program of a Python model)."""
     if path.suffix == ".json":
         program, decl, used = load_model(path, params)
-        return program, decl, used, (), False, json_source(path)
+        return program, decl, used, (), False, json_source(path), None
     extra: dict[str, Any] = {"deadline": deadline}
     if options.max_bthread_states is not None:
         extra["max_bthread_states"] = options.max_bthread_states
@@ -247,7 +248,7 @@ def _load(path: Path, params: dict, options: CheckOptions, deadline: float | Non
     if report is not None:
         extra["report"] = report
     m = compile_model(path, params, phase=phase.append, **extra)
-    return m.program, m.decl, m.used, tuple(report or ()), m.cached, m.source
+    return m.program, m.decl, m.used, tuple(report or ()), m.cached, m.source, m.bprogram
 
 
 def _stopped(path: Path, options: CheckOptions, phase: str, exc: BaseException | None = None) -> str:
@@ -291,7 +292,8 @@ def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult
         with dog(None if deadline is None else deadline + GRACE):
             try:
                 with dog(deadline):
-                    program, decl, used, report, cached, source = _load(path, params, options, deadline, phase)
+                    program, decl, used, report, cached, source, bprogram = _load(path, params, options, deadline,
+                                                                                  phase)
             except TimeLimit as exc:
                 return CheckResult(model, None, params, "error", False, None, None, time.perf_counter() - t0,
                                    None, _stopped(path, options, phase[-1], exc))
@@ -358,7 +360,7 @@ def _check_model(path: Path, params: dict, options: CheckOptions) -> CheckResult
                        time.perf_counter() - t0, _judge(decl.expect, verdict, kinds, options), message,
                        tuple(violations), program.compile_seconds, passes, tuple(env_block_warnings(program)),
                        program, report, cached, vac, options.vacuity == "error" and bool(vac and vac["count"]),
-                       certificate)
+                       certificate, bprogram)
 
 
 def _vacuity(program: CompiledProgram, runs: list[list[Exploration]], options: CheckOptions) -> dict | None:
