@@ -109,7 +109,6 @@ def _run_scenario(task: tuple) -> list[dict]:
         dims = load_plan(model, params).plan.world.grid.dims
         config = replace(config, vehicle=vehicle_params(config.vehicle_model, config.airframe, dims))
     rows = []
-    checked: Any = None  # the plan the bp arm's check compiled: both arms fly it (its tables are made)
     for arm in arms:
         arm_params = {**params, **TABLE1.get(arm, {})}
         row: dict = {"arm": arm, "scenario_index": i, "seed": config.seed, "verdict": None, "check_seconds": None}
@@ -127,13 +126,11 @@ def _run_scenario(task: tuple) -> list[dict]:
                 row["scenario"] = _describe(mission, model, arm_params)
                 rows.append(row)
                 continue
-            plan = result.bprogram.meta.get("plan") if result.bprogram is not None else None
+            plan = result.bprogram.meta.get("plan") if result.bprogram is not None else None  # the plan the
             mission = load_mission(model, arm_params) if plan is None else \
-                Mission(str(model), result.program, plan, result.params)
-            checked = mission if plan is not None else None
-        elif arm == "conventional":
-            mission = load_plan(model, arm_params) if checked is None else \
-                Mission(checked.path, None, checked.plan, checked.params)
+                Mission(str(model), result.program, plan, result.params)  # check compiled, its tables made
+        elif arm == "conventional":  # its own plan: its navigation logic makes its tables, as it would alone
+            mission = load_plan(model, arm_params)
         else:
             mission = load_mission(model, arm_params)
         row["scenario"] = _describe(mission, model, arm_params)
