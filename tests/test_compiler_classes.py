@@ -397,6 +397,9 @@ BRANCH_LEFT = {  # (module-level setup, what the A path writes, what the B path 
                            r"global helper changed"),
     "memoryview": ("BUFFER = bytearray(b'ab')\nVIEW = memoryview(BUFFER)", "VIEW[0] = 120", "VIEW[0] == 120",
                    r"global VIEW holds a memoryview object, whose changes cannot be watched"),
+    "cached-property-value": ("import functools\nclass Log:\n    @functools.cached_property\n    def seen(self):\n"
+                              "        return []\nLOG = Log()\nLOG.seen", "LOG.seen.append(1)", "LOG.seen",
+                              r"global LOG changed"),
     "weak-dictionary": ("import weakref\nclass Key:\n    pass\nKEY = Key()\nSEEN = weakref.WeakKeyDictionary()",
                         "SEEN[KEY] = 1", "KEY in SEEN", r"global SEEN holds .*, whose changes cannot be watched"),
 }
@@ -449,6 +452,33 @@ def test_state_left_behind_by_another_branch_is_refused(case, resume, monkeypatc
 
 
 # -- 5. crashes and wrong refusals -----------------------------------------------------------------------------
+@MODES
+def test_a_cached_property_may_fill_in_while_compiling(resume):
+    """The memoisation idiom: computed for the first time by a step of the compilation, it is no change."""
+    module = load(one_thread('''
+        import functools
+
+
+        class Limits:
+            @functools.cached_property
+            def most(self):
+                return 2
+
+
+        LIMITS = Limits()
+
+
+        @bthread
+        def t():
+            n = 0
+            while n < LIMITS.most:
+                yield sync(request=A)
+                n += 1
+        '''), "cached_fill")
+    got = checked(module, resume)
+    assert (got["states"], got["transitions"], got["kinds"]) == (3, 2, [])
+
+
 @MODES
 def test_yield_from_a_list_of_syncs(resume):
     module = load(one_thread('''

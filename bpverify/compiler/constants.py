@@ -35,7 +35,7 @@ from ..bthreads import BThreadSpec, Memo
 from ..cache import library_dirs
 from ..errors import CompileError
 from . import native
-from .keys import T_CONST, Keys, Unkeyable
+from .keys import _MISSING, T_CONST, T_EMPTY, T_OBJ, Keys, Unkeyable
 
 __all__ = ["Constants", "Guard", "Nondeterminism"]
 
@@ -74,7 +74,12 @@ def _cached_properties(cls: type) -> frozenset[str]:
 
 
 class _SnapshotKeys(Keys):
-    """Keys by value, where memo tables and cached properties not yet computed do not count."""
+    """Keys by value, where memo tables do not count, and a cached property counts from when it is computed: it
+    may fill in, but what it holds must not change after."""
+
+    def __init__(self, externals: dict[int, Any]):
+        super().__init__(externals)
+        self.lazy: dict[tuple[int, str], tuple] = {}  # (object id, cached property) -> its value's first key
 
     def key(self, values: tuple) -> tuple:
         """A snapshot, with no verdict kept by identity from the last one: an object found immutable then (a
@@ -94,19 +99,32 @@ class _SnapshotKeys(Keys):
     def _enc_instance(self, v: Any, t: type, names: tuple[str, ...], out: list, memo: dict[int, int]) -> None:
         lazy = _cached_properties(t)
         d = getattr(v, "__dict__", None)
-        if lazy and d is not None and lazy & d.keys():
-            view = object.__new__(_View)
-            view.__dict__.update((k, x) for k, x in d.items() if k not in lazy)
-            v, t = view, _View
-        super()._enc_instance(v, t, names, out, memo)
+        if not lazy or d is None:
+            super()._enc_instance(v, t, names, out, memo)
+            return
+        kept = [(k, x) for k, x in d.items() if k not in lazy]
+        out += (T_OBJ, t, len(names), len(kept))
+        for k, x in kept:
+            self._enc(k, out, memo)
+            self._enc(x, out, memo)
+        for n in names:
+            x = getattr(v, n, _MISSING)
+            if x is _MISSING:
+                out.append(T_EMPTY)
+            else:
+                self._enc(x, out, memo)
+        for k in sorted(lazy & d.keys()):  # a computed cached property: its first value's key, or "changed"
+            sub: list = []
+            try:
+                self._enc(d[k], sub, {})
+            except (Unkeyable, RecursionError):
+                continue  # a value that cannot be written: watched no further than its property's name
+            if self.lazy.setdefault((id(v), k), tuple(sub)) != tuple(sub):
+                out += (T_CONST, ("changed", k))
 
 
 _BY_IDENTITY = (functools.cached_property, property, classmethod, staticmethod, types.MappingProxyType,
                 type(threading.Lock()), type(threading.RLock()), np.ufunc)  # descriptors and library internals
-
-
-class _View:
-    """An object's attributes less its cached properties (in snapshots only)."""
 
 
 _ABSENT = ("<absent>",)
