@@ -35,7 +35,7 @@ from ..bthreads import BThreadSpec, Memo
 from ..cache import library_dirs
 from ..errors import CompileError
 from . import native
-from .keys import _MISSING, T_CONST, T_EMPTY, T_OBJ, Keys, Unkeyable
+from .keys import T_CONST, Keys, Unkeyable
 
 __all__ = ["Constants", "Guard", "Nondeterminism"]
 
@@ -102,17 +102,7 @@ class _SnapshotKeys(Keys):
         if not lazy or d is None:
             super()._enc_instance(v, t, names, out, memo)
             return
-        kept = [(k, x) for k, x in d.items() if k not in lazy]
-        out += (T_OBJ, t, len(names), len(kept))
-        for k, x in kept:
-            self._enc(k, out, memo)
-            self._enc(x, out, memo)
-        for n in names:
-            x = getattr(v, n, _MISSING)
-            if x is _MISSING:
-                out.append(T_EMPTY)
-            else:
-                self._enc(x, out, memo)
+        super()._enc_instance(v, t, names, out, memo, [(k, x) for k, x in d.items() if k not in lazy])
         for k in sorted(lazy & d.keys()):  # a computed cached property: its first value's key, or "changed"
             sub: list = []
             try:

@@ -344,12 +344,16 @@ class Keys:
                 enc(x, out, memo)
 
 
-    def _enc_instance(self, v: Any, t: type, names: tuple[str, ...], out: list, memo: dict[int, int]) -> None:
-        """An instance of a plain class: its type, its ``__dict__`` in order and its slots."""
-        d = getattr(v, "__dict__", None)
-        out += (T_OBJ, t, len(names), -1 if d is None else len(d))
-        if d is not None:
-            for k, x in d.items():
+    def _enc_instance(self, v: Any, t: type, names: tuple[str, ...], out: list, memo: dict[int, int],
+                      attributes: Any = None) -> None:
+        """An instance of a plain class: its type, its ``__dict__`` in order (or `attributes`, the (name, value)
+        pairs of it that count) and its slots."""
+        if attributes is None:
+            d = getattr(v, "__dict__", None)
+            attributes = None if d is None else d.items()
+        out += (T_OBJ, t, len(names), -1 if attributes is None else len(attributes))
+        if attributes is not None:
+            for k, x in attributes:
                 self._enc(k, out, memo)
                 self._enc(x, out, memo)
         for n in names:
