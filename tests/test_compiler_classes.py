@@ -480,6 +480,30 @@ def test_a_cached_property_may_fill_in_while_compiling(resume):
 
 
 @MODES
+def test_a_submodule_imported_while_compiling_is_no_change(resume, tmp_path, monkeypatch):
+    """Importing a submodule binds it in its package (as a lazy package does on first use): not shared state."""
+    package = tmp_path / "lazy_package"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "sub.py").write_text("VALUE = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for name in ("lazy_package", "lazy_package.sub"):  # fresh in each mode
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    module = load(one_thread('''
+        import importlib
+
+        import lazy_package
+
+
+        @bthread
+        def t():
+            yield sync(request=A)
+            assert importlib.import_module("lazy_package.sub").VALUE == lazy_package.sub.VALUE == 1
+        '''), "lazy_submodule")
+    assert summary(compile_program(module.model(), resume=resume))["kinds"] == []
+
+
+@MODES
 def test_yield_from_a_list_of_syncs(resume):
     module = load(one_thread('''
         @bthread

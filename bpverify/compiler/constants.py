@@ -281,8 +281,9 @@ def _value(v: Any) -> Any:
 
 
 def _bound(space: dict, names: frozenset[str]) -> tuple[str, ...]:
-    """Which of `names` are bound in the namespace `space`."""
-    return tuple(sorted(names & space.keys()))
+    """Which of `names` are bound in the namespace `space` (to anything but a module: importing a submodule
+    binds it in its package, as a lazy package does on first use)."""
+    return tuple(sorted(n for n in names & space.keys() if not isinstance(space[n], types.ModuleType)))
 
 
 _CLASS_CACHES = ("__dict__", "__weakref__", "__doc__", "__slotnames__")  # __slotnames__: copyreg's cache
