@@ -127,3 +127,14 @@ def test_a_vehicle_that_streams_but_never_acknowledges_is_an_error(mission, monk
         with pytest.raises(MavlinkError, match="no acknowledgement of command 400 within 1.5 s"):
             client.takeoff()
         client.close()
+
+
+def test_a_long_wait_for_telemetry_is_no_error_while_positions_come(mission):
+    """Waiting out a long period (here 1 s of wall time, more than the 0.3 s timeout) is fine while the
+    vehicle keeps reporting its position: only silence is an error there."""
+    params = vehicle_for(mission.plan, VehicleParams())
+    with VehicleServer(params, start_of(mission, params), time_scale=20.0) as server:
+        client = MavlinkVehicle(server.url, params, start_of(mission, params), timeout=0.3)
+        samples = client.advance(round(20.0 / params.sim_dt))  # 20 s of the vehicle's time, 1 s of ours
+        assert client.time >= 20.0 - 1e-9 and len(samples.t) > 10
+        client.close()

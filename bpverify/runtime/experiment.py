@@ -126,9 +126,10 @@ def _run_scenario(task: tuple) -> list[dict]:
                 row["scenario"] = _describe(mission, model, arm_params)
                 rows.append(row)
                 continue
-            plan = result.bprogram.meta.get("plan") if result.bprogram is not None else None  # the plan the
+            # the plan the check compiled, its tables made
+            plan = result.bprogram.meta.get("plan") if result.bprogram is not None else None
             mission = load_mission(model, arm_params) if plan is None else \
-                Mission(str(model), result.program, plan, result.params)  # check compiled, its tables made
+                Mission(str(model), result.program, plan, result.params)
         elif arm == "conventional":  # its own plan: its navigation logic makes its tables, as it would alone
             mission = load_plan(model, arm_params)
         else:

@@ -244,18 +244,21 @@ class MavlinkVehicle:
         return None
 
     def _poll_until(self, done, what: str, resend=None) -> list[tuple[float, np.ndarray, np.ndarray]]:
-        """Read messages until `done()`; `resend()` is called every `_RESEND` s meanwhile (a command whose
-        acknowledgement, or itself, UDP lost). Raises `MavlinkError` after `timeout` s, messages or not."""
+        """Read messages until `done()`. Waiting for an acknowledgement (`resend`, called every `_RESEND` s: a
+        command whose acknowledgement, or itself, UDP lost), `MavlinkError` comes `timeout` s after the start,
+        whatever else arrives; waiting for telemetry, after `timeout` s without a position."""
         out = []
         now = time.monotonic()
         deadline, again = now + self.timeout, now + _RESEND
         while not done():
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            now = time.monotonic()
             if msg is not None:
                 sample = self._take(msg)
                 if sample is not None:
                     out.append(sample)
-            now = time.monotonic()
+                    if resend is None:
+                        deadline = now + self.timeout
             if now > deadline:
                 raise MavlinkError(f"the vehicle sent no {what} within {self.timeout:g} s")
             if resend is not None and now > again:
