@@ -275,7 +275,7 @@ def test_rotorpy_halts_a_climb_within_its_envelope():
 
 
 @pytest.mark.parametrize("name, k, at, halts", [
-    ("nav_trap", 0, 6.0, True),       # the alarm mid-move: it halts (from the continuous move) and flies back
+    ("nav_trap", 0, 7.0, True),       # the alarm mid-move: it halts (from the continuous move) and flies back
     ("nav_crossing", 0, 6.0, False),  # mid-move: it finishes the move, brakes past the cell centre, lands there
     ("nav_crossing", 0, 3.0, False),  # between moves: it escapes
 ])

@@ -220,7 +220,8 @@ def test_run_text_and_record(small, tmp_path, capsys):
     assert "landed at the goal (6,4)" in out and "min clearance" in out and "BP steps" in out
     assert events_of(log)[-1]["type"] == "end"
     assert run(str(small), "--unverified", "--deviate", "0@3:3,3") == 1
-    assert "alarm (obstacle-track" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "failsafe" in out and "alarm at t=" in out and "obstacle 0" in out
 
 
 def test_run_plot(small, tmp_path):

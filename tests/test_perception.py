@@ -218,3 +218,55 @@ def test_a_regions_clear_and_growth_are_the_distance_transforms(dims):
         assert reg.slack == reg.half
         assert (reg.cells == (ndimage.distance_transform_edt(~want, sampling=step) <= radius)).all()
     assert cleared > 0
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_a_region_never_holds_a_centre_inside_a_wall_and_grows_around_walls(dims):
+    """`free_centres` against the distance from each grid point to every static cell's box, measured point by
+    point; a region with it grows by masked dilations: never onto those points, and around a wall, not
+    through it (the oracle: a breadth-first search over the free points, one grid step at a time, which can
+    only go around)."""
+    from scipy import ndimage
+
+    from bpverify.runtime.regions import Region, free_centres
+
+    rng = np.random.default_rng(30 + dims)
+    cell, n = 1.0, 10
+    shape = (6, 6) if dims == 2 else (4, 4, 3)
+    static = rng.random(shape) < 0.3
+    step, clearance = cell / n, 0.12 - cell / n * math.sqrt(dims) / 2
+    free = free_centres(static, cell, step, clearance)
+    pts = (np.argwhere(np.ones(free.shape, dtype=bool)) + 0.5) * step
+    lo = np.argwhere(static) * cell
+    gap = np.maximum(np.maximum(lo[None] - pts[:, None], pts[:, None] - (lo[None] + cell)), 0.0)
+    dist = np.sqrt((gap * gap).sum(axis=2)).min(axis=1) if len(lo) else np.full(len(pts), np.inf)
+    assert (free.ravel() == (dist >= clearance)).all()
+
+    # a wall across x = 3 with one gap at y = 0: grown beside the wall far from the gap, the region stays on its
+    # side; grown beside the gap, it passes through
+    shape = (8, 8) + (2,) * (dims - 2)
+    static = np.zeros(shape, dtype=bool)
+    static[3] = True
+    static[3, 0] = False
+    free = free_centres(static, cell, step, clearance)
+    ball = ndimage.generate_binary_structure(dims, dims)
+    far_side = np.zeros(free.shape, dtype=bool)
+    far_side[: 3 * n] = True
+    for y, crosses in ((6.5, False), (0.8, True)):
+        start = np.array([4.5, y, 1.0][:dims])
+        reg = Region(np.array(shape, dtype=np.float64) * cell, step, start, 0.2, free=free)
+        for _ in range(12):
+            reg.grow(4 * reg.half)
+            assert not (reg.cells & ~free).any()
+        # the oracle: every free point a walk of one grid step at a time through free points reaches (a
+        # superset of the free points within the dilations' radii, 6 half-diagonals each, along a way around
+        # walls)
+        reach = np.zeros(free.shape, dtype=bool)
+        reach[tuple(np.floor(start / step).astype(int))] = True
+        for _ in range(math.ceil((0.2 + reg.half + 12 * 6 * reg.half) / step) + 2):
+            reach = ndimage.binary_dilation(reach, ball) & free
+        assert not (reg.cells & ~reach).any()
+        assert (reg.cells & far_side).any() == crosses
+        if not crosses:  # it grew: to 3 m and more from its start on its own side
+            far = np.linalg.norm((np.argwhere(reg.cells) + 0.5) * step - start, axis=1)
+            assert far.max() > 3.0

@@ -4,7 +4,7 @@ A route is a sequence of cells, each one legal move (a neighbour, 8- or 26-conne
 before, or the same cell, which makes the obstacle wait as long as an axis move takes; a cyclic route
 also returns from its last cell to its first. The obstacle starts at the centre of the first cell at
 t = 0 and moves at constant `speed`. `deviate` injects a fault: from a given time the obstacle leaves its
-route and heads straight for another cell.
+route and heads for another cell, along straight lines through given cells' centres.
 """
 
 from __future__ import annotations
@@ -124,30 +124,34 @@ class MovingObstacle:
         frac = (s - self._arc[i]) / self._lengths[i]
         return self._centres[i] + frac * (self._centres[i + 1] - self._centres[i])
 
-    def deviate(self, at_time: float, towards: Sequence[int], speed: float | None = None) -> None:
-        """Inject a fault: from `at_time` on, leave the route and fly straight to the centre of `towards`.
+    def deviate(self, at_time: float, towards: Sequence[int], speed: float | None = None,
+                via: Sequence[Sequence[int]] = ()) -> None:
+        """Inject a fault: from `at_time` on, leave the route and fly through the centres of the cells `via`, in
+        order, then to the centre of `towards`, along straight lines.
 
         The obstacle moves at `speed` (default its route speed) and stays at that centre on arrival. A
         later call replaces the deviation. `cells_within` keeps predicting the route, so the fault shows as
         `cell` leaving that prediction.
         """
         start = self._time(at_time)
-        target = self._centre(_cell("towards", towards, self.dims))
+        legs = [self._centre(_cell(f"via[{i}]", c, self.dims)) for i, c in enumerate(via)]
+        legs.append(self._centre(_cell("towards", towards, self.dims)))
         pace = self.speed if speed is None else _number("speed", speed)
-        self._deviation = (start, target, pace)
+        points = np.array([self._on_route(self._arc_at(start))] + legs)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+        self._deviation = (start, points, arc, pace)
 
     def position(self, t: float) -> np.ndarray:
         """Centre of the obstacle at time `t` (s): shape (3,)."""
         t = self._time(t)
         if self._deviation is None or t < self._deviation[0]:
             return self._on_route(self._arc_at(t))
-        t0, target, pace = self._deviation
-        origin = self._on_route(self._arc_at(t0))
-        gap = target - origin
-        dist = float(np.linalg.norm(gap))
-        if dist == 0:
-            return origin
-        return origin + gap * (min(pace * (t - t0), dist) / dist)
+        t0, points, arc, pace = self._deviation
+        s = min(pace * (t - t0), float(arc[-1]))
+        i = min(int(np.searchsorted(arc, s, side="right")) - 1, len(points) - 2)
+        if arc[i + 1] == arc[i]:
+            return points[i + 1].copy()
+        return points[i] + (points[i + 1] - points[i]) * ((s - arc[i]) / (arc[i + 1] - arc[i]))
 
     def _node_zones(self) -> tuple[np.ndarray, np.ndarray]:
         """Arc interval [lo, hi) in which each node of one lap is the obstacle's cell."""

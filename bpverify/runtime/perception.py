@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .regions import Region, Scan
+from .regions import Region, Scan, free_centres
 from .sensors import Lidar
 
 __all__ = ["ObstacleTracker", "Track", "line_fit_error"]
@@ -98,6 +98,14 @@ class ObstacleTracker:
         extent = np.array(known.shape) * self.cell
         step = self.cell / (25 if self.dims == 2 else 20)
         self.regions = [Region(extent, step, s, 0.0) for s in starts]
+        clearance = self.radius - self.regions[0].half if self.regions else 0.0
+        if 0 < clearance < self.cell:  # no centre where the body would overlap the map's static cells
+            free = np.ones(self.regions[0].shape, dtype=bool)
+            on_map = free_centres(known, self.cell, step, clearance)
+            free[tuple(slice(0, min(a, b)) for a, b in zip(free.shape, on_map.shape, strict=True))] = \
+                on_map[tuple(slice(0, min(a, b)) for a, b in zip(free.shape, on_map.shape, strict=True))]
+            for reg in self.regions:
+                reg.free = free
         self.scans = 0
         self.last = 0.0
 

@@ -22,9 +22,12 @@ have their whole ball tested. The dilation is the union of the points shifted al
 the region's box; `reset` reads the old points on the new ball's window only. Each gives the same cells as
 the distance transform over the whole grid that defines it (tests/test_perception.py checks both).
 
-The world's box bounds it: the obstacles fly between cell centres of the map. Nothing else is assumed of
-the obstacle — not its route, nor the walls (a deviation flies straight), so an unseen obstacle's region
-grows through walls at its speed.
+The world's box bounds it, and the map's static cells: a body never overlaps one (the obstacles fly at
+their level through free space, as the simulator's routes, roams and deviations do), so the points within
+the body's radius of a static cell, less h, are never in a region (`free_centres`; each dilation and reset
+keeps only the others). A dilation grows by a few half-diagonals at a time, far less than a cell, so an
+unseen obstacle's region grows around walls, never through them. Nothing else is assumed of the obstacle:
+not its route.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["Region", "Scan", "blocked_cells"]
+__all__ = ["Region", "Scan", "blocked_cells", "free_centres"]
 
 _FLUSH = 4  # half-diagonals of slack before the points are dilated (the dilation overshoots by ~2 of them)
 _NOISE_SIGMAS = 6.0  # range noise (standard deviations) a return may be short of the truth
@@ -90,14 +93,19 @@ class Region:
         Where the obstacle is known to be (its first 2 or 3 coordinates are used).
     radius : float
         How far from `centre` it may be (m).
+    free : numpy.ndarray, optional
+        The grid points where a centre may be (`free_centres`); default everywhere.
     """
 
-    def __init__(self, extent, step: float, centre, radius: float):
+    def __init__(self, extent, step: float, centre, radius: float, free: np.ndarray | None = None):
         self.dims = len(extent)
         self.step = float(step)
         self.shape = tuple(max(1, math.ceil(float(e) / self.step)) for e in extent)
         self.half = self.step * math.sqrt(self.dims) / 2
         self.cells = np.zeros(self.shape, dtype=bool)
+        self.free = free
+        if free is not None and free.shape != self.shape:
+            raise ValueError(f"free has shape {free.shape}, the region's grid {self.shape}")
         self.slack = self.half
         self._points: np.ndarray | None = None  # the grid points, until the cells change
         self._span: tuple[np.ndarray, np.ndarray] = (np.zeros(self.dims, int), np.zeros(self.dims, int))
@@ -269,6 +277,8 @@ class Region:
                                                                                           strict=True))]
             kept = ball & near
         new = kept if kept is not None and kept.any() else ball
+        if self.free is not None and (new & self.free[box]).any():  # (a fit wholly off the free space: kept)
+            new = new & self.free[box]
         lo, hi = self._span
         if np.all(hi > lo):
             self.cells[tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))] = False
@@ -330,10 +340,40 @@ class Region:
             return
         ball = _ball_offsets(self.dims, self.step, radius)
         box, sub = self._box(radius + self.step)
-        self.cells[box] = _dilated(sub, ball)
-        k = ball.max(axis=0)
-        self._span = (np.maximum(lo - k, 0), np.minimum(hi + k, self.shape))
-        self._points = None
+        grown = _dilated(sub, ball)
+        self.cells[box] = grown if self.free is None else grown & self.free[box]
+        if self.free is None:
+            k = ball.max(axis=0)
+            self._span = (np.maximum(lo - k, 0), np.minimum(hi + k, self.shape))
+            self._points = None
+        else:
+            self._changed(box)
+
+
+def free_centres(static: np.ndarray, cell: float, step: float, clearance: float) -> np.ndarray:
+    """The grid points (`Region`'s grid of edge `step` over the map `static` of cells of edge `cell`, which
+    `step` divides) at least `clearance` (m) from every static cell: where a centre within h of the point may
+    be, for a body of radius ``clearance + h``. Only the cells next to a point's matter, so `clearance` must
+    be below a cell; beyond the map is free."""
+    n = round(cell / step)
+    if abs(n * step - cell) > 1e-9 * cell or not 0 < clearance < cell:
+        raise ValueError(f"step {step} must divide the cell {cell}, and clearance {clearance} be within a cell")
+    d = static.ndim
+    u = (np.arange(n) + 0.5) * step  # a point's place in its cell, per axis
+    gaps = {-1: u, 0: np.zeros(n), 1: cell - u}  # its distance along an axis to the neighbouring cell that way
+    near = np.zeros(tuple(s * n for s in static.shape), dtype=bool)
+    for off in np.ndindex(*(3,) * d):
+        o = [int(x) - 1 for x in off]
+        d2 = sum(gaps[x].reshape((-1,) + (1,) * (d - 1 - a)) ** 2 for a, x in enumerate(o))
+        close = np.broadcast_to(d2 < clearance * clearance, (n,) * d)
+        if not close.any():
+            continue
+        shifted = np.zeros_like(static, dtype=bool)  # shifted[c] = static[c + o] (beyond the map: free)
+        dst = tuple(slice(max(0, -x), s - max(0, x)) for x, s in zip(o, static.shape, strict=True))
+        src = tuple(slice(max(0, x), s - max(0, -x)) for x, s in zip(o, static.shape, strict=True))
+        shifted[dst] = static[src]
+        near |= np.kron(shifted, close).astype(bool)
+    return ~near
 
 
 def _dilated(sub: np.ndarray, ball: np.ndarray) -> np.ndarray:

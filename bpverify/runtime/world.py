@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from bpverify.errors import InvalidArgument
 from nav_bthreads.events import box
+from nav_bthreads.planner import astar
 
 from ..events import Event
 from .obstacles import MovingObstacle, boxes_gap, cells_gap, settled_cell
@@ -220,8 +221,13 @@ class ObstacleTrack:
         return bool(((here + uncertainty >= big) & (boxes_gap(cell, cell, centres, c) <= uncertainty)).any())
 
     def deviate(self, t: float, towards: Sequence[int]) -> None:
-        """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed."""
-        self.body.deviate(t, towards)
+        """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed, by a
+        shortest way through free space (`astar`: legal moves, no corner cutting; a body never overlaps a
+        static cell), from the centre of the cell it is in; with no such way, it stops there."""
+        here = self.world.cell_of(self.position(t))
+        path = astar(self.world.plan.world.grid, here, tuple(towards))
+        way = path.cells if path is not None else (here,)
+        self.body.deviate(t, way[-1], via=way[:-1])
         self._deviation = t
 
     def report(self, cell: Cell) -> None:
