@@ -82,12 +82,13 @@ def test_the_replan_watches_only_where_a_drone_can_hold_the_uav():
     crossing = NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "crossing.world"))
     assert crossing.drones == () and crossing.held(crossing.flight_goal, frozenset()) == frozenset()
     trap = NavPlan(load_world(ROOT / "nav_bthreads" / "worlds" / "trap.world"), NavOptions(repulsion=10.0))
-    assert trap.drones == (0,) and trap.held(trap.flight_goal, frozenset()) == {(5, 3)}
+    # the gap's mouth, and the two cells beside the drone (5,5) on the goal's side whose ways on it repels
+    assert trap.drones == (0,) and trap.held(trap.flight_goal, frozenset()) == {(5, 3), (6, 4), (6, 6)}
     assert all(c[1] > 3 for c in trap.held(trap.flight_home, frozenset()))  # home-bound, only below the wall
 
 
 def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
-    """nav_trap: a drone beside the short gap; its field holds the UAV at the gap. Without the replan the UAV
+    """nav_trap: a drone beyond the short gap; its field holds the UAV at the gap. Without the replan the UAV
     hovers in it or steps back and forth there until the battery sends it home, which the strict mission
     rejects."""
     r = check(TRAP, replan=False)
@@ -98,7 +99,7 @@ def test_the_replan_frees_the_uav_from_the_fields_local_minimum():
     actions = [e for e in trace[:low] if e.startswith(("move", "hover"))]
     held = actions[actions.index("move((5,2),(5,3))") + 1:]
     assert len(held) > 20 and set(held) <= {"hover((5,3))", "move((5,3),(5,2))", "move((5,2),(5,3))"}  # no progress
-    assert trace[-3] == "land((1,1))"  # home, not the goal
+    assert trace[-3] == "land((5,1))"  # home, not the goal
     r = check(TRAP)
     assert r.verdict == "verified" and r.complete and r.expected
     assert "replan((5,3))" in r.program.events or "replan((5,2))" in r.program.events
@@ -111,7 +112,7 @@ def test_the_replanned_flight_lands_at_the_goal():
     assert (freed.outcome, freed.landed_at) == ("reached_goal", (2, 6))
     assert freed.sent_to == "goal" and freed.replans == 1
     trapped = fly(load_mission(TRAP, {"replan": False}))
-    assert (trapped.outcome, trapped.landed_at, trapped.sent_to) == ("landed", (1, 1), "home")
+    assert (trapped.outcome, trapped.landed_at, trapped.sent_to) == ("landed", (5, 1), "home")
 
 
 def test_the_route_corridor_is_flown_and_proved():
