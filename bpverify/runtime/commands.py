@@ -130,9 +130,9 @@ def add_commands(subparsers) -> None:
                    help="the event selection strategy (default priority: the one liveness was verified for)")
     f = r.add_argument_group("faults and weather")
     f.add_argument("--lidar-dropout", type=_probability, default=0.0, metavar="P", help="probability a ray is lost")
-    f.add_argument("--perception", choices=["truth", "lidar"], default="truth",
-                   help="where the dynamic obstacles come from: the simulator's ground truth (default) or lidar "
-                        "tracks, so that dropout, noise and occlusion matter")
+    f.add_argument("--perception", choices=["truth", "lidar"], default="lidar",
+                   help="where the dynamic obstacles come from: lidar tracks (default), so that dropout, noise and "
+                        "occlusion matter, or the simulator's ground truth (an idealised flight)")
     f.add_argument("--lidar-noise", type=_metres, default=0.0, metavar="M", help="lidar range noise (std, m)")
     f.add_argument("--position-noise", type=_metres, default=0.0, metavar="M", help="GPS and barometer noise (m)")
     f.add_argument("--gust", type=_metres, default=0.0, metavar="M/S", help="largest wind gust (m/s)")
@@ -201,6 +201,9 @@ def add_commands(subparsers) -> None:
     x.add_argument("--faults", choices=sorted(FAULTS), default="moderate",
                    help="sensor and weather faults: moderate = 10%% lidar dropout, 0.1 m position noise, 2 m/s gusts "
                         "(default); strong = 30%%, 0.15 m, 2 m/s")
+    x.add_argument("--perception", choices=["truth", "lidar"], default="truth",
+                   help="where both arms' dynamic obstacles come from: the ground truth (default: the seed's "
+                        "comparison of the navigators, an idealised perception) or lidar tracks, as `run` flies")
     x.add_argument("--table1", action="store_true",
                    help="fly the seed's Table 1 arms too: with / without the safety and avoidance b-threads x with / "
                         "without the moving obstacles (flown unchecked)")
@@ -354,7 +357,8 @@ def experiment_command(args: argparse.Namespace) -> int:
                              f"jobs={args.jobs}")
         arms = ARMS + (tuple(a for a in TABLE1 if a != "nav+obstacles") if args.table1 else ())
         out = Path(args.out) if args.out else None
-        config = MissionConfig(**FAULTS[args.faults], vehicle_model=args.vehicle, airframe=args.airframe)
+        config = MissionConfig(**FAULTS[args.faults], vehicle_model=args.vehicle, airframe=args.airframe,
+                               perception=args.perception)
         rows, summary = run_experiment(args.model, args.runs, args.seed, args.jobs, config, out, params, arms,
                                        progress=sys.stderr.isatty(), engine=args.engine, address=args.address)
     except (BPError, OSError) as exc:
