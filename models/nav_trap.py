@@ -1,11 +1,11 @@
-"""Navigation, a local minimum: a drone hovers beside the short gap of a wall, and its potential field
-holds the UAV in front of the gap (the field's f = g + h + U has a local minimum there; the gap itself is
+"""Navigation, a local minimum: a drone hovers beyond the short gap of a wall, and its potential field
+holds the UAV in the gap (the field's f = g + h + U has a local minimum there; the gap itself is
 never blocked). The navigator detects the lack of progress, requests ``replan(c)`` and plans on with the
 trapping cells blocked, through the far gap.
 
 Proved for every strategy: no collision, geofence, battery. Proved for the runtime's priority strategy:
 the UAV lands at the goal, and before the battery would send it home (no other ending is accepted). With
-``-p replan=false`` the same check fails: the UAV oscillates in front of the gap until the battery sends
+``-p replan=false`` the same check fails: the UAV hovers in the gap until the battery sends
 it home (a hot-terminal counterexample)."""
 
 from pathlib import Path
