@@ -270,3 +270,19 @@ def test_a_region_never_holds_a_centre_inside_a_wall_and_grows_around_walls(dims
         if not crosses:  # it grew: to 3 m and more from its start on its own side
             far = np.linalg.norm((np.argwhere(reg.cells) + 0.5) * step - start, axis=1)
             assert far.max() > 3.0
+
+
+@pytest.mark.parametrize("name", ["nav_trap", "nav_tower"])
+def test_what_run_flies_by_default_sees_through_the_lidar_and_reaches_the_goal(name):
+    """`bpverify run`'s default is the lidar. nav_trap's drone hovers where the lidar sees it through the gap;
+    nav_tower's bird above the UAV's next cell meets one of the 3D scan's lines (5 degrees apart). Both reach
+    the goal on lidar regions that hold the true centre at every scan, and never meet a body."""
+    from bpverify.cli import build_parser
+    from bpverify.runtime.commands import config_from_args
+
+    args = build_parser().parse_args(["run", f"models/{name}.py"])
+    config = config_from_args(args, 3 if name == "nav_tower" else 2)
+    assert config.perception == "lidar"
+    r = fly(load_mission(ROOT / "models" / f"{name}.py", {}), config)
+    assert r.outcome == "reached_goal" and r.collision is None and r.min_clearance > 0
+    assert r.perception["scans"] > 100 and r.perception["unsound"] == 0
