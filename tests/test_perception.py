@@ -275,7 +275,7 @@ def test_a_region_never_holds_a_centre_inside_a_wall_and_grows_around_walls(dims
 @pytest.mark.parametrize("name", ["nav_trap", "nav_tower"])
 def test_what_run_flies_by_default_sees_through_the_lidar_and_reaches_the_goal(name):
     """`bpverify run`'s default is the lidar. nav_trap's drone hovers where the lidar sees it through the gap;
-    nav_tower's bird above the UAV's next cell meets one of the 3D scan's lines (5 degrees apart). Both reach
+    nav_tower's bird above the UAV meets one of the 3D scan's lines (5 degrees apart, to 80). Both reach
     the goal on lidar regions that hold the true centre at every scan, and never meet a body."""
     from bpverify.cli import build_parser
     from bpverify.runtime.commands import config_from_args

@@ -80,10 +80,11 @@ REFERENCES = ("continuous", "rest-to-rest")
 _TOUCH = 1e-6  # m: a body this close to a cell's edge touches it (the clock's rounding decides no more)
 _TICK = 0.1  # s between the checks of the continuous assumptions (and the tracking scans)
 _TRACKING_RAYS = 720  # a tracking scan's rays per line (0.5 degrees: a 0.24 m body at 8 m spans 3 or more)
-# 3D: 25 scan lines 5 degrees apart, +-60 degrees (a 0.24 m body within 2.7 m meets one), of 360 rays each (1
-# degree: a body at 6 m spans 2 or more); 9 lines 10 degrees apart to +-40 left a bird above the UAV's next cell
-# between them, and its region reached the move (nav_tower failed safe)
-_TRACKING_LINES = np.arange(-60, 61, 5)
+# 3D: 33 scan lines 5 degrees apart to +-80 degrees (a 0.24 m body within 2.7 m meets one), of 360 rays each (1
+# degree: a body at 6 m spans 2 or more). 9 lines 10 degrees apart to +-40 left nav_tower's bird above the UAV's
+# next cell between them, and 25 to +-60 left it above the top line when the UAV flew beneath it: unseen, its
+# region reached the move and the flight failed safe (seed 0 at 3.6 s; 6 of seeds 0-7). Now seeds 0-11 land.
+_TRACKING_LINES = np.arange(-80, 81, 5)
 _TRACKING_RAYS_3D = 360
 _REPLANS = frozenset({"replan", "seen", "battery_low", "operator('home')", "operator('land')"})
 _LIVELOCK = 10_000  # system events without a UAV action before the flight counts as stuck
@@ -654,8 +655,8 @@ class _Flight:
         self.pending_deviations = sorted(config.deviations, key=lambda d: d[1])
         self.pending_operator = sorted(config.operator, key=lambda o: o[1])
         self.lidar = Lidar(config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout)
-        # 3D: scan lines up and down too, for bodies (to 60 degrees) and hidden obstacles (to 80: the cells right
-        # above and below) on the levels around the UAV
+        # 3D: scan lines up and down too, for bodies and hidden obstacles (to 80 degrees: the cells right above and
+        # below) on the levels around the UAV
         beams = (0.0,) if self.world.dims == 2 else tuple(np.radians(_TRACKING_LINES))
         self.searcher = self.lidar if self.world.dims == 2 else Lidar(
             config.lidar_rays, config.lidar_range, config.lidar_noise, config.lidar_dropout,
