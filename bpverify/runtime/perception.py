@@ -21,11 +21,13 @@ the ball. What the model must hear and what the monitor must check are decided o
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.linalg import _umath_linalg
 
 from .regions import Region, Scan
 from .sensors import Lidar
@@ -90,6 +92,9 @@ class ObstacleTracker:
         self.lines = np.arcsin(np.clip(self.dirs[:: self.n_az, 2], -1.0, 1.0))
         self.known, self.cell, self.radius = known.copy(), float(cell_size), float(radius)
         self.dims = known.ndim
+        border = np.pad(self.known, 1, constant_values=True)  # the known map in a blocked border, flat
+        self._strides = np.array(border.strides) // border.itemsize
+        self._border = border.ravel()
         units = self.dirs[:, : self.dims]
         self.units = units / np.linalg.norm(units, axis=1)[:, None]  # over the world's axes
         self.speeds = [float(v) for v in speeds]
@@ -105,6 +110,7 @@ class ObstacleTracker:
         """Hidden static obstacles the search found: their returns are the map's from now on."""
         for c in cells:
             self.known[tuple(c)] = True
+            self._border[int(np.dot(np.add(c, 1), self._strides))] = True
 
     def possible(self, k: int, t: float) -> tuple[np.ndarray, float]:
         """Where obstacle k's centre may be at time `t`: grid points (n, dims) and the slack (m) around them."""
@@ -153,12 +159,13 @@ class ObstacleTracker:
         estimate's allowance and 2 cm of it (the corners of that box), or it is outside the map."""
         m = self.allowance + 0.02
         shape = np.array(self.known.shape)
-        corners = m * (2 * np.array(list(np.ndindex(*(2,) * self.dims))) - 1)  # (2^d, d)
-        cells = np.floor((pts[:, None, :] + corners[None, :, :]) / self.cell).astype(np.int64)  # (n, 2^d, d)
-        inside = np.all((cells >= 0) & (cells < shape), axis=2)
-        hit = ~inside
-        hit[inside] = self.known[tuple(cells[inside].T)]
-        return hit.any(axis=1)
+        hit = np.zeros(len(pts), dtype=bool)
+        # the box's lowest and highest cells per axis, outside the map on its blocked border: flat indices
+        lo, hi = ((np.clip(np.floor((pts + s) / self.cell).astype(np.int64), -1, shape) + 1) * self._strides
+                  for s in (-m, m))
+        for corner in itertools.product((lo, hi), repeat=self.dims):
+            hit |= self._border[sum(e[:, a] for a, e in enumerate(corner))]
+        return hit
 
     def _clusters(self, rays: np.ndarray, pts: np.ndarray):
         """Fitted centres (and error bounds) of the clusters of consecutive rays' points."""
@@ -183,21 +190,21 @@ class ObstacleTracker:
         c = p.mean(axis=0) + self.radius * _unit(dirs[:, :d].mean(axis=0))
         for _ in range(_FIT_ITERATIONS):
             off = c - p
-            dist = np.linalg.norm(off, axis=1)
+            dist = _norms(off)
             dist = np.where(dist > 1e-12, dist, 1e-12)
             jac = off / dist[:, None]
             res = dist - self.radius
-            step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+            step = _lstsq(jac, -res)
             c = c + step
-            if np.linalg.norm(step) < 1e-9:
+            if _norm(step) < 1e-9:
                 break
-        res = np.linalg.norm(c - p, axis=1) - self.radius
+        res = _norms(c - p) - self.radius
         if np.abs(res).max() > 4 * self.noise + 0.01:
             return None
         # the spread of the centre: residual noise over the fit's geometry (a short arc fits loosely)
-        jac = (c - p) / np.maximum(np.linalg.norm(c - p, axis=1), 1e-12)[:, None]
+        jac = (c - p) / np.maximum(_norms(c - p), 1e-12)[:, None]
         try:
-            cov = np.linalg.inv(jac.T @ jac)
+            cov = _inv(jac.T @ jac)
         except np.linalg.LinAlgError:
             return None
         spread = (self.noise + 0.002) * math.sqrt(float(np.trace(cov)))
@@ -221,16 +228,18 @@ class ObstacleTracker:
         ds = r / _SWEEP
         tol = 4 * self.noise + _TOLERANCE + ds / 2
         base = pts.mean(axis=0) + r * u
+        basis = np.stack([u, t], axis=1)  # (3, 2)
         found: list[np.ndarray] = []
         spread = 0.0
         for half in (np.arange(0, _SWEEP + 1), -np.arange(1, _SWEEP + 1)):
             ab = np.zeros(2)
             for i in half:
-                ab, worst, cov = _fit_plane(pts, base + i * ds * n, u, t, r, ab)
+                origin = base + i * ds * n
+                ab, worst, cov = _fit_plane(pts, origin, basis, r, ab)
                 if cov is None:
                     return None
                 if worst <= tol:
-                    found.append(base + i * ds * n + ab[0] * u + ab[1] * t)
+                    found.append(origin + ab[0] * u + ab[1] * t)
                     spread = max(spread, math.sqrt(float(np.trace(cov))))
         if not found or spread > _SPREAD:
             return None
@@ -253,27 +262,62 @@ class ObstacleTracker:
             tr.centre, tr.seen, tr.error, tr.sightings = centre, t, error, tr.sightings + 1
 
 
-def _fit_plane(pts: np.ndarray, origin: np.ndarray, u: np.ndarray, t: np.ndarray, radius: float,
+def _fit_plane(pts: np.ndarray, origin: np.ndarray, basis: np.ndarray, radius: float,
                ab: np.ndarray) -> tuple[np.ndarray, float, np.ndarray | None]:
-    """Gauss-Newton for centres ``origin + a u + b t`` of a ball of `radius` through `pts`, from `ab`: the
-    solution, its largest residual, and the inverse normal matrix (None when singular)."""
-    basis = np.stack([u, t], axis=1)  # (3, 2)
+    """Gauss-Newton for centres ``origin + basis @ (a, b)`` (`basis`: the columns u and t) of a ball of
+    `radius` through `pts`, from `ab`: the solution, its largest residual, and the inverse normal matrix
+    (None when singular)."""
     for _ in range(_FIT_ITERATIONS):
         off = origin + basis @ ab - pts
-        dist = np.maximum(np.linalg.norm(off, axis=1), 1e-12)
+        dist = np.maximum(_norms(off), 1e-12)
         jac = (off / dist[:, None]) @ basis
-        step, *_ = np.linalg.lstsq(jac, radius - dist, rcond=None)
+        step = _lstsq(jac, radius - dist)
         ab = ab + step
-        if np.linalg.norm(step) < 1e-10:
+        if _norm(step) < 1e-10:
             break
     off = origin + basis @ ab - pts
-    dist = np.maximum(np.linalg.norm(off, axis=1), 1e-12)
+    dist = np.maximum(_norms(off), 1e-12)
     jac = (off / dist[:, None]) @ basis
     try:
-        cov = np.linalg.inv(jac.T @ jac)
+        cov = _inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         cov = None
     return ab, float(np.abs(dist - radius).max()), cov
+
+
+# The fits' linear algebra without numpy.linalg's wrappers (most of a small problem's cost): the same
+# LAPACK calls and the same operations as lstsq, inv and norm, so the same numbers, bit for bit.
+def _failed(message: str):
+    def raise_(err, flag):
+        raise np.linalg.LinAlgError(message)
+    return raise_
+
+
+_LSTSQ_FAILED = _failed("SVD did not converge in Linear Least Squares")
+_SINGULAR = _failed("Singular matrix")
+_EPS = float(np.finfo(np.float64).eps)
+
+
+def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(a, b, rcond=None)[0]`` for a float (m, n) `a` and (m,) `b`."""
+    with np.errstate(call=_LSTSQ_FAILED, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.lstsq(a, b[:, None], _EPS * max(a.shape), signature="ddd->ddid")[0][:, 0]
+
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv(a)`` for a float square `a`."""
+    with np.errstate(call=_SINGULAR, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.inv(a, signature="d->d")
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=1)`` for a float (n, d) `x`."""
+    return np.sqrt(np.add.reduce(x * x, axis=1))
+
+
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm(v)`` for a float vector `v`."""
+    return math.sqrt(float(v.dot(v)))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

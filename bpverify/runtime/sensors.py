@@ -9,14 +9,20 @@ Outside the grid is free space; the ground is not modelled.
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import hashlib
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from bpverify.errors import InvalidArgument
+from bpverify.native import built, compile_c
 
 __all__ = ["GPS", "Barometer", "Lidar", "WindGusts"]
 
@@ -75,41 +81,83 @@ class _Rays:
         up = d >= 0
         steps = k * np.where(moving, cell * pace, 0.0)[:, :, None]
         entered = np.where(up[:, :, None], 1.0 + k, -1.0 - k)
-        return cls(up, pace, steps, entered, (d / cell).T[:, :, None, None], 1e-9 * d)
+        return cls(up, pace, steps, entered, np.ascontiguousarray((d / cell).T)[:, :, None, None], 1e-9 * d)
 
 
-def _cast_grid(origin: np.ndarray, rays: _Rays, occupied: np.ndarray, cell: float, max_range: float) -> np.ndarray:
+def _cast_grid(origin: np.ndarray, rays: _Rays, occupied: np.ndarray, cell: float, max_range: float,
+               lib: ctypes.CDLL | None = None) -> np.ndarray:
     """Distance along each ray to the first blocked cell it enters (inf if none within `max_range`).
 
     A ray enters each cell across the boundary of one axis, so its first blocked cell is the nearest of the
     first blocked cells it enters across each axis. The boundaries of one axis are crossed at ``t0 + k c /
     |d|``, computed directly (no accumulation), and the cell entered is found just past each crossing, so
-    every cell whose interior a ray passes through is tested. Outside the grid is free.
+    every cell whose interior a ray passes through is tested. Outside the grid is free. With `lib` (`_native`),
+    `cast.c` runs the crossings in one loop, with the same numbers as the arrays.
     """
     nd = occupied.ndim
     o = origin[:nd]
     first = np.floor(o / cell)
     ahead = np.where(rays.up, (first + 1) * cell - o, o - first * cell)  # to the first boundary: >= 0 but for rounding
     t0 = np.maximum(ahead, 1e-300) * rays.pace  # inf where the ray does not move along the axis
-    cross = t0[:, :, None] + rays.steps  # (n, nd, K), increasing in K
-    past = np.minimum(cross, max_range) + 1e-9 * cell  # just past each crossing
     sizes = [n + 2 for n in occupied.shape]
     grid = np.zeros(sizes, dtype=bool)  # a free border: indices beyond the grid are clipped into it
     grid[(slice(1, -1),) * nd] = occupied
     strides = [math.prod(sizes[m + 1:]) for m in range(nd)]
-    flat = np.zeros(cross.shape)
-    for m in range(nd):
-        idx = past * rays.scaled[m]
-        idx += o[m] / cell + 1
-        np.floor(idx, out=idx)  # the padded index of the cell entered
-        idx[:, m] = first[m] + 1 + rays.entered[:, m]
-        np.clip(idx, 0, sizes[m] - 1, out=idx)
-        flat += idx * strides[m]
-    grid = grid.ravel()
-    hit = np.where(grid[flat.astype(np.int64)], cross, np.inf).min(axis=(1, 2))
+    if lib is not None:
+        hit = np.empty(len(t0))
+        arrays = (t0, rays.steps, rays.entered, rays.scaled, o / cell + 1, first,
+                  np.array(sizes, dtype=np.float64) - 1, np.array(strides, dtype=np.float64), grid.view(np.uint8))
+        lib.bp_cast_grid(*rays.steps.shape, *(np.ascontiguousarray(x).ctypes.data for x in arrays), max_range,
+                         1e-9 * cell, hit.ctypes.data)
+    else:
+        cross = t0[:, :, None] + rays.steps  # (n, nd, K), increasing in K
+        past = np.minimum(cross, max_range) + 1e-9 * cell  # just past each crossing
+        flat = np.zeros(cross.shape)
+        for m in range(nd):
+            idx = past * rays.scaled[m]
+            idx += o[m] / cell + 1
+            np.floor(idx, out=idx)  # the padded index of the cell entered
+            idx[:, m] = first[m] + 1 + rays.entered[:, m]
+            np.clip(idx, 0, sizes[m] - 1, out=idx)
+            flat += idx * strides[m]
+        hit = np.where(grid.ravel()[flat.astype(np.int64)], cross, np.inf).min(axis=(1, 2))
     hit[hit >= max_range] = np.inf
     start = np.clip(np.floor(o / cell + 1 + rays.nudge), 0, np.array(sizes) - 1)  # the padded cells the rays start in
-    return np.where(grid[start.astype(np.int64) @ np.array(strides)], 0.0, hit)  # 0 from inside a blocked cell
+    return np.where(grid.ravel()[start.astype(np.int64) @ np.array(strides)], 0.0, hit)  # 0 from inside a blocked cell
+
+
+_CAST_SOURCE = Path(__file__).with_name("cast.c")
+
+
+def _open(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    lib.bp_cast_grid.argtypes = [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9 + [ctypes.c_double] * 2 + [
+        ctypes.c_void_p]
+    lib.bp_cast_grid.restype = None
+    return lib
+
+
+@functools.cache
+def _native() -> ctypes.CDLL | None:
+    """`cast.c`, built on first use (`bpverify.native`: about 0.2 s once), if it casts test scans exactly as
+    the arrays do; else None (the arrays cast)."""
+    tag = hashlib.sha256(_CAST_SOURCE.read_bytes() + sys.platform.encode()).hexdigest()[:16]
+    lib = built(f"cast-{tag}.so", lambda path: compile_c(_CAST_SOURCE, path, ["-std=gnu99", "-ffp-contract=off"]),
+                _open)
+    if lib is None:
+        return None
+    rng = np.random.default_rng(0)
+    lidar = Lidar(97, 7.0, elevations=(-0.6, 0.0, 0.3))
+    for shape, cell in (((9, 8), 1.0), ((7, 6, 4), 1.5)):
+        occ = rng.random(shape) < 0.25
+        for _ in range(4):
+            origin = np.append(rng.uniform(0, cell * np.array(shape)), 1.0)[:3]
+            origin[rng.integers(len(shape))] = cell * rng.integers(shape[0])  # on a boundary
+            rays = lidar._rays(len(shape), cell)
+            exact = _cast_grid(origin, rays, occ, cell, 7.0)
+            if not np.array_equal(exact, _cast_grid(origin, rays, occ, cell, 7.0, lib)):
+                return None
+    return lib
 
 
 def _cast_bodies(origin: np.ndarray, dirs: np.ndarray, centres: np.ndarray, radii: np.ndarray,
@@ -218,7 +266,7 @@ class Lidar:
                 or not (np.all(np.isfinite(centres)) and np.all(np.isfinite(radii)) and np.all(radii > 0)):
             raise InvalidArgument(f"obstacle_centres must be a (K, 3) array and obstacle_radii K positive "
                                   f"radii, got shapes {centres.shape} and {radii.shape}")
-        ranges = np.minimum(_cast_grid(origin, self._rays(occ.ndim, cell), occ, cell, self.max_range),
+        ranges = np.minimum(_cast_grid(origin, self._rays(occ.ndim, cell), occ, cell, self.max_range, _native()),
                             _cast_bodies(origin, self.directions, centres, radii, cylinders=occ.ndim == 2))
         ranges[ranges > self.max_range] = np.inf
         return ranges

@@ -49,6 +49,7 @@ _TOUCHDOWN_MARGIN = 0.02  # m the landing reference goes below the ground beyond
 _SAME_REFERENCE = 1e-9  # m: references closer than this are the same reference
 _SAME_TIME = 1e-6  # s: a reference this close to a move's end continues that move (the period's boundary)
 _BISECTIONS = 200  # halvings of the coast speed's interval: to the float's resolution
+_RESPONSE_STEPS = 100_000  # steps of `_estimate_gains`'s responses (the rounding keeps some from settling)
 
 
 def _positive(name: str, value: float, fix: str) -> float:
@@ -114,14 +115,20 @@ def _estimate_gains(bandwidth: float, dt: float) -> tuple[float, float, float]:
 
     def response(held: bool) -> np.ndarray:
         x, total = np.zeros(2), np.zeros(3)
-        for k in range(100_000):
+        for k in range(_RESPONSE_STEPS):
             e = 1.0 if held or k == 0 else 0.0
-            x = step @ x + b * e
+            new = step @ x + b * e
             e = 1.0 if held else 0.0
-            out = np.array([x[0], x[1], -(w**2) * (x[0] + e) - 2 * w * x[1]])
-            total += np.abs(out - (-e, 0.0, 0.0))  # held: the position settles at -e, the rest at 0
-            if k > 10 and np.abs(out - (-e, 0.0, 0.0)).max() < 1e-15:
+            out = np.array([new[0], new[1], -(w**2) * (new[0] + e) - 2 * w * new[1]])
+            dev = np.abs(out - (-e, 0.0, 0.0))  # held: the position settles at -e, the rest at 0
+            total += dev
+            if k > 10 and dev.max() < 1e-15:
                 break
+            if k > 10 and np.array_equal(new, x):  # a fixed point in floats: every later step adds `dev` again
+                rest = np.broadcast_to(dev, (_RESPONSE_STEPS - 1 - k, 3))
+                total = np.add.accumulate(np.vstack([total, rest]), axis=0)[-1]  # one addition after another
+                break
+            x = new
         return total * (1 + 1e-9)
 
     pos = float(response(held=False)[0])
