@@ -70,6 +70,7 @@ class _Rays:
     entered: np.ndarray  # (n, nd, K): the axis index of the cell entered at the k-th crossing, less the start's
     scaled: np.ndarray  # (nd, n, 1, 1): the direction over the cell size
     nudge: np.ndarray  # (n, nd): a billionth of a cell along the ray, in cells
+    squares: np.ndarray  # (n, 1): the squared length of the direction over the nd axes (`_cast_bodies`'s a)
 
     @classmethod
     def of(cls, dirs: np.ndarray, nd: int, cell: float, max_range: float) -> _Rays:
@@ -81,7 +82,8 @@ class _Rays:
         up = d >= 0
         steps = k * np.where(moving, cell * pace, 0.0)[:, :, None]
         entered = np.where(up[:, :, None], 1.0 + k, -1.0 - k)
-        return cls(up, pace, steps, entered, np.ascontiguousarray((d / cell).T)[:, :, None, None], 1e-9 * d)
+        return cls(up, pace, steps, entered, np.ascontiguousarray((d / cell).T)[:, :, None, None], 1e-9 * d,
+                   np.einsum("ij,ij->i", d, d)[:, None])
 
 
 def _cast_grid(origin: np.ndarray, rays: _Rays, occupied: np.ndarray, cell: float, max_range: float,
@@ -160,15 +162,15 @@ def _native() -> ctypes.CDLL | None:
     return lib
 
 
-def _cast_bodies(origin: np.ndarray, dirs: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+def _cast_bodies(origin: np.ndarray, dirs: np.ndarray, a: np.ndarray, centres: np.ndarray, radii: np.ndarray,
                  cylinders: bool) -> np.ndarray:
-    """Distance along each ray to the nearest sphere (or vertical cylinder), inf if it misses them all."""
+    """Distance along each ray to the nearest sphere (or vertical cylinder), inf if it misses them all; `a`
+    (N, 1) holds the rays' squared lengths over the axes that count (1 for spheres: unit rays)."""
     if len(centres) == 0:
         return np.full(len(dirs), np.inf)
     nd = 2 if cylinders else 3
     oc = origin[None, :nd] - centres[:, :nd]  # (K, nd)
     d = dirs[:, :nd]
-    a = np.einsum("ij,ij->i", d, d)[:, None]  # 1 for spheres (unit rays)
     b = d @ oc.T  # (N, K)
     c = np.einsum("ij,ij->i", oc, oc)[None, :] - radii[None, :] ** 2
     disc = b * b - a * c
@@ -176,7 +178,7 @@ def _cast_bodies(origin: np.ndarray, dirs: np.ndarray, centres: np.ndarray, radi
         t = (-b - np.sqrt(np.maximum(disc, 0))) / a
     t = np.where((disc >= 0) & (a > 0) & (t >= 0), t, np.inf)
     t = np.where(np.broadcast_to(c <= 0, t.shape), 0.0, t)  # the ray starts inside the body
-    return t.min(axis=1)
+    return functools.reduce(np.minimum, t.T)  # the least per ray (a reduction along rows is slow)
 
 
 class Lidar:
@@ -266,8 +268,9 @@ class Lidar:
                 or not (np.all(np.isfinite(centres)) and np.all(np.isfinite(radii)) and np.all(radii > 0)):
             raise InvalidArgument(f"obstacle_centres must be a (K, 3) array and obstacle_radii K positive "
                                   f"radii, got shapes {centres.shape} and {radii.shape}")
-        ranges = np.minimum(_cast_grid(origin, self._rays(occ.ndim, cell), occ, cell, self.max_range, _native()),
-                            _cast_bodies(origin, self.directions, centres, radii, cylinders=occ.ndim == 2))
+        rays = self._rays(occ.ndim, cell)
+        ranges = np.minimum(_cast_grid(origin, rays, occ, cell, self.max_range, _native()),
+                            _cast_bodies(origin, self.directions, rays.squares, centres, radii, occ.ndim == 2))
         ranges[ranges > self.max_range] = np.inf
         return ranges
 
