@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from helpers import ROOT, SMALL_NAV_MODEL
 
+from bpverify.runtime import perception
 from bpverify.runtime.mission import MissionConfig, fly, load_mission
 from bpverify.runtime.perception import ObstacleTracker, line_fit_error
 from bpverify.runtime.sensors import Lidar
@@ -218,3 +219,36 @@ def test_a_regions_clear_and_growth_are_the_distance_transforms(dims):
         assert reg.slack == reg.half
         assert (reg.cells == (ndimage.distance_transform_edt(~want, sampling=step) <= radius)).all()
     assert cleared > 0
+
+
+def test_the_fits_linear_algebra_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(4)
+    for m in (3, 7, 40):
+        a, b = rng.normal(size=(m, 2)), rng.normal(size=m)
+        assert np.array_equal(perception._lstsq(a, b), np.linalg.lstsq(a, b, rcond=None)[0])
+        x = rng.normal(size=(m, 3))
+        assert np.array_equal(perception._norms(x), np.linalg.norm(x, axis=1))
+        assert perception._norm(x[0]) == np.linalg.norm(x[0])
+        assert np.array_equal(perception._inv(a.T @ a), np.linalg.inv(a.T @ a))
+    with pytest.raises(np.linalg.LinAlgError):
+        perception._inv(np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_on_map_is_a_blocked_or_outside_corner_of_the_allowance_box(dims):
+    rng = np.random.default_rng(30 + dims)
+    shape = (12, 9) if dims == 2 else (9, 7, 3)
+    known = rng.random(shape) < 0.2
+    lidar = Lidar(8, elevations=(0.0,) if dims == 2 else (-0.3, 0.3))
+    for allowance in (0.0, 0.3, 1.7):
+        tracker = ObstacleTracker(lidar, known, 1.0, 0.12, [0.2], [np.full(3, 0.5)], 0.0, allowance)
+        tracker.chart([tuple(int(i) for i in rng.integers(0, shape))])  # the search found a hidden one
+        pts = rng.uniform(-1.0, np.array(shape) + 1.0, (400, dims))
+        pts[:100] = np.round(pts[:100]) + rng.choice([-allowance - 0.02, 0.0, allowance + 0.02], (100, dims))
+        m = allowance + 0.02
+        corners = m * (2 * np.array(list(np.ndindex(*(2,) * dims))) - 1)
+        cells = np.floor((pts[:, None, :] + corners[None]) / 1.0).astype(np.int64)
+        inside = np.all((cells >= 0) & (cells < shape), axis=2)
+        hit = ~inside
+        hit[inside] = tracker.known[tuple(cells[inside].T)]
+        assert np.array_equal(tracker._on_map(pts), hit.any(axis=1))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bpverify.errors import InvalidArgument
+from bpverify.runtime import sensors
 from bpverify.runtime.obstacles import MovingObstacle, obstacle_arrays
 from bpverify.runtime.sensors import GPS, Barometer, Lidar, WindGusts
 
@@ -87,6 +88,24 @@ def test_rays_from_cell_boundaries_and_corners_enter_the_cells_they_move_into(di
                 continue  # along a boundary plane: it grazes the cells on both sides
             start = origin + 1e-7 * direction  # the cell the ray moves into, not the one behind it
             assert r <= dense_first_hit(start, direction, occ, 1.0, 8.0) + 1e-6
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_the_compiled_cast_gives_the_arrays_ranges_bit_for_bit(dims):
+    lib = sensors._native()
+    if lib is None:
+        pytest.skip("no C compiler: the arrays cast")
+    rng = np.random.default_rng(20 + dims)
+    lidar = Lidar(180, 10.0, elevations=(0.0,) if dims == 2 else tuple(np.radians(np.arange(-80, 81, 20))))
+    for _ in range(40):
+        shape = tuple(int(n) for n in rng.integers(2, 30 if dims == 2 else 10, dims))
+        cell = float(rng.choice([0.3, 1.0, 1.5]))
+        occ = rng.random(shape) < rng.uniform(0.0, 0.5)
+        origin = np.append(rng.uniform(-2.0, cell * np.array(shape) + 2.0), 1.5)[:3]  # outside the grid too
+        origin[rng.random(3) < 0.4] = cell * rng.integers(0, 5)  # on boundaries and corners
+        rays = lidar._rays(dims, cell)
+        exact = sensors._cast_grid(origin, rays, occ, cell, lidar.max_range)
+        assert np.array_equal(sensors._cast_grid(origin, rays, occ, cell, lidar.max_range, lib), exact)
 
 
 def test_rays_starting_inside_a_blocked_cell_or_an_obstacle_read_zero():

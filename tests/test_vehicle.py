@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from bpverify.errors import InvalidArgument
 from bpverify.runtime.sensors import WindGusts
-from bpverify.vehicles import Phase
+from bpverify.vehicles import Phase, pointmass
 from bpverify.vehicles.pointmass import Vehicle, VehicleParams, move_time, tracking_error_bound
 
 P = VehicleParams()
@@ -201,3 +201,25 @@ def test_invalid_params_name_the_parameter(kwargs, name):
 def test_invalid_calls_name_the_argument(call, name):
     with pytest.raises(InvalidArgument, match=name):
         call(Vehicle(P, (0.5, 0.5, 1.0), airborne=True))
+
+
+@pytest.mark.parametrize("bandwidth,dt", [(4.0, 0.02), (3.0, 0.02), (8.0, 0.01), (2.5, 0.04)])
+def test_estimate_gains_sum_the_settled_tail_as_the_loop_does(monkeypatch, bandwidth, dt):
+    steps = 3000
+    monkeypatch.setattr(pointmass, "_RESPONSE_STEPS", steps)
+    a, b = pointmass.error_loop(bandwidth, dt)
+    w = bandwidth
+
+    def response(held):  # every step, one after another
+        x, total = np.zeros(2), np.zeros(3)
+        for k in range(steps):
+            x = a @ x + b * (1.0 if held or k == 0 else 0.0)
+            e = 1.0 if held else 0.0
+            dev = np.abs(np.array([x[0], x[1], -(w**2) * (x[0] + e) - 2 * w * x[1]]) - (-e, 0.0, 0.0))
+            total += dev
+            if k > 10 and dev.max() < 1e-15:
+                break
+        return total * (1 + 1e-9)
+
+    loop = (float(response(False)[0]), *(float(g) for g in response(True)[1:]))
+    assert pointmass._estimate_gains.__wrapped__(bandwidth, dt) == loop
