@@ -1,6 +1,7 @@
 """Lidar perception of the dynamic obstacles: the tracker's fits against closed forms, and flights that see
 the obstacles through the lidar (dropout, noise, occlusion) against flights on the ground truth."""
 
+import json
 import math
 
 import numpy as np
@@ -320,3 +321,48 @@ def test_on_map_is_a_blocked_or_outside_corner_of_the_allowance_box(dims):
         hit = ~inside
         hit[inside] = tracker.known[tuple(cells[inside].T)]
         assert np.array_equal(tracker._on_map(pts), hit.any(axis=1))
+
+
+@pytest.mark.parametrize("dropout", [0.0, 0.3])
+def test_a_ray_without_return_clears_to_the_lidars_range_only_when_no_return_is_lost(dropout):
+    """An open map, a body just beyond the lidar's range, unseen for 10 s: its region grows towards the lidar.
+    With no dropout a ray without return means nothing within range, so the region never comes within the
+    range (less the reach its clearing needs); with dropout such a ray says nothing and the region grows into
+    the range. Either way it holds the true centre (the oracle: the body's own position)."""
+    rng = np.random.default_rng(3)
+    lidar = Lidar(720, 6.0, 0.0, dropout)
+    occ = np.zeros((14, 5), dtype=bool)
+    origin, body = np.array([2.0, 2.5, 1.5]), np.array([8.6, 2.5, 1.5])
+    tr = ObstacleTracker(lidar, occ, 1.0, 0.12, [0.2], [body], 0.0, 0.0)
+    for n in range(1, 101):
+        ranges = lidar.scan(origin, occ, 1.0, body[None], np.array([0.12]), rng)
+        assert not np.isfinite(ranges).any()  # nothing within range: the body is 6.6 m away
+        tr.update(0.1 * n, origin, ranges)
+        assert tr.regions[0].contains(body)
+    near = float(np.linalg.norm(tr.regions[0].points() - origin[:2], axis=1).min())
+    assert (near >= 6.0 - 0.3) == (dropout == 0), near
+
+
+def test_the_shield_takes_another_action_the_model_enables_when_the_lidar_threatens_the_chosen_one(tmp_path):
+    """nav_scenario's default world: an unseen patrol's region could meet the move the strategy chose; the
+    runtime takes the strategy's next choice the monitor finds clear (a hover here), one the compiled
+    program enables in that state (the oracle: the engine's enabled set, read from the flight log's state),
+    logs a `shield` notice, and the flight still reaches the goal with sound regions and no body met."""
+    from bpverify.runtime.engine import Engine
+
+    mission = load_mission(ROOT / "models" / "nav_scenario.py", {})
+    log = tmp_path / "shield.jsonl"
+    r = fly(mission, MissionConfig(perception="lidar"), record=log)
+    assert r.outcome == "reached_goal" and r.collision is None and r.perception["unsound"] == 0
+    shields = [(t, m) for t, k, m in r.notices if k == "shield"]
+    assert shields
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    engine = Engine(mission.program, "priority", 0)
+    names = [str(e) for e in mission.program.event_objects]
+    for t, message in shields:
+        taken, _, refused = message.partition(" instead of ")
+        refused = refused.split(":")[0]
+        step = next(x for x in rows if x["type"] == "step" and x["t"] == round(t, 6) and x["event"] == taken)
+        before = [x for x in rows if x["type"] == "step" and x["n"] == step["n"] - 1][0]["state"]
+        enabled = {names[e] for e in range(len(names)) if engine.enabled(tuple(before)) >> e & 1}
+        assert taken in enabled and refused in enabled and taken != refused

@@ -183,15 +183,16 @@ class Engine:
                 best, best_cost = e, c
         return best
 
-    def choose(self, state: State) -> int | None:
-        """The system event the strategy takes in `state` (None when no system event is enabled)."""
+    def choose(self, state: State, exclude: int = 0) -> int | None:
+        """The system event the strategy takes in `state` (None when no system event is enabled), among those
+        not in the bitmask `exclude`."""
         req = blk = 0
         for (r, b), s in zip(self._rows, state, strict=False):
             req |= r[s]
             blk |= b[s]
         for r, i in self._env_rows:
             blk |= r[state[i]]
-        system = req & ~blk
+        system = req & ~blk & ~exclude
         if not system:
             return None
         if self.strategy == "priority":

@@ -719,6 +719,7 @@ class _Flight:
         self.logic = 0.0  # CPU seconds in the navigation logic
         self.alarm: Alarm | None = None
         self.notices: list[tuple[float, str, str]] = []
+        self.shielded = 0  # UAV actions taken instead of the strategy's choice (`_shield`)
         self.collision: dict | None = None
         self.min_clearance = math.inf
         self.top_speed = self.top_accel = 0.0  # the true vehicle's, over every sample
@@ -784,6 +785,11 @@ class _Flight:
                 self._stuck()
                 break
             ev = self.objects[e]
+            if self.tracker is not None and ev.name in ("move", "hover"):
+                e = self._shield(e)
+                if e is None:
+                    break
+                ev = self.objects[e]
             self._step(e, ev, "system")
             if self.alarm is not None:
                 break
@@ -791,8 +797,6 @@ class _Flight:
                 self._other_system_event(ev)
                 continue
             self.idle = 0
-            if self.tracker is not None and ev.name in ("move", "hover") and self._before_move(ev):
-                break
             self._command(ev)
             if ev.name == "land":
                 return self._land(ev)
@@ -1000,24 +1004,48 @@ class _Flight:
                     break
         return False
 
-    def _before_move(self, ev: Event) -> bool:
-        """Whether a centre the lidar leaves possible outside an obstacle's modelled cells could meet the move
-        `ev` is about to start (within the move, its braking and the descent after it): then alarm now,
-        while the fail-safe that finishes the last move is still clear (the check of the last interval)."""
+    def _shield(self, e: int) -> int | None:
+        """The UAV action to take instead of the strategy's choice `e` (a move or a hover) when the lidar leaves
+        an obstacle possible, outside its modelled cells, where it could meet that action (`_move_threat`):
+        the strategy's next choice among the system events the model enables, skipping each such action (and
+        any event that is not a UAV action) — every one of them is an action the model's safety proof covers,
+        for every strategy. When none is left (or the conventional navigator flies), the alarm for `e` (None),
+        while the fail-safe that finishes the last move is still clear."""
+        skipped, first = 0, None
+        while e is not None:
+            ev = self.objects[e]
+            threat = self._move_threat(ev) if ev.name in ("move", "hover") else None
+            if threat is None and ev.name in UAV_ACTIONS:
+                if first is not None:
+                    self.shielded += 1
+                    self.notices.append((self.port.time, "shield", f"{ev} instead of {first[0]}: {first[1]}"))
+                return e
+            if first is None:
+                first = (ev, threat)
+            if not self.modelled:  # the conventional navigator's choice is its own: no other is proved safe
+                break
+            skipped |= 1 << e
+            e = self.engine.choose(self.state, skipped)
+        ev, threat = first
+        self._raise("obstacle-track", threat, f"obstacle {threat.split()[1]} follows its modelled route at its "
+                                              f"world's speed", str(ev))
+        return None
+
+    def _move_threat(self, ev: Event) -> str | None:
+        """Why a centre the lidar leaves possible outside an obstacle's modelled cells could meet the move (or
+        hover) `ev` if it started now (within the move, its braking and the descent after it); None if none
+        could."""
         move = (self.cell, tuple(ev.data[-1]))
         t = self.port.time
         for tr in self.tracks:
             excess, seen, gap = self._threat(tr, t, move, self.period + self.brake)
             if excess > 0:
                 at = f"({', '.join(f'{x:.2f}' for x in seen[0][:self.world.dims])})"
-                self._raise("obstacle-track",
-                            f"obstacle {tr.k} may be at {at} (the lidar leaves it possible there), outside the cells "
-                            f"the model lets it sweep, {gap:.2f} m from the move {ev} about to start: within the "
-                            f"fail-safe's {self._horizon(self.period + self.brake):.1f} s it could reach "
-                            f"{excess:.2f} m into it", f"obstacle {tr.k} follows its modelled route at its world's "
-                                                      f"speed", str(ev))
-                return True
-        return False
+                return (f"obstacle {tr.k} may be at {at} (the lidar leaves it possible there), outside the cells "
+                        f"the model lets it sweep, {gap:.2f} m from the move {ev} about to start: within the "
+                        f"fail-safe's {self._horizon(self.period + self.brake):.1f} s it could reach "
+                        f"{excess:.2f} m into it")
+        return None
 
     def _horizon(self, ahead: float | None = None) -> float:
         """How long (s) the fail-safe that finishes the current move may take from an alarm raised a check

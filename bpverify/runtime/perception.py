@@ -12,11 +12,12 @@ with the hull's half-width as the error bound.
 
 Each obstacle has a `Region` (`bpverify.runtime.regions`): where its centre may be given everything the
 lidar saw and did not see. Every scan grows it by the obstacle's speed times the time since the last, then
-clears the centres the scan's rays crossed without a return short of them; a fit is the obstacle's only
-when its ball (error bound plus the estimate's allowance) meets that obstacle's region and no other's (so a
-body is never taken for another: each true centre is in its own region), and then the region shrinks to
-the ball. What the model must hear and what the monitor must check are decided on those regions
-(`bpverify.runtime.mission`), never on the simulator's ground truth.
+clears the centres the scan's rays crossed without a return short of them (a ray with no return counts as
+one at the lidar's range when the lidar loses no return, its dropout 0; with dropout it says nothing); a
+fit is the obstacle's only when its ball (error bound plus the estimate's allowance) meets that obstacle's
+region and no other's (so a body is never taken for another: each true centre is in its own region), and
+then the region shrinks to the ball. What the model must hear and what the monitor must check are decided
+on those regions (`bpverify.runtime.mission`), never on the simulator's ground truth.
 """
 
 from __future__ import annotations
@@ -100,6 +101,9 @@ class ObstacleTracker:
         self.speeds = [float(v) for v in speeds]
         self.noise, self.allowance = float(noise), float(allowance)
         self.tracks = [Track(np.asarray(s, dtype=np.float64).copy(), 0.0, 0.0) for s in starts]
+        # a ray with no return: nothing within the lidar's range when it loses no return (dropout 0), else
+        # nothing known (a lost return and an empty ray look the same)
+        self.silent = float(lidar.max_range) if lidar.dropout == 0 else None
         extent = np.array(known.shape) * self.cell
         step = self.cell / (25 if self.dims == 2 else 20)
         self.regions = [Region(extent, step, s, 0.0) for s in starts]
@@ -150,7 +154,8 @@ class ObstacleTracker:
             reg.grow(self.speeds[k] * max(0.0, t - self.last))
         self.last = t
 
-        scan = Scan(est, self.units, self.lines, self.n_az, ranges, self.radius, self.regions[0].half, self.noise)
+        free = ranges if self.silent is None else np.where(np.isinf(ranges), self.silent, ranges)
+        scan = Scan(est, self.units, self.lines, self.n_az, free, self.radius, self.regions[0].half, self.noise)
         for reg in self.regions:
             reg.clear(scan, self.allowance)
         ok = np.isfinite(ranges) & (ranges > 0)
