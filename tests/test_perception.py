@@ -345,7 +345,7 @@ def test_a_ray_without_return_clears_to_the_lidars_range_only_when_no_return_is_
 
 def test_the_shield_takes_another_action_the_model_enables_when_the_lidar_threatens_the_chosen_one(tmp_path):
     """nav_scenario's default world: an unseen patrol's region could meet the move the strategy chose; the
-    runtime takes the strategy's next choice the monitor finds clear (a hover here), one the compiled
+    runtime takes the strategy's next move or hover the monitor finds clear (a hover here), one the compiled
     program enables in that state (the oracle: the engine's enabled set, read from the flight log's state),
     logs a `shield` notice, and the flight still reaches the goal with sound regions and no body met."""
     from bpverify.runtime.engine import Engine
@@ -366,3 +366,4 @@ def test_the_shield_takes_another_action_the_model_enables_when_the_lidar_threat
         before = [x for x in rows if x["type"] == "step" and x["n"] == step["n"] - 1][0]["state"]
         enabled = {names[e] for e in range(len(names)) if engine.enabled(tuple(before)) >> e & 1}
         assert taken in enabled and refused in enabled and taken != refused
+        assert taken.startswith(("move(", "hover("))  # never a landing: that is the fail-safe's, clear of reach

@@ -1007,15 +1007,17 @@ class _Flight:
     def _shield(self, e: int) -> int | None:
         """The UAV action to take instead of the strategy's choice `e` (a move or a hover) when the lidar leaves
         an obstacle possible, outside its modelled cells, where it could meet that action (`_move_threat`):
-        the strategy's next choice among the system events the model enables, skipping each such action (and
-        any event that is not a UAV action) — every one of them is an action the model's safety proof covers,
-        for every strategy. When none is left (or the conventional navigator flies), the alarm for `e` (None),
-        while the fail-safe that finishes the last move is still clear."""
+        the strategy's next choice among the moves and hovers the model enables, skipping each such one (and
+        every other event: a landing there is the fail-safe's to choose, clear of such an obstacle's reach) —
+        every one of them is an action the model's safety proof covers, for every strategy. When none is left
+        (or the conventional navigator flies), the alarm for `e` (None), while the fail-safe that finishes
+        the last move is still clear."""
         skipped, first = 0, None
         while e is not None:
             ev = self.objects[e]
-            threat = self._move_threat(ev) if ev.name in ("move", "hover") else None
-            if threat is None and ev.name in UAV_ACTIONS:
+            movement = ev.name in ("move", "hover")
+            threat = self._move_threat(ev) if movement else None
+            if movement and threat is None:
                 if first is not None:
                     self.shielded += 1
                     self.notices.append((self.port.time, "shield", f"{ev} instead of {first[0]}: {first[1]}"))
