@@ -10,6 +10,7 @@ whether it is hot and, for fail states, the failure message.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -99,35 +100,11 @@ class CompiledProgram:
         The events are re-indexed in string order; b-threads are given as (name, env, initial, states), and
         `sources` are their functions' files.
         """
-        order = sorted(range(len(events)), key=lambda i: events[i])
-        new = [0] * len(events)
-        for j, i in enumerate(order):
-            new[i] = j
-        tables = []
-        for k, (bname, env, initial, states) in enumerate(bthreads):
-            touched: set[int] = set()
-            for st in states:
-                touched |= st.request | st.wait_for | st.block | set(st.cost)
-            local = np.array(sorted(new[e] for e in touched), dtype=np.int32)
-            col = {g: j for j, g in enumerate(local.tolist())}
-            S, L = len(states), len(local)
-            req = np.zeros((S, L), bool)
-            wait = np.zeros((S, L), bool)
-            blk = np.zeros((S, L), bool)
-            nxt = np.full((S, L), -1, np.int32)
-            hot = np.fromiter((st.hot for st in states), bool, S)
-            cost = np.zeros((S, L), np.float64)
-            for table, of in ((req, "request"), (wait, "wait_for"), (blk, "block")):
-                rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
-                cols = [col[new[e]] for st in states for e in getattr(st, of)]
-                table[rows, cols] = True
-            for table, of in ((nxt, "next"), (cost, "cost")):
-                rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
-                cols = [col[new[e]] for st in states for e in getattr(st, of)]
-                table[rows, cols] = [v for st in states for v in getattr(st, of).values()]
-            tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
-                                       tuple(st.fail for st in states), cost if cost.any() else None,
-                                       tuple(st.label for st in states), sources[k] if sources else ""))
+        order = sorted(range(len(events)), key=events.__getitem__)
+        new = np.empty(len(events), np.intp)
+        new[order] = np.arange(len(events))
+        tables = [_table(bname, env, initial, states, new, sources[k] if sources else "")
+                  for k, (bname, env, initial, states) in enumerate(bthreads)]
         objs = None if event_objects is None else tuple(event_objects[i] for i in order)
         return cls(name, tuple(events[i] for i in order), tuple(tables), objs, strategy, compile_seconds,
                    tuple(notes))
@@ -150,3 +127,43 @@ class CompiledProgram:
     def state_offsets(self) -> np.ndarray:
         """Each b-thread's first global state: global state = offset + local state (engines, symmetry)."""
         return np.cumsum([0] + [b.n_states for b in self.bthreads[:-1]]).astype(np.int64)[:len(self.bthreads)]
+
+
+_SETS = ("request", "wait_for", "block")
+
+
+def _table(name: str, env: bool, initial: int, states: Sequence[StateSpec], new: np.ndarray,
+           source: str) -> BThreadTable:
+    """One b-thread's table; `new[i]`: the index in string order of event i of the states' indices."""
+    S = len(states)
+    of = {k: [getattr(st, k) for st in states] for k in (*_SETS, "next", "cost")}
+    touched = np.fromiter(set().union(*of["request"], *of["wait_for"], *of["block"], *of["cost"]), np.intp)
+    by_new = np.argsort(new[touched])
+    local = new[touched][by_new].astype(np.int32)
+    column = np.full(len(new), -1, np.intp)  # each event's column in this table
+    column[touched[by_new]] = np.arange(len(local))
+
+    def entries(k: str) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, columns) of every state's `k` events, in their iteration order."""
+        lengths = np.fromiter(map(len, of[k]), np.intp, S)
+        cols = column[np.fromiter(itertools.chain.from_iterable(of[k]), np.intp, lengths.sum())]
+        if (cols < 0).any():
+            raise ValueError(f"b-thread {name}: a state's {k} names an event it neither requests nor waits for")
+        return np.repeat(np.arange(S), lengths), cols
+
+    def values(k: str, dtype: type) -> np.ndarray:
+        return np.fromiter(itertools.chain.from_iterable(m.values() for m in of[k]), dtype)
+
+    flags = []
+    for k in _SETS:
+        flags.append(np.zeros((S, len(local)), bool))
+        flags[-1][entries(k)] = True
+    nxt = np.full((S, len(local)), -1, np.int32)
+    nxt[entries("next")] = values("next", np.int32)
+    costs, cost = values("cost", np.float64), None
+    if costs.any():  # the same test as the table's own .any(), without reading the whole table
+        cost = np.zeros((S, len(local)), np.float64)
+        cost[entries("cost")] = costs
+    return BThreadTable(name, bool(env), int(initial), local, *flags, nxt,
+                        np.fromiter((st.hot for st in states), bool, S), tuple(st.fail for st in states), cost,
+                        tuple(st.label for st in states), source)
