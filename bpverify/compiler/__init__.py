@@ -85,7 +85,7 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
                 raise CompileError(f"program {program.name}: two different events {a!r} and {b!r} are both "
                                    f"written {str(a)!r}; give them different names or data")
         index = {e: i for i, e in enumerate(events)}
-        threads = [(spec.name, spec.env, *states(c, events, index)) for spec, c in zip(program.bthreads, comps,
+        threads = [(spec.name, spec.env, *states(c, alphabet, index)) for spec, c in zip(program.bthreads, comps,
                                                                                         strict=True)]
         sources = [c.code.co_filename for c in comps]
         _finish(comps)

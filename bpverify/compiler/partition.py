@@ -32,10 +32,9 @@ def refine(labels: list, edges: list[list[tuple[int, int]]]) -> list[int]:
         block = new
 
 
-def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) -> tuple[int, list[StateSpec]]:
+def states(c: ThreadCompiler, alphabet: set[Event], index: dict[Event, int]) -> tuple[int, list[StateSpec]]:
     """(initial, states) of b-thread `c`'s coarsest consistent partition, numbered breadth-first."""
     labels = []
-    known = set(alphabet)
     evaluated: dict[int, tuple] = {}  # id of a sync statement -> its evaluation (states share interned syncs)
     for k, n in enumerate(c.nodes):
         if n.sync is None:
@@ -47,7 +46,7 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
             req = frozenset(map(index.__getitem__, s.request))
             sync = evaluated[id(s)] = (
                 req, frozenset(map(index.__getitem__, n.reacts)) - req,
-                frozenset(map(index.__getitem__, c.members(s.block, known, "block", k))), s.hot, _costs(s, index))
+                frozenset(map(index.__getitem__, c.members(s.block, alphabet, "block", k))), s.hot, _costs(s, index))
         labels.append((n.design, *sync))
     edges = [sorted((index[e], t) for e, t in n.edges.items()) for n in c.nodes]
     block_of = refine(labels, edges)
@@ -63,18 +62,23 @@ def states(c: ThreadCompiler, alphabet: list[Event], index: dict[Event, int]) ->
                 queue.append(t)
     frozen = [dict(c.nodes[k].design[0][3]) if c.nodes[k].sync is not None else {} for k in rep]
     varying = _varying(frozen, [c.nodes[k].sync is not None for k in rep])
+    shown: dict[int, str] = {}  # id of a frozen value -> its `_short` (the designs keep the values alive)
+    costs: dict[int, dict[int, float]] = {}  # id of a sync's costs -> as a dict (read only, shared by its states)
     specs = []
     for k, loc in zip(rep, frozen, strict=True):
         n, lab = c.nodes[k], labels[k]
         text = c.label(k)
-        detail = ", ".join(f"{v}={_short(loc[v])}" for v in varying if v in loc)
+        detail = ", ".join(f"{v}={_shown(loc[v], shown)}" for v in varying if v in loc)
         text += f" ({detail})" if detail else ""
         if n.sync is None:
             specs.append(StateSpec(fail=n.fail, label=text))
             continue
         _, req, wait, block, hot, cost = lab
         nxt = {e: order[block_of[t]] for e, t in edges[k]}
-        specs.append(StateSpec(req, wait, block, nxt, hot, None, dict(cost), text))
+        table = costs.get(id(cost))
+        if table is None:
+            table = costs[id(cost)] = dict(cost)
+        specs.append(StateSpec(req, wait, block, nxt, hot, None, table, text))
     return 0, specs
 
 
@@ -99,6 +103,16 @@ def _varying(shown: list[dict[str, Any]], live: list[bool]) -> list[str]:
 
 
 _PLAIN = frozenset({int, float, bool, type(None)})
+
+
+def _shown(v: Any, shown: dict[int, str]) -> str:
+    """`_short(v)`, kept by id in `shown` for values other than numbers (states share big frozen values)."""
+    if type(v) in _PLAIN:
+        return _short(v)
+    s = shown.get(id(v))
+    if s is None:
+        s = shown[id(v)] = _short(v)
+    return s
 
 
 def _short(v: Any, width: int = 40) -> str:
