@@ -31,11 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from ..bthreads import BThreadSpec, Memo
+from ..bthreads import BThreadSpec, Memo, Sync
 from ..cache import library_dirs
 from ..errors import CompileError
-from . import native
-from .keys import T_CONST, Keys, Unkeyable
+from ..events import EventSet
+from . import frames, native
+from .keys import T_CONST, T_FROZENSET, T_REF, T_TUPLE, Keys, Unkeyable
 
 __all__ = ["Constants", "Guard", "Nondeterminism"]
 
@@ -88,6 +89,27 @@ class _SnapshotKeys(Keys):
         self.imm.known.clear()
         return super().key(values)
 
+    def _enc(self, v: Any, out: list, memo: dict[int, int]) -> None:
+        """As `Keys._enc`, but syncs, event sets, functions and long tuples and frozensets written out in full:
+        interning them by identity only costs, as a snapshot keeps no verdict of immutability from the last."""
+        t = type(v)
+        if t is tuple or t is frozenset:
+            out += (T_TUPLE, len(v)) if t is tuple else (T_FROZENSET, frames.set_layout(v))
+            for x in v:
+                self._enc(x, out, memo)
+        elif t in _WRITTEN_OUT:
+            ref = memo.get(id(v))
+            if ref is not None:
+                self._refs += 1
+                out += (T_REF, ref)
+            else:
+                memo[id(v)] = len(memo)
+                self._enc_object(v, t, out, memo)
+        else:
+            super()._enc(v, out, memo)
+
+    _enc_slow = _enc  # what the C fast path hands back
+
     def _enc_object(self, v: Any, t: type, out: list, memo: dict[int, int]) -> None:
         if isinstance(v, Memo):
             out += (T_CONST, "memo")
@@ -113,6 +135,7 @@ class _SnapshotKeys(Keys):
                 out += (T_CONST, ("changed", k))
 
 
+_WRITTEN_OUT = (Sync, EventSet, types.FunctionType)  # what `Keys` interns once it finds them deeply immutable
 _BY_IDENTITY = (functools.cached_property, property, classmethod, staticmethod, types.MappingProxyType,
                 type(threading.Lock()), type(threading.RLock()), np.ufunc)  # descriptors and library internals
 
