@@ -380,11 +380,9 @@ def _bound(v: Any) -> bool:
 
 
 class _Memo(dict):
-    """`copy.deepcopy`'s memo, where the constants map to themselves."""
+    """`copy.deepcopy`'s memo, where the constants (`ext`: id -> object) map to themselves."""
 
-    def __init__(self, ext: dict[int, Any]):
-        super().__init__()
-        self.ext = ext
+    __slots__ = ("ext",)  # set after construction: no Python-level __init__ for each copy
 
     def get(self, key, default=None):
         v = dict.get(self, key, _MISSING)
@@ -410,7 +408,8 @@ class Copier:
 
     def copy_slots(self, values: tuple) -> tuple:
         self.generic = False
-        memo = _Memo(self.ext)
+        memo = _Memo()
+        memo.ext = self.ext
         pending: list = []
         if self.r.frame_cells(values):
             self._new_cells(values, memo, pending)
@@ -444,10 +443,10 @@ class Copier:
         if t in _ATOMIC or v is frames.NULL:
             return v
         i = id(v)
-        hit = memo.get(i, _MISSING)
+        hit = dict.get(memo, i, _MISSING)
         if hit is not _MISSING:
             return hit
-        if i in self.imm.known:
+        if i in self.imm.known or i in self.ext:  # the memo's `get` would give a constant as itself too
             return v
         cp = self._copy
         if t is tuple:

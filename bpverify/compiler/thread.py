@@ -165,9 +165,9 @@ class ThreadCompiler:
         self.requested: set[Event] = set()
         self.transitions = 0
         first = [self._start() for _ in range(2)]
-        self._same(first, None)
+        key = self._same_start(first)
         self._discard(first[1][0])
-        self._add(first[0], -1, None)
+        self._add(first[0], -1, None, key)
 
     # -- running user code --------------------------------------------------------------------------------
     def _start(self) -> tuple:
@@ -276,13 +276,13 @@ class ThreadCompiler:
         return CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}): {holder} holds {what}, "
                             "which cannot be written faithfully as a state")
 
-    def _same(self, runs: list[tuple], k: int | None, event: Event | None = None) -> Any:
-        """The true key the two runs of one step agree on."""
+    def _same_start(self, runs: list[tuple]) -> Any:
+        """The true key the two starts agree on (`run` compares the two runs of each transition likewise)."""
         keys = [self._key(g, out) for g, out in runs]
         if keys[0] != keys[1]:
-            raise self._nondeterministic(k, event) if k is not None else CompileError(
-                f"b-thread {self.spec.name} ({self.where}) starts differently on two runs (randomness, time or "
-                "outside input?): a b-thread must be a function of its arguments and the events it is given")
+            raise CompileError(f"b-thread {self.spec.name} ({self.where}) starts differently on two runs (randomness, "
+                               "time or outside input?): a b-thread must be a function of its arguments and the events "
+                               "it is given")
         return keys[0]
 
     # -- nodes ------------------------------------------------------------------------------------------------
@@ -452,20 +452,22 @@ class ThreadCompiler:
 
     def run(self) -> int:
         """Follow every pending transition (each on two fresh generators); how many there were."""
-        s = self.s
+        s, nodes, pending = self.s, self.nodes, self.pending
         done = 0
-        while self.pending:
-            k, e = self.pending.popleft()
-            node = self.nodes[k]
+        while pending:
+            k, e = pending.popleft()
+            node = nodes[k]
             if e in node.edges:
                 continue
-            runs = []
-            for _ in range(2):
-                gen = self._generator_at(k)
-                runs.append((gen, self._run(gen, e, k)))
-            key = self._same(runs, k, e)
-            self._discard(runs[1][0])
-            node.edges[e] = self._add(runs[0], k, e, key)
+            gen = self._generator_at(k)
+            out = self._run(gen, e, k)
+            twin = self._generator_at(k)
+            twin_out = self._run(twin, e, k)
+            key = self._key(gen, out)
+            if self._key(twin, twin_out) != key:
+                raise self._nondeterministic(k, e)
+            self._discard(twin)
+            node.edges[e] = self._add((gen, out), k, e, key)
             self.transitions += 1
             done += 1
             s.audit.step(self, k, e)
