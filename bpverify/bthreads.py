@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import inspect
 import weakref
 from collections.abc import Callable, Iterable, Mapping
@@ -78,15 +79,24 @@ def sync(request: Any = None, wait_for: Any = None, block: Any = None, hot: bool
     req, wait, blk = _events(request, "request"), _event_set(wait_for, "wait_for"), _event_set(block, "block")
     key = (req, wait, blk, hot, tuple(map(id, costs)), tuple(costs.values()))  # the costs' events by identity:
     # the sync they are interned with keeps them alive, and equal events given as other objects only miss
-    s = _SYNCS.get(key)
+    ref = _SYNCS.get(key)
+    s = None if ref is None else ref()
     if s is None:
-        s = _SYNCS[key] = Sync(req, wait, blk, hot, MappingProxyType(costs))
+        s = Sync(req, wait, blk, hot, MappingProxyType(costs))
+        _SYNCS[key] = weakref.ref(s, functools.partial(_forget, _SYNCS, key))
     return s
 
 
+def _forget(syncs: dict, key: tuple, ref: weakref.ref) -> None:
+    """A sync statement no one holds any more: let go of its entry (unless a new one took its place)."""
+    if syncs.get(key) is ref:
+        syncs.pop(key, None)
+
+
 _EVENT, _FLOAT = frozenset({Event}), frozenset({float})
-_SYNCS: weakref.WeakValueDictionary[tuple, Sync] = weakref.WeakValueDictionary()  # equal sync statements are
-# one object while one is in use (the compiler keys each object once); a statement no one holds is let go
+_SYNCS: dict[tuple, weakref.ref] = {}  # equal sync statements are one object while one is in use (the compiler
+# keys each object once), by weak reference: a statement no one holds is let go (a WeakValueDictionary's
+# Python-level get and set cost more than the rest of sync())
 
 
 @dataclass(frozen=True)
