@@ -203,8 +203,7 @@ class Keys:
                 for x in v:
                     self._enc(x, out, memo)
         elif t is Event:
-            out += (T_EVENT, v.name)
-            self._enc(v.data, out, memo)
+            self._interned_or(v, out, memo, T_EVENT)
         elif t is float:
             out += (T_FLOAT, _pack(v))
         elif t is frozenset:
@@ -243,19 +242,21 @@ class Keys:
             memo[i] = len(memo)
             self._enc_object(v, t, out, memo)
 
-    def _interned_or(self, v: tuple | frozenset, out: list, memo: dict[int, int], tag: int) -> None:
-        """Immutable containers: once their key is known to hold no mutable object, reuse it by identity."""
+    def _interned_or(self, v: tuple | frozenset | Event, out: list, memo: dict[int, int], tag: int) -> None:
+        """Immutable containers and events: once their key is known to hold no mutable object, reuse it by
+        identity."""
         hit = self._interned.get(id(v))
         if hit is not None and hit[0] is v:
             out += (T_INTERN, hit[1])
             return
         start, refs, size = len(out), self._refs, len(memo)
-        if tag is T_TUPLE:
-            out += (T_TUPLE, len(v))
+        if tag is T_EVENT:
+            out += (T_EVENT, v.name)
+            self._enc(v.data, out, memo)
         else:
-            out += (T_FROZENSET, frames.set_layout(v))
-        for x in v:
-            self._enc(x, out, memo)
+            out += (T_TUPLE, len(v)) if tag is T_TUPLE else (T_FROZENSET, frames.set_layout(v))
+            for x in v:
+                self._enc(x, out, memo)
         if self._refs == refs and len(memo) == size:
             sub = tuple(out[start:])
             token = self._tokens.setdefault(sub, len(self._tokens))
@@ -370,7 +371,7 @@ class Keys:
 @functools.cache
 def _init_fast(r: Any) -> None:
     tags = {k: v for k, v in globals().items() if k.startswith("T_")}
-    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN}, Event, Sync, EventSet)
+    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN, "INTERN_MAX": _INTERN_MAX}, Event, Sync, EventSet)
 
 
 def _bound(v: Any) -> bool:

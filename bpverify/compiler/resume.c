@@ -351,10 +351,10 @@ static PyObject *guard(PyObject *self, PyObject *arg) {
  * and constants; anything else is handed to keys._enc_slow(value, out, memo), which calls back here for
  * the values inside. The tags are keys.py's (set by enc_init). */
 static long T_NONE_, T_TRUE_, T_FALSE_, T_INT_, T_FLOAT_, T_STR_, T_TUPLE_, T_REF_, T_EXT_, T_EVENT_, T_NULL_,
-    T_INTERN_, T_FROZENSET_, INTERN_MIN_;
+    T_INTERN_, T_FROZENSET_, INTERN_MIN_, INTERN_MAX_;
 static PyObject *tag_obj[64];
 static PyTypeObject *event_type, *sync_type, *eventset_type;
-static PyObject *str_enc_slow, *str_interned, *str_ext_index, *str_name, *str_data, *str_refs;
+static PyObject *str_enc_slow, *str_interned, *str_ext_index, *str_name, *str_data, *str_refs, *str_tokens;
 
 static int append_tag(PyObject *out, long tag) { return PyList_Append(out, tag_obj[tag]); }
 
@@ -372,6 +372,62 @@ static int enc_slow(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo) 
         return -1;
     Py_DECREF(r);
     return 0;
+}
+
+/* An event: (T_EVENT, name, data...), then, as keys.Keys._interned_or does for long tuples, interned by identity
+ * (T_INTERN, token) once its key is known to hold no mutable object: no reference out of it and nothing new in
+ * the memo. An event whose data holds a mutable object (hashable by identity) is written out every time. */
+static int enc_event(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo) {
+    PyObject *id = PyLong_FromVoidPtr(v), *interned = NULL, *refs = NULL, *refs_after = NULL, *name = NULL,
+             *data = NULL, *sub = NULL, *tokens = NULL, *fresh = NULL, *entry = NULL;
+    int r = -1;
+    if (id == NULL || (interned = PyObject_GetAttr(keys, str_interned)) == NULL)
+        goto done;
+    PyObject *hit = PyDict_GetItemWithError(interned, id);  /* borrowed: (event, token) */
+    if (hit != NULL && PyTuple_GET_ITEM(hit, 0) == v) {
+        r = append2(out, T_INTERN_, PyTuple_GET_ITEM(hit, 1));
+        goto done;
+    }
+    if (PyErr_Occurred() || (refs = PyObject_GetAttr(keys, str_refs)) == NULL)
+        goto done;
+    Py_ssize_t start = PyList_GET_SIZE(out), size = PyDict_GET_SIZE(memo);
+    if ((name = PyObject_GetAttr(v, str_name)) == NULL || append2(out, T_EVENT_, name) < 0
+            || (data = PyObject_GetAttr(v, str_data)) == NULL || enc_value(keys, data, out, memo) < 0
+            || (refs_after = PyObject_GetAttr(keys, str_refs)) == NULL)
+        goto done;
+    int same = PyObject_RichCompareBool(refs, refs_after, Py_EQ);
+    if (same < 0)
+        goto done;
+    if (!same || PyDict_GET_SIZE(memo) != size) {
+        r = 0;
+        goto done;
+    }
+    if ((sub = PyList_GetSlice(out, start, PyList_GET_SIZE(out))) == NULL)
+        goto done;
+    Py_SETREF(sub, PyList_AsTuple(sub));
+    if (sub == NULL || (tokens = PyObject_GetAttr(keys, str_tokens)) == NULL
+            || (fresh = PyLong_FromSsize_t(PyDict_GET_SIZE(tokens))) == NULL)
+        goto done;
+    PyObject *token = PyDict_SetDefault(tokens, sub, fresh);  /* borrowed */
+    if (token == NULL || (entry = PyTuple_Pack(2, v, token)) == NULL)
+        goto done;
+    if (PyDict_GET_SIZE(interned) > INTERN_MAX_)
+        PyDict_Clear(interned);
+    if (PyDict_SetItem(interned, id, entry) < 0 || PyList_SetSlice(out, start, PyList_GET_SIZE(out), NULL) < 0)
+        goto done;
+    r = append2(out, T_INTERN_, token);
+done:
+    Py_XDECREF(id);
+    Py_XDECREF(interned);
+    Py_XDECREF(refs);
+    Py_XDECREF(refs_after);
+    Py_XDECREF(name);
+    Py_XDECREF(data);
+    Py_XDECREF(sub);
+    Py_XDECREF(tokens);
+    Py_XDECREF(fresh);
+    Py_XDECREF(entry);
+    return r;
 }
 
 static int enc_value(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo) {
@@ -412,21 +468,8 @@ static int enc_value(PyObject *keys, PyObject *v, PyObject *out, PyObject *memo)
                 return -1;
         return 0;
     }
-    if (t == event_type) {
-        PyObject *name = PyObject_GetAttr(v, str_name);
-        if (name == NULL)
-            return -1;
-        int r = append2(out, T_EVENT_, name);
-        Py_DECREF(name);
-        if (r < 0)
-            return -1;
-        PyObject *data = PyObject_GetAttr(v, str_data);
-        if (data == NULL)
-            return -1;
-        r = enc_value(keys, data, out, memo);
-        Py_DECREF(data);
-        return r;
-    }
+    if (t == event_type)
+        return enc_event(keys, v, out, memo);
     PyObject *id = PyLong_FromVoidPtr(v);
     if (id == NULL)
         return -1;
@@ -588,7 +631,8 @@ static PyObject *enc_init(PyObject *self, PyObject *args) {
         {"T_NONE", &T_NONE_}, {"T_TRUE", &T_TRUE_}, {"T_FALSE", &T_FALSE_}, {"T_INT", &T_INT_},
         {"T_FLOAT", &T_FLOAT_}, {"T_STR", &T_STR_}, {"T_TUPLE", &T_TUPLE_}, {"T_REF", &T_REF_},
         {"T_EXT", &T_EXT_}, {"T_EVENT", &T_EVENT_}, {"T_NULL", &T_NULL_}, {"T_INTERN", &T_INTERN_},
-        {"T_FROZENSET", &T_FROZENSET_}, {"INTERN_MIN", &INTERN_MIN_}};
+        {"T_FROZENSET", &T_FROZENSET_}, {"INTERN_MIN", &INTERN_MIN_},
+        {"INTERN_MAX", &INTERN_MAX_}};
     for (size_t i = 0; i < sizeof(names) / sizeof(names[0]); i++) {
         PyObject *v = PyDict_GetItemString(tags, names[i].name);
         if (v == NULL) {
@@ -596,7 +640,8 @@ static PyObject *enc_init(PyObject *self, PyObject *args) {
             return NULL;
         }
         *names[i].slot = PyLong_AsLong(v);
-        if (*names[i].slot < 0 || (*names[i].slot >= 64 && names[i].slot != &INTERN_MIN_)) {
+        if (*names[i].slot < 0 || (*names[i].slot >= 64 && names[i].slot != &INTERN_MIN_
+                                     && names[i].slot != &INTERN_MAX_)) {
             PyErr_SetString(PyExc_ValueError, "enc_init(): tags are 0..63");
             return NULL;
         }
@@ -615,8 +660,10 @@ static PyObject *enc_init(PyObject *self, PyObject *args) {
     str_name = PyUnicode_InternFromString("name");
     str_data = PyUnicode_InternFromString("data");
     str_refs = PyUnicode_InternFromString("_refs");
+    str_tokens = PyUnicode_InternFromString("_tokens");
     str_copy = PyUnicode_InternFromString("_copy");
-    if (!str_enc_slow || !str_interned || !str_ext_index || !str_name || !str_data || !str_refs || !str_copy)
+    if (!str_enc_slow || !str_interned || !str_ext_index || !str_name || !str_data || !str_refs || !str_tokens
+            || !str_copy)
         return NULL;
     Py_RETURN_NONE;
 }
