@@ -36,6 +36,7 @@ def states(c: ThreadCompiler, alphabet: set[Event], index: dict[Event, int]) -> 
     """(initial, states) of b-thread `c`'s coarsest consistent partition, numbered breadth-first."""
     labels = []
     evaluated: dict[int, tuple] = {}  # id of a sync statement -> its evaluation (states share interned syncs)
+    costs: dict[int, dict[int, float]] = {}  # id of a sync statement -> its costs (read only, shared by its states)
     for k, n in enumerate(c.nodes):
         if n.sync is None:
             labels.append((n.design,))
@@ -44,9 +45,11 @@ def states(c: ThreadCompiler, alphabet: set[Event], index: dict[Event, int]) -> 
         sync = evaluated.get(id(s))
         if sync is None:  # what it requests, waits for (its reactions, less its requests), blocks; hot; costs
             req = frozenset(map(index.__getitem__, s.request))
+            cost = costs[id(s)] = _costs(s, index)
             sync = evaluated[id(s)] = (
                 req, frozenset(map(index.__getitem__, n.reacts)) - req,
-                frozenset(map(index.__getitem__, c.members(s.block, alphabet, "block", k))), s.hot, _costs(s, index))
+                frozenset(map(index.__getitem__, c.members(s.block, alphabet, "block", k))), s.hot,
+                frozenset(cost.items()))
         labels.append((n.design, *sync))
     edges = [sorted((index[e], t) for e, t in n.edges.items()) for n in c.nodes]
     block_of = refine(labels, edges)
@@ -63,7 +66,6 @@ def states(c: ThreadCompiler, alphabet: set[Event], index: dict[Event, int]) -> 
     frozen = [dict(c.nodes[k].design[0][3]) if c.nodes[k].sync is not None else {} for k in rep]
     varying = _varying(frozen, [c.nodes[k].sync is not None for k in rep])
     shown: dict[int, str] = {}  # id of a frozen value -> its `_short` (the designs keep the values alive)
-    costs: dict[int, dict[int, float]] = {}  # id of a sync's costs -> as a dict (read only, shared by its states)
     specs = []
     for k, loc in zip(rep, frozen, strict=True):
         n, lab = c.nodes[k], labels[k]
@@ -73,22 +75,19 @@ def states(c: ThreadCompiler, alphabet: set[Event], index: dict[Event, int]) -> 
         if n.sync is None:
             specs.append(StateSpec(fail=n.fail, label=text))
             continue
-        _, req, wait, block, hot, cost = lab
+        _, req, wait, block, hot, _ = lab
         nxt = {e: order[block_of[t]] for e, t in edges[k]}
-        table = costs.get(id(cost))
-        if table is None:
-            table = costs[id(cost)] = dict(cost)
-        specs.append(StateSpec(req, wait, block, nxt, hot, None, table, text))
+        specs.append(StateSpec(req, wait, block, nxt, hot, None, costs[id(n.sync)], text))
     return 0, specs
 
 
-def _costs(s: Sync, index: dict[Event, int]) -> frozenset[tuple[int, float]]:
+def _costs(s: Sync, index: dict[Event, int]) -> dict[int, float]:
     """A sync's nonzero costs on events of the alphabet, by event index."""
     cost = dict(zip(map(index.get, s.cost), s.cost.values(), strict=True))
     cost.pop(None, None)
     if 0.0 in cost.values():
         cost = {e: v for e, v in cost.items() if v != 0.0}
-    return frozenset(cost.items())
+    return cost
 
 
 def _varying(shown: list[dict[str, Any]], live: list[bool]) -> list[str]:
