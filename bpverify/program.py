@@ -14,6 +14,7 @@ import itertools
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -101,8 +102,9 @@ class CompiledProgram:
         `sources` are their functions' files.
         """
         order = sorted(range(len(events)), key=events.__getitem__)
-        new = np.empty(len(events), np.intp)
-        new[order] = np.arange(len(events))
+        new = [0] * len(events)
+        for j, i in enumerate(order):
+            new[i] = j
         tables = [_table(bname, env, initial, states, new, sources[k] if sources else "")
                   for k, (bname, env, initial, states) in enumerate(bthreads)]
         objs = None if event_objects is None else tuple(event_objects[i] for i in order)
@@ -132,38 +134,33 @@ class CompiledProgram:
 _SETS = ("request", "wait_for", "block")
 
 
-def _table(name: str, env: bool, initial: int, states: Sequence[StateSpec], new: np.ndarray,
+def _table(name: str, env: bool, initial: int, states: Sequence[StateSpec], new: list[int],
            source: str) -> BThreadTable:
     """One b-thread's table; `new[i]`: the index in string order of event i of the states' indices."""
     S = len(states)
     of = {k: [getattr(st, k) for st in states] for k in (*_SETS, "next", "cost")}
-    touched = np.fromiter(set().union(*of["request"], *of["wait_for"], *of["block"], *of["cost"]), np.intp)
-    by_new = np.argsort(new[touched])
-    local = new[touched][by_new].astype(np.int32)
-    column = np.full(len(new), -1, np.intp)  # each event's column in this table
-    column[touched[by_new]] = np.arange(len(local))
+    touched = sorted(set().union(*of["request"], *of["wait_for"], *of["block"], *of["cost"]), key=new.__getitem__)
+    column = {e: j for j, e in enumerate(touched)}
+    L = len(touched)
 
-    def entries(k: str) -> tuple[np.ndarray, np.ndarray]:
-        """(rows, columns) of every state's `k` events, in their iteration order."""
-        lengths = np.fromiter(map(len, of[k]), np.intp, S)
-        cols = column[np.fromiter(itertools.chain.from_iterable(of[k]), np.intp, lengths.sum())]
-        if (cols < 0).any():
-            raise ValueError(f"b-thread {name}: a state's {k} names an event it neither requests nor waits for")
-        return np.repeat(np.arange(S), lengths), cols
-
-    def values(k: str, dtype: type) -> np.ndarray:
-        return np.fromiter(itertools.chain.from_iterable(m.values() for m in of[k]), dtype)
+    def fill(table: np.ndarray, k: str, values: Any) -> None:
+        """Set the entries of every state's `k` events (in their iteration order) to `values`."""
+        lengths = list(map(len, of[k]))
+        n = sum(lengths)
+        if n:
+            cols = np.fromiter(map(column.__getitem__, itertools.chain.from_iterable(of[k])), np.intp, n)
+            table[np.repeat(np.arange(S), lengths), cols] = values
 
     flags = []
     for k in _SETS:
-        flags.append(np.zeros((S, len(local)), bool))
-        flags[-1][entries(k)] = True
-    nxt = np.full((S, len(local)), -1, np.int32)
-    nxt[entries("next")] = values("next", np.int32)
-    costs, cost = values("cost", np.float64), None
-    if costs.any():  # the same test as the table's own .any(), without reading the whole table
-        cost = np.zeros((S, len(local)), np.float64)
-        cost[entries("cost")] = costs
-    return BThreadTable(name, bool(env), int(initial), local, *flags, nxt,
+        flags.append(np.zeros((S, L), bool))
+        fill(flags[-1], k, True)
+    nxt = np.full((S, L), -1, np.int32)
+    fill(nxt, "next", np.fromiter(itertools.chain.from_iterable(m.values() for m in of["next"]), np.int32))
+    cost = None
+    if any(itertools.chain.from_iterable(m.values() for m in of["cost"])):  # as the table's own .any(), unread
+        cost = np.zeros((S, L), np.float64)
+        fill(cost, "cost", np.fromiter(itertools.chain.from_iterable(m.values() for m in of["cost"]), np.float64))
+    return BThreadTable(name, bool(env), int(initial), np.array([new[e] for e in touched], np.int32), *flags, nxt,
                         np.fromiter((st.hot for st in states), bool, S), tuple(st.fail for st in states), cost,
                         tuple(st.label for st in states), source)
