@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gc
 import itertools
+import operator
 import sys
 import traceback
 import types
@@ -146,6 +147,7 @@ class _Node:
     gen: Any = None  # the pristine generator
     values: tuple = ()  # its frame's slots (never resumed, so they stay what they were at the yield)
     frame_key: tuple | None = None
+    shared: bool | None = None  # whether its first copy shared every slot value: its clones then take `values`
     edges: dict[Event, int] = field(default_factory=dict)
     reacts: set[Event] = field(default_factory=set)
 
@@ -383,12 +385,17 @@ class ThreadCompiler:
         node = self.nodes[k]
         copier = self.s.copier
         if copier is not None:
+            if node.shared:
+                return copier.r.clone(node.gen, node.values)
             try:
-                gen = copier.r.clone(node.gen, copier.copy_slots(node.values))
+                values = copier.copy_slots(node.values)
+                gen = copier.r.clone(node.gen, values)
             except CannotCopy as exc:
                 raise CannotResume(str(exc)) from None
             if copier.generic and self._frame_key(gen) != self._node_frame_key(node):
                 raise CannotResume("a value whose copy differs from the original")
+            if node.shared is None:  # every value constant or deeply immutable (as the copier judged): it stays so
+                node.shared = not copier.generic and all(map(operator.is_, values, node.values))
             return gen
         gen, out = self._start()
         path = self._path(k)
