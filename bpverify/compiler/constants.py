@@ -59,14 +59,24 @@ def _user_module(name: str | None) -> bool:
     return m is not None and _user_file(getattr(m, "__file__", None))
 
 
-def _code_names(code: types.CodeType) -> set[str]:
+_CODE_NAMES: dict[int, tuple[types.CodeType, tuple[str, ...]]] = {}
+
+
+def _code_names(code: types.CodeType) -> tuple[str, ...]:
+    """The names that `code` and the code nested in it read (sorted), kept by the code object's identity."""
+    hit = _CODE_NAMES.get(id(code))
+    if hit is not None and hit[0] is code:
+        return hit[1]
     names: set[str] = set()
     stack = [code]
     while stack:
         c = stack.pop()
         names.update(c.co_names)
         stack.extend(k for k in c.co_consts if isinstance(k, types.CodeType))
-    return names
+    if len(_CODE_NAMES) > 20_000:  # code objects are immutable; models loaded again bring new ones
+        _CODE_NAMES.clear()
+    _CODE_NAMES[id(code)] = (code, tuple(sorted(names)))
+    return _CODE_NAMES[id(code)][1]
 
 
 @functools.cache
@@ -216,11 +226,11 @@ class Constants:
 
     def _globals_of(self, owner: str, func: types.FunctionType, reader: str) -> None:
         names = _code_names(func.__code__)
-        self._names |= names
+        self._names.update(names)
         g = func.__globals__
         self._spaces.setdefault(id(g), (owner, f"the globals of {g.get('__file__') or g.get('__name__', '?')}", g))
-        for name in sorted(names):
-            if name in g:
+        for name in names:
+            if name in g and (id(g), name) not in self._watched:  # (what `_watch` checks, before building its args)
                 self._watch((id(g), name), owner, f"global {name}{reader}", functools.partial(g.get, name, _ABSENT))
 
     def _grow(self, start: int) -> int:
