@@ -201,7 +201,13 @@ static PyObject *set_layout(PyObject *self, PyObject *arg) {
             Py_DECREF(pos);
         }
     }
-    return Py_BuildValue("(nnnNN)", s->mask, s->fill, s->finger, used, PyList_AsTuple(dummies));
+    PyObject *dummy_slots = PyList_AsTuple(dummies);
+    Py_DECREF(dummies);
+    if (dummy_slots == NULL) {
+        Py_DECREF(used);
+        return NULL;
+    }
+    return Py_BuildValue("(nnnNN)", s->mask, s->fill, s->finger, used, dummy_slots);
 fail:
     Py_DECREF(used);
     Py_DECREF(dummies);
