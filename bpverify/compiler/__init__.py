@@ -156,5 +156,6 @@ def _finish(comps: list[ThreadCompiler]) -> None:
         for c in comps:
             c.finish()
             c.s.graveyard.clear()
+            c.s.close()
     finally:
         sys.unraisablehook = old

@@ -297,6 +297,10 @@ class Constants:
                 return who, what
         return None
 
+    def close(self) -> None:
+        """Done compiling: let go of the snapshots' encoder (`Keys.close`)."""
+        self._keys.close()
+
     def rebase(self) -> None:
         """Take the snapshot anew (to find where a change that was seen happens again)."""
         self.baseline = [self._encode(read) for _, _, read in self.watch]

@@ -160,6 +160,12 @@ class Keys:
             self._enc_all = functools.partial(r.enc_all, self)
             self._frame_cells = r.frame_cells
 
+    def close(self) -> None:
+        """Done: drop the C fast path's functions bound to this encoder, so that it and its tables are freed by
+        reference counting, not left to a garbage collection that would first traverse them all."""
+        self.__dict__.pop("_enc", None)
+        self.__dict__.pop("_enc_all", None)
+
     def key(self, values: tuple) -> tuple:
         """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
         out: list = []

@@ -135,6 +135,12 @@ class Shared:
     order: list[Event] = field(default_factory=list)  # the alphabet in the order its events were found
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
 
+    def close(self) -> None:
+        """Done compiling: let go of the key encoders (`Keys.close`; several b-threads may share them)."""
+        self.keys.close()
+        self.member_keys.close()
+        self.audit.constants.close()
+
 
 @dataclass(slots=True)
 class _Node:
