@@ -92,6 +92,7 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
         comps = []  # the states' generators go now; the tables are built while collections stay off
         compiled = CompiledProgram.build(program.name, strings, threads, events, strategy, 0.0, sources,
                                          tuple(map(str, program.meta.get("notes", ()))))
+        del threads  # the specs go before collections resume too (a first collection would traverse them)
     except TimeLimit:
         raise CompileTimeout(f"program {program.name}: stopped at the time limit while compiling") from None
     finally:
