@@ -10,9 +10,11 @@ whether it is hot and, for fail states, the failure message.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -99,35 +101,12 @@ class CompiledProgram:
         The events are re-indexed in string order; b-threads are given as (name, env, initial, states), and
         `sources` are their functions' files.
         """
-        order = sorted(range(len(events)), key=lambda i: events[i])
+        order = sorted(range(len(events)), key=events.__getitem__)
         new = [0] * len(events)
         for j, i in enumerate(order):
             new[i] = j
-        tables = []
-        for k, (bname, env, initial, states) in enumerate(bthreads):
-            touched: set[int] = set()
-            for st in states:
-                touched |= st.request | st.wait_for | st.block | set(st.cost)
-            local = np.array(sorted(new[e] for e in touched), dtype=np.int32)
-            col = {g: j for j, g in enumerate(local.tolist())}
-            S, L = len(states), len(local)
-            req = np.zeros((S, L), bool)
-            wait = np.zeros((S, L), bool)
-            blk = np.zeros((S, L), bool)
-            nxt = np.full((S, L), -1, np.int32)
-            hot = np.fromiter((st.hot for st in states), bool, S)
-            cost = np.zeros((S, L), np.float64)
-            for table, of in ((req, "request"), (wait, "wait_for"), (blk, "block")):
-                rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
-                cols = [col[new[e]] for st in states for e in getattr(st, of)]
-                table[rows, cols] = True
-            for table, of in ((nxt, "next"), (cost, "cost")):
-                rows = [s for s, st in enumerate(states) for _ in getattr(st, of)]
-                cols = [col[new[e]] for st in states for e in getattr(st, of)]
-                table[rows, cols] = [v for st in states for v in getattr(st, of).values()]
-            tables.append(BThreadTable(bname, bool(env), int(initial), local, req, wait, blk, nxt, hot,
-                                       tuple(st.fail for st in states), cost if cost.any() else None,
-                                       tuple(st.label for st in states), sources[k] if sources else ""))
+        tables = [_table(bname, env, initial, states, new, sources[k] if sources else "")
+                  for k, (bname, env, initial, states) in enumerate(bthreads)]
         objs = None if event_objects is None else tuple(event_objects[i] for i in order)
         return cls(name, tuple(events[i] for i in order), tuple(tables), objs, strategy, compile_seconds,
                    tuple(notes))
@@ -150,3 +129,38 @@ class CompiledProgram:
     def state_offsets(self) -> np.ndarray:
         """Each b-thread's first global state: global state = offset + local state (engines, symmetry)."""
         return np.cumsum([0] + [b.n_states for b in self.bthreads[:-1]]).astype(np.int64)[:len(self.bthreads)]
+
+
+_SETS = ("request", "wait_for", "block")
+
+
+def _table(name: str, env: bool, initial: int, states: Sequence[StateSpec], new: list[int],
+           source: str) -> BThreadTable:
+    """One b-thread's table; `new[i]`: the index in string order of event i of the states' indices."""
+    S = len(states)
+    of = {k: [getattr(st, k) for st in states] for k in (*_SETS, "next", "cost")}
+    touched = sorted(set().union(*of["request"], *of["wait_for"], *of["block"], *of["cost"]), key=new.__getitem__)
+    column = {e: j for j, e in enumerate(touched)}
+    L = len(touched)
+
+    def fill(table: np.ndarray, k: str, values: Any) -> None:
+        """Set the entries of every state's `k` events (in their iteration order) to `values`."""
+        lengths = list(map(len, of[k]))
+        n = sum(lengths)
+        if n:
+            cols = np.fromiter(map(column.__getitem__, itertools.chain.from_iterable(of[k])), np.intp, n)
+            table[np.repeat(np.arange(S), lengths), cols] = values
+
+    flags = []
+    for k in _SETS:
+        flags.append(np.zeros((S, L), bool))
+        fill(flags[-1], k, True)
+    nxt = np.full((S, L), -1, np.int32)
+    fill(nxt, "next", np.fromiter(itertools.chain.from_iterable(m.values() for m in of["next"]), np.int32))
+    cost = None
+    if any(itertools.chain.from_iterable(m.values() for m in of["cost"])):  # as the table's own .any(), unread
+        cost = np.zeros((S, L), np.float64)
+        fill(cost, "cost", np.fromiter(itertools.chain.from_iterable(m.values() for m in of["cost"]), np.float64))
+    return BThreadTable(name, bool(env), int(initial), np.array([new[e] for e in touched], np.int32), *flags, nxt,
+                        np.fromiter((st.hot for st in states), bool, S), tuple(st.fail for st in states), cost,
+                        tuple(st.label for st in states), source)

@@ -85,13 +85,14 @@ def compile_program(program: BProgram, *, max_bthread_states: int = DEFAULT_MAX_
                 raise CompileError(f"program {program.name}: two different events {a!r} and {b!r} are both "
                                    f"written {str(a)!r}; give them different names or data")
         index = {e: i for i, e in enumerate(events)}
-        threads = [(spec.name, spec.env, *states(c, events, index)) for spec, c in zip(program.bthreads, comps,
+        threads = [(spec.name, spec.env, *states(c, alphabet, index)) for spec, c in zip(program.bthreads, comps,
                                                                                         strict=True)]
         sources = [c.code.co_filename for c in comps]
         _finish(comps)
         comps = []  # the states' generators go now; the tables are built while collections stay off
         compiled = CompiledProgram.build(program.name, strings, threads, events, strategy, 0.0, sources,
                                          tuple(map(str, program.meta.get("notes", ()))))
+        del threads  # the specs go before collections resume too (a first collection would traverse them)
     except TimeLimit:
         raise CompileTimeout(f"program {program.name}: stopped at the time limit while compiling") from None
     finally:
@@ -156,5 +157,6 @@ def _finish(comps: list[ThreadCompiler]) -> None:
         for c in comps:
             c.finish()
             c.s.graveyard.clear()
+            c.s.close()
     finally:
         sys.unraisablehook = old

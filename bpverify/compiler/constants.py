@@ -31,11 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from ..bthreads import BThreadSpec, Memo
+from ..bthreads import BThreadSpec, Memo, Sync
 from ..cache import library_dirs
 from ..errors import CompileError
-from . import native
-from .keys import T_CONST, Keys, Unkeyable
+from ..events import EventSet
+from . import frames, native
+from .keys import T_CONST, T_FROZENSET, T_REF, T_TUPLE, Keys, Unkeyable
 
 __all__ = ["Constants", "Guard", "Nondeterminism"]
 
@@ -58,14 +59,24 @@ def _user_module(name: str | None) -> bool:
     return m is not None and _user_file(getattr(m, "__file__", None))
 
 
-def _code_names(code: types.CodeType) -> set[str]:
+_CODE_NAMES: dict[int, tuple[types.CodeType, tuple[str, ...]]] = {}
+
+
+def _code_names(code: types.CodeType) -> tuple[str, ...]:
+    """The names that `code` and the code nested in it read (sorted), kept by the code object's identity."""
+    hit = _CODE_NAMES.get(id(code))
+    if hit is not None and hit[0] is code:
+        return hit[1]
     names: set[str] = set()
     stack = [code]
     while stack:
         c = stack.pop()
         names.update(c.co_names)
         stack.extend(k for k in c.co_consts if isinstance(k, types.CodeType))
-    return names
+    if len(_CODE_NAMES) > 20_000:  # code objects are immutable; models loaded again bring new ones
+        _CODE_NAMES.clear()
+    _CODE_NAMES[id(code)] = (code, tuple(sorted(names)))
+    return _CODE_NAMES[id(code)][1]
 
 
 @functools.cache
@@ -87,6 +98,27 @@ class _SnapshotKeys(Keys):
         self._interned.clear()
         self.imm.known.clear()
         return super().key(values)
+
+    def _enc(self, v: Any, out: list, memo: dict[int, int]) -> None:
+        """As `Keys._enc`, but syncs, event sets, functions and long tuples and frozensets written out in full:
+        interning them by identity only costs, as a snapshot keeps no verdict of immutability from the last."""
+        t = type(v)
+        if t is tuple or t is frozenset:
+            out += (T_TUPLE, len(v)) if t is tuple else (T_FROZENSET, frames.set_layout(v))
+            for x in v:
+                self._enc(x, out, memo)
+        elif t in _WRITTEN_OUT:
+            ref = memo.get(id(v))
+            if ref is not None:
+                self._refs += 1
+                out += (T_REF, ref)
+            else:
+                memo[id(v)] = len(memo)
+                self._enc_object(v, t, out, memo)
+        else:
+            super()._enc(v, out, memo)
+
+    _enc_slow = _enc  # what the C fast path hands back
 
     def _enc_object(self, v: Any, t: type, out: list, memo: dict[int, int]) -> None:
         if isinstance(v, Memo):
@@ -113,6 +145,7 @@ class _SnapshotKeys(Keys):
                 out += (T_CONST, ("changed", k))
 
 
+_WRITTEN_OUT = (Sync, EventSet, types.FunctionType)  # what `Keys` interns once it finds them deeply immutable
 _BY_IDENTITY = (functools.cached_property, property, classmethod, staticmethod, types.MappingProxyType,
                 type(threading.Lock()), type(threading.RLock()), np.ufunc)  # descriptors and library internals
 
@@ -193,11 +226,11 @@ class Constants:
 
     def _globals_of(self, owner: str, func: types.FunctionType, reader: str) -> None:
         names = _code_names(func.__code__)
-        self._names |= names
+        self._names.update(names)
         g = func.__globals__
         self._spaces.setdefault(id(g), (owner, f"the globals of {g.get('__file__') or g.get('__name__', '?')}", g))
-        for name in sorted(names):
-            if name in g:
+        for name in names:
+            if name in g and (id(g), name) not in self._watched:  # (what `_watch` checks, before building its args)
                 self._watch((id(g), name), owner, f"global {name}{reader}", functools.partial(g.get, name, _ABSENT))
 
     def _grow(self, start: int) -> int:
@@ -263,6 +296,10 @@ class Constants:
             if self._encode(read) != before:
                 return who, what
         return None
+
+    def close(self) -> None:
+        """Done compiling: let go of the snapshots' encoder (`Keys.close`)."""
+        self._keys.close()
 
     def rebase(self) -> None:
         """Take the snapshot anew (to find where a change that was seen happens again)."""

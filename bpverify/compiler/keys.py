@@ -160,6 +160,12 @@ class Keys:
             self._enc_all = functools.partial(r.enc_all, self)
             self._frame_cells = r.frame_cells
 
+    def close(self) -> None:
+        """Done: drop the C fast path's functions bound to this encoder, so that it and its tables are freed by
+        reference counting, not left to a garbage collection that would first traverse them all."""
+        self.__dict__.pop("_enc", None)
+        self.__dict__.pop("_enc_all", None)
+
     def key(self, values: tuple) -> tuple:
         """The true key of a sequence of values, written as one object graph (aliasing across them kept)."""
         out: list = []
@@ -203,8 +209,7 @@ class Keys:
                 for x in v:
                     self._enc(x, out, memo)
         elif t is Event:
-            out += (T_EVENT, v.name)
-            self._enc(v.data, out, memo)
+            self._interned_or(v, out, memo, T_EVENT)
         elif t is float:
             out += (T_FLOAT, _pack(v))
         elif t is frozenset:
@@ -243,19 +248,21 @@ class Keys:
             memo[i] = len(memo)
             self._enc_object(v, t, out, memo)
 
-    def _interned_or(self, v: tuple | frozenset, out: list, memo: dict[int, int], tag: int) -> None:
-        """Immutable containers: once their key is known to hold no mutable object, reuse it by identity."""
+    def _interned_or(self, v: tuple | frozenset | Event, out: list, memo: dict[int, int], tag: int) -> None:
+        """Immutable containers and events: once their key is known to hold no mutable object, reuse it by
+        identity."""
         hit = self._interned.get(id(v))
         if hit is not None and hit[0] is v:
             out += (T_INTERN, hit[1])
             return
         start, refs, size = len(out), self._refs, len(memo)
-        if tag is T_TUPLE:
-            out += (T_TUPLE, len(v))
+        if tag is T_EVENT:
+            out += (T_EVENT, v.name)
+            self._enc(v.data, out, memo)
         else:
-            out += (T_FROZENSET, frames.set_layout(v))
-        for x in v:
-            self._enc(x, out, memo)
+            out += (T_TUPLE, len(v)) if tag is T_TUPLE else (T_FROZENSET, frames.set_layout(v))
+            for x in v:
+                self._enc(x, out, memo)
         if self._refs == refs and len(memo) == size:
             sub = tuple(out[start:])
             token = self._tokens.setdefault(sub, len(self._tokens))
@@ -370,7 +377,7 @@ class Keys:
 @functools.cache
 def _init_fast(r: Any) -> None:
     tags = {k: v for k, v in globals().items() if k.startswith("T_")}
-    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN}, Event, Sync, EventSet)
+    r.enc_init({**tags, "INTERN_MIN": _INTERN_MIN, "INTERN_MAX": _INTERN_MAX}, Event, Sync, EventSet)
 
 
 def _bound(v: Any) -> bool:
@@ -380,11 +387,9 @@ def _bound(v: Any) -> bool:
 
 
 class _Memo(dict):
-    """`copy.deepcopy`'s memo, where the constants map to themselves."""
+    """`copy.deepcopy`'s memo, where the constants (`ext`: id -> object) map to themselves."""
 
-    def __init__(self, ext: dict[int, Any]):
-        super().__init__()
-        self.ext = ext
+    __slots__ = ("ext",)  # set after construction: no Python-level __init__ for each copy
 
     def get(self, key, default=None):
         v = dict.get(self, key, _MISSING)
@@ -410,7 +415,8 @@ class Copier:
 
     def copy_slots(self, values: tuple) -> tuple:
         self.generic = False
-        memo = _Memo(self.ext)
+        memo = _Memo()
+        memo.ext = self.ext
         pending: list = []
         if self.r.frame_cells(values):
             self._new_cells(values, memo, pending)
@@ -444,10 +450,10 @@ class Copier:
         if t in _ATOMIC or v is frames.NULL:
             return v
         i = id(v)
-        hit = memo.get(i, _MISSING)
+        hit = dict.get(memo, i, _MISSING)
         if hit is not _MISSING:
             return hit
-        if i in self.imm.known:
+        if i in self.imm.known or i in self.ext:  # the memo's `get` would give a constant as itself too
             return v
         cp = self._copy
         if t is tuple:

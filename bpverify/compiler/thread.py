@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gc
 import itertools
+import operator
 import sys
 import traceback
 import types
@@ -134,6 +135,12 @@ class Shared:
     order: list[Event] = field(default_factory=list)  # the alphabet in the order its events were found
     graveyard: list = field(default_factory=list)  # replay mode: generators left for after the compilation
 
+    def close(self) -> None:
+        """Done compiling: let go of the key encoders (`Keys.close`; several b-threads may share them)."""
+        self.keys.close()
+        self.member_keys.close()
+        self.audit.constants.close()
+
 
 @dataclass(slots=True)
 class _Node:
@@ -146,6 +153,7 @@ class _Node:
     gen: Any = None  # the pristine generator
     values: tuple = ()  # its frame's slots (never resumed, so they stay what they were at the yield)
     frame_key: tuple | None = None
+    shared: bool | None = None  # whether its first copy shared every slot value: its clones then take `values`
     edges: dict[Event, int] = field(default_factory=dict)
     reacts: set[Event] = field(default_factory=set)
 
@@ -165,9 +173,9 @@ class ThreadCompiler:
         self.requested: set[Event] = set()
         self.transitions = 0
         first = [self._start() for _ in range(2)]
-        self._same(first, None)
+        key = self._same_start(first)
         self._discard(first[1][0])
-        self._add(first[0], -1, None)
+        self._add(first[0], -1, None, key)
 
     # -- running user code --------------------------------------------------------------------------------
     def _start(self) -> tuple:
@@ -276,13 +284,13 @@ class ThreadCompiler:
         return CompileError(f"b-thread {self.spec.name} ({self.code.co_filename}:{line}): {holder} holds {what}, "
                             "which cannot be written faithfully as a state")
 
-    def _same(self, runs: list[tuple], k: int | None, event: Event | None = None) -> Any:
-        """The true key the two runs of one step agree on."""
+    def _same_start(self, runs: list[tuple]) -> Any:
+        """The true key the two starts agree on (`run` compares the two runs of each transition likewise)."""
         keys = [self._key(g, out) for g, out in runs]
         if keys[0] != keys[1]:
-            raise self._nondeterministic(k, event) if k is not None else CompileError(
-                f"b-thread {self.spec.name} ({self.where}) starts differently on two runs (randomness, time or "
-                "outside input?): a b-thread must be a function of its arguments and the events it is given")
+            raise CompileError(f"b-thread {self.spec.name} ({self.where}) starts differently on two runs (randomness, "
+                               "time or outside input?): a b-thread must be a function of its arguments and the events "
+                               "it is given")
         return keys[0]
 
     # -- nodes ------------------------------------------------------------------------------------------------
@@ -383,12 +391,17 @@ class ThreadCompiler:
         node = self.nodes[k]
         copier = self.s.copier
         if copier is not None:
+            if node.shared:
+                return copier.r.clone(node.gen, node.values)
             try:
-                gen = copier.r.clone(node.gen, copier.copy_slots(node.values))
+                values = copier.copy_slots(node.values)
+                gen = copier.r.clone(node.gen, values)
             except CannotCopy as exc:
                 raise CannotResume(str(exc)) from None
             if copier.generic and self._frame_key(gen) != self._node_frame_key(node):
                 raise CannotResume("a value whose copy differs from the original")
+            if node.shared is None:  # every value constant or deeply immutable (as the copier judged): it stays so
+                node.shared = not copier.generic and all(map(operator.is_, values, node.values))
             return gen
         gen, out = self._start()
         path = self._path(k)
@@ -452,20 +465,22 @@ class ThreadCompiler:
 
     def run(self) -> int:
         """Follow every pending transition (each on two fresh generators); how many there were."""
-        s = self.s
+        s, nodes, pending = self.s, self.nodes, self.pending
         done = 0
-        while self.pending:
-            k, e = self.pending.popleft()
-            node = self.nodes[k]
+        while pending:
+            k, e = pending.popleft()
+            node = nodes[k]
             if e in node.edges:
                 continue
-            runs = []
-            for _ in range(2):
-                gen = self._generator_at(k)
-                runs.append((gen, self._run(gen, e, k)))
-            key = self._same(runs, k, e)
-            self._discard(runs[1][0])
-            node.edges[e] = self._add(runs[0], k, e, key)
+            gen = self._generator_at(k)
+            out = self._run(gen, e, k)
+            twin = self._generator_at(k)
+            twin_out = self._run(twin, e, k)
+            key = self._key(gen, out)
+            if self._key(twin, twin_out) != key:
+                raise self._nondeterministic(k, e)
+            self._discard(twin)
+            node.edges[e] = self._add((gen, out), k, e, key)
             self.transitions += 1
             done += 1
             s.audit.step(self, k, e)
