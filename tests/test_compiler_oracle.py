@@ -13,6 +13,7 @@ from programs import naive_explore
 from unfold import TooBig, unfold_program
 
 from bpverify.compiler import compile_program
+from bpverify.errors import CompileError
 from bpverify.explorer import ENGINES
 from bpverify.lts_json import program_to_json
 
@@ -80,3 +81,90 @@ def test_compiler_matches_oracle(text, resume):
         s = summary(compiled, engine)
         assert (s["states"], s["transitions"], s["kinds"]) == (want["states"], want["transitions"], want["kinds"])
         assert s["traces"] == want["traces"]  # finite programs: no hot cycle
+
+
+CLOSURE_HEAD = '''
+from bpverify import BProgram, Event, bthread, sync
+
+A, B, C = Event("A"), Event("B"), Event("C")
+'''
+CLOSURES = {  # a closure's cell that one branch rebinds (or not) and the other reads
+    "nonlocal-sibling": '''
+def pair():
+    x = (0,)
+    def get():
+        return x
+    def put(v):
+        nonlocal x
+        x = v
+    return get, put
+''',
+    "nonlocal-deleted-and-rebound": '''
+def pair():
+    x = (0,)
+    def get():
+        return x
+    def put(v):
+        nonlocal x
+        del x
+        x = v
+    return get, put
+''',
+    "never-rebound": '''
+def pair():
+    x = (0,)
+    def get():
+        return x
+    def put(v):
+        return v
+    return get, put
+''',
+}
+CLOSURE_BODY = '''
+
+@bthread
+def t():
+    fns = pair()
+    e = yield sync(request=[A, B])
+    if e == A:
+        fns[1]((1,))
+    del e
+    e2 = yield sync(request=C if fns[0]() == (1,) else B)
+    assert e2 != B, "B twice"
+
+
+def model():
+    return BProgram([t()])
+'''
+
+
+@MODES
+@pytest.mark.parametrize("case", sorted(CLOSURES))
+def test_a_closure_cell_one_branch_rebinds_is_state_of_that_branch_only(case, resume):
+    """Closures made by a helper share a cell; the A branch rebinds it through a sibling's ``nonlocal``, and
+    the B branch reads it. Shared between the two states as if it were immutable, the B branch would see A's
+    value (a false "verified": the table once sent B to the state that requests C). The oracle: the unfolded
+    execution tree of fresh replays (its partition keeps functions by identity, so where nothing is rebound
+    it keeps the two branches apart and only the verdicts can be compared)."""
+    module = load_source(CLOSURE_HEAD + CLOSURES[case] + CLOSURE_BODY, f"closure_{case.replace('-', '_')}")
+    doc, _ = unfold_program(module.model(), max_nodes=200)
+    got = program_to_json(compile_program(module.model(), resume=resume))
+    want = naive_explore(doc)
+    assert naive_explore(got)["kinds"] == want["kinds"] == ["assertion"]
+    assert naive_explore(got)["traces"]["assertion"] == want["traces"]["assertion"]
+    if case != "never-rebound":
+        assert tables(got) == tables(doc)
+
+
+@MODES
+def test_a_closure_cell_set_directly_while_compiling_is_refused(resume):
+    """No code of the closure's family stores to its cell, so resuming shares it between states; a branch that
+    sets the cell's `cell_contents` all the same is caught when the compile ends, naming the closure.
+    Replaying, the two runs of a step key the closure differently (one judged it before the change): refused
+    too, as nondeterministic. Either way no verdict is given."""
+    text = CLOSURE_HEAD + CLOSURES["never-rebound"].replace("        return v\n", "        get.__closure__[0]"
+                                                           ".cell_contents = v\n") + CLOSURE_BODY
+    module = load_source(text, "closure_cell_contents")
+    why = r"pair\.<locals>\.get .*a cell of this closure was rebound" if resume else r"behaves differently"
+    with pytest.raises(CompileError, match=why):
+        compile_program(module.model(), resume=resume)

@@ -143,6 +143,13 @@ def _explore(program: BProgram, limit: int, r, dog: Watchdog, progress: Progress
         audit.check()
         for c in comps:
             c.verify_pristine()
+        for imm in (immutables, member_keys.imm):
+            fn = imm.rebound()
+            if fn is not None:
+                raise CompileError(f"{fn.__qualname__} ({fn.__code__.co_filename}:{fn.__code__.co_firstlineno}): "
+                                   "a cell of this closure was rebound while compiling, though no code of it "
+                                   "stores to it (its cell_contents set?): the states that shared it cannot be "
+                                   "told apart")
     except BaseException:
         _finish(comps)  # compile_program's list is still empty
         raise

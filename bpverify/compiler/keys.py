@@ -17,8 +17,10 @@ is flagged, and the compiler then checks the copy's key against the original's.
 from __future__ import annotations
 
 import copy
+import dis
 import enum
 import functools
+import inspect
 import itertools
 import struct
 import types
@@ -91,12 +93,15 @@ _CLOSED = (Sync, EventSet, types.FunctionType)  # keyed once and shared by copie
 
 class Immutables:
     """Which values are deeply immutable: tuples and frozensets of such, syncs, event sets, and functions
-    whose defaults and closures hold such and none of the frame's own cells (`frame_cells`: ids). Positive
-    verdicts are kept by identity; the objects are kept alive with them."""
+    whose defaults and closures hold such and none of the frame's own cells (`frame_cells`: ids), and whose
+    cells no code rebinds (`rebindable`). Positive verdicts are kept by identity; the objects are kept alive
+    with them. `rebound` finds a closure judged so whose cell was rebound all the same (its `cell_contents`
+    set directly)."""
 
     def __init__(self, externals: dict[int, Any]):
         self.ext = externals
         self.known: dict[int, Any] = {}
+        self.closures: dict[int, tuple[types.FunctionType, tuple]] = {}  # and their cells' contents then
 
     def check(self, v: Any, frame_cells: Any) -> bool:  # noqa: C901 - one dispatch on type
         t = type(v)
@@ -119,14 +124,24 @@ class Immutables:
             ok = ck(v.predicate, frame_cells)
         elif t is types.FunctionType:
             ok = not v.__dict__ and not v.__kwdefaults__ and ck(v.__defaults__, frame_cells) and all(
-                id(c) not in frame_cells and ck(_cell_value(c), frame_cells) for c in v.__closure__ or ())
+                id(c) not in frame_cells and ck(_cell_value(c), frame_cells) for c in v.__closure__ or ()) and (
+                not v.__closure__ or not rebindable(v))
         else:
             return isinstance(v, _CONST_TYPES) and not (t is types.BuiltinFunctionType and _bound(v))
         if ok:
             if len(self.known) > _INTERN_MAX:
                 self.known.clear()
             self.known[i] = v
+            if t is types.FunctionType and v.__closure__:
+                self.closures[i] = (v, tuple(map(_cell_value, v.__closure__)))
         return ok
+
+    def rebound(self) -> types.FunctionType | None:
+        """A closure judged immutable one of whose cells now holds another object, if any."""
+        for fn, values in self.closures.values():
+            if any(_cell_value(c) is not x for c, x in zip(fn.__closure__, values, strict=True)):
+                return fn
+        return None
 
 
 def frame_cells(values: tuple, out: set[int] | None = None) -> set[int]:
@@ -548,6 +563,79 @@ class _Ids:
 
     def __contains__(self, i: int) -> bool:
         return dict.__contains__(self.memo, i)
+
+
+def rebindable(fn: types.FunctionType) -> bool:
+    """Whether code may rebind a cell of closure `fn` (``nonlocal``: STORE_DEREF or DELETE_DEREF of one of its
+    free names): some code of its lexical family — the module-level function or class whose code holds
+    `fn`'s, and everything nested in it — stores to a name `fn` reads from a cell. A closure whose family is
+    not found among its module's functions and classes (made by exec, or at module level) may be."""
+    stores = _family_stores(fn.__code__, fn.__globals__)
+    return stores is None or not stores.isdisjoint(fn.__code__.co_freevars)
+
+
+_FAMILIES: dict[int, tuple[dict[int, frozenset[str]], list, set[int]]] = {}  # id(globals) -> (id(code) -> stores,
+# what keeps those ids alive, the ids of codes looked for and not found)
+
+
+def _family_stores(code: types.CodeType, module: dict) -> frozenset[str] | None:
+    """The names code of `code`'s lexical family rebinds through a cell, or None if the family is unknown."""
+    entry = _FAMILIES.get(id(module))
+    if entry is None or entry[1][0] is not module or id(code) not in entry[0] and id(code) not in entry[2]:
+        found, keep = _families(module)  # anew for a code not seen yet (its function defined since)
+        entry = _FAMILIES[id(module)] = (found, keep + [code], {id(code)} | (entry[2] if entry else set()))
+    return entry[0].get(id(code))
+
+
+def _families(module: dict) -> tuple[dict[int, frozenset[str]], list]:
+    """Each code object reachable from the module's functions, classes and `__wrapped__` functions, mapped to
+    the names its family rebinds through cells."""
+    roots: list[types.CodeType] = []
+    seen: set[int] = set()
+
+    def visit(v: Any, depth: int = 0) -> None:
+        if id(v) in seen or depth > 3:
+            return
+        seen.add(id(v))
+        if isinstance(v, types.FunctionType):
+            roots.append(v.__code__)
+            visit(getattr(v, "__wrapped__", None), depth + 1)
+        elif isinstance(v, staticmethod | classmethod):
+            visit(v.__func__, depth + 1)
+        elif isinstance(v, property):
+            for f in (v.fget, v.fset, v.fdel):
+                visit(f, depth + 1)
+        elif isinstance(v, type) and v.__dict__.get("__module__") == module.get("__name__"):
+            for x in list(v.__dict__.values()):
+                visit(x, depth + 1)
+
+    for v in list(module.values()):
+        visit(v)
+    out: dict[int, frozenset[str]] = {}
+    keep: list = [module]
+    for root in roots:
+        tree, stack = [], [root]
+        while stack:
+            c = stack.pop()
+            tree.append(c)
+            stack.extend(x for x in c.co_consts if isinstance(x, types.CodeType))
+        stores = frozenset().union(*map(_rebinds, tree))
+        for c in tree:
+            out[id(c)] = out.get(id(c), frozenset()) | stores
+        keep.extend(tree)
+    return out, keep
+
+
+def _rebinds(code: types.CodeType) -> frozenset[str]:
+    """The names `code` stores to or deletes through a cell after a closure of it may exist: its free names
+    (``nonlocal``), and its own cell variables only if it is a generator or coroutine, whose frame may resume
+    after a yield (a plain function's frame has ended before any b-thread's next yield)."""
+    own = frozenset(code.co_freevars) | (frozenset(code.co_cellvars) if code.co_flags & _RESUMABLE else frozenset())
+    return frozenset(i.argval for i in dis.get_instructions(code)
+                     if i.opname in ("STORE_DEREF", "DELETE_DEREF") and i.argval in own)
+
+
+_RESUMABLE = inspect.CO_GENERATOR | inspect.CO_COROUTINE | inspect.CO_ASYNC_GENERATOR | inspect.CO_ITERABLE_COROUTINE
 
 
 def _cell_value(c: types.CellType) -> Any:
