@@ -86,23 +86,28 @@ def trace_text(program: CompiledProgram, trace: Sequence[str], report: str = "th
 
 
 class _Driven:
-    """A roamer's body driven by the trace: from each `deviate` on, straight at its speed to the centre of the
-    cell given, from where it is then."""
+    """A roamer's body driven by the trace: from each `deviate` on, at its speed from where it is then through
+    the centres of the cells `via` to the centre of the cell given, along straight lines."""
 
     def __init__(self, body):
         self.body, self.radius, self.speed = body, body.radius, body.speed
-        self.legs: list[tuple[float, np.ndarray, np.ndarray]] = []  # (start, from, to)
+        self.legs: list[tuple[float, np.ndarray]] = []  # (start, the points it flies through)
 
-    def deviate(self, t: float, towards: Sequence[int]) -> None:
-        self.legs.append((t, self.position(t), self.body._centre(towards)))
+    def deviate(self, t: float, towards: Sequence[int], via: Sequence[Sequence[int]] = ()) -> None:
+        self.legs.append((t, np.array([self.position(t)] + [self.body._centre(c) for c in (*via, towards)])))
 
     def position(self, t: float) -> np.ndarray:
         leg = next((g for g in reversed(self.legs) if g[0] <= t), None)
         if leg is None:
             return self.body.position(t)
-        t0, a, b = leg
-        d = float(np.linalg.norm(b - a))
-        return b.copy() if d == 0 else a + (b - a) * min(1.0, self.speed * (t - t0) / d)
+        t0, points = leg
+        s = self.speed * (t - t0)
+        for a, b in zip(points, points[1:], strict=False):
+            d = float(np.linalg.norm(b - a))
+            if s <= d:
+                return a + (b - a) * (s / d)
+            s -= d
+        return points[-1].copy()
 
 
 class _TraceFlight(_Flight):
@@ -123,7 +128,7 @@ class _TraceFlight(_Flight):
             if ev.name in UAV_ACTIONS:
                 break
             if ev.name == "obstacle" and self.tracks[ev.data[0]].kind == "roam":
-                self.tracks[ev.data[0]].deviate(t, tuple(ev.data[1]))
+                self.tracks[ev.data[0]].deviate(t, tuple(ev.data[1]), straight=True)
 
     def _fly(self) -> tuple[str, str]:
         env = set(bits(self.engine.env_requested(self.state)))

@@ -220,13 +220,17 @@ class ObstacleTrack:
             return bool((here < big + uncertainty).any())
         return bool(((here + uncertainty >= big) & (boxes_gap(cell, cell, centres, c) <= uncertainty)).any())
 
-    def deviate(self, t: float, towards: Sequence[int]) -> None:
+    def deviate(self, t: float, towards: Sequence[int], straight: bool = False) -> None:
         """A fault: from time `t`, leave the route for the centre of cell `towards` at the route speed, by a
         shortest way through free space (`astar`: legal moves, no corner cutting; a body never overlaps a
-        static cell), from the centre of the cell it is in; with no such way, it stops there."""
-        here = self.world.cell_of(self.position(t))
-        path = astar(self.world.plan.world.grid, here, tuple(towards))
-        way = path.cells if path is not None else (here,)
+        static cell), from the centre of the cell it is in; with no such way, it stops there. `straight`:
+        from where it is straight to `towards` (a trace's step to a neighbour, `bpverify replay`)."""
+        if straight:
+            way: tuple = (tuple(towards),)
+        else:
+            here = self.world.cell_of(self.position(t))
+            path = astar(self.world.plan.world.grid, here, tuple(towards))
+            way = path.cells if path is not None else (here,)
         self.body.deviate(t, way[-1], via=way[:-1])
         self._deviation = t
 
