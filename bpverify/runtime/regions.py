@@ -32,11 +32,17 @@ not its route.
 
 from __future__ import annotations
 
+import ctypes
 import functools
+import hashlib
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
+
+from bpverify.native import built, compile_c
 
 __all__ = ["Region", "Scan", "blocked_cells", "free_centres"]
 
@@ -46,6 +52,8 @@ _ROUNDING = 0.002  # m
 _AROUND = np.array([-1, 0, 1])  # the neighbouring azimuths (and scan lines) `blocked_cells` tests
 _SMALL = 2048  # cells of a region's box (within the scan's reach) below which `Region.clear` skips the tiles
 _TILES = {2: 5, 3: 4}  # cells per tile edge by dimension: `Region.clear` works on the tiles a scan may reach
+_BINS = 1  # `regions.c`'s pseudo-azimuth bins per ray
+_TIE = 1e-9  # ray widths (and rad of elevation) within which `regions.c` leaves a point's rays to numpy
 
 
 @functools.lru_cache(maxsize=64)
@@ -173,25 +181,39 @@ class Region:
         before its return (`blocked_cells`); the estimate errs by up to `allowance` (m). A centre is cleared
         when every grid point within ``reach = slack + allowance + h`` of it is blocked (and in the grid).
 
-        Only the region's part the rays can reach is worked on: tiles of `_TILES` cells that hold points and
-        that `Scan.maybe` does not rule out give the candidates, the candidates that are blocked themselves
-        the centres to test, and only the tiles around those are tested for the balls of `reach`. The
-        outcome is the same as testing every grid point near the region (`Scan.maybe` only drops what
-        `blocked` would refuse)."""
+        Only the region's points within the rays' longest return and two radii of the origin are candidates
+        (a cleared centre is blocked itself); `regions.c` tests them one by one (`_native`), else `_cleared`
+        does with arrays."""
         span_lo, span_hi = self._span
         if np.any(span_hi <= span_lo) or not scan.any:
             return
         reach = self.slack + allowance + self.half
+        far = scan.top + 2 * scan.radius
+        lo = np.maximum(span_lo, np.floor((scan.origin[: self.dims] - far) / self.step).astype(int))
+        hi = np.minimum(span_hi, np.floor((scan.origin[: self.dims] + far) / self.step).astype(int) + 1)
+        if np.any(hi <= lo):
+            return
+        lib = _native()
+        gone = self._cleared(scan, reach, lo, hi) if lib is None else _cleared_native(lib, self.cells, self.step,
+                                                                                         scan, reach, lo, hi)
+        if not len(gone):
+            return
+        self.cells[tuple(gone.T)] = False
+        self._points = None
+        if np.any((gone == span_lo) | (gone == span_hi - 1)):  # the bounding box may shrink
+            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))
+
+    def _cleared(self, scan: Scan, reach: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The grid indices (n, d) of the centres in the window [lo, hi) that `scan` clears, with arrays: tiles
+        of `_TILES` cells that hold points and that `Scan.maybe` does not rule out give the candidates, the
+        candidates that are blocked themselves the centres to test, and only the tiles around those are tested
+        for the balls of `reach`. The outcome is the same as testing every grid point near the region
+        (`Scan.maybe` only drops what `blocked` would refuse)."""
         T, d, step = _TILES[self.dims], self.dims, self.step
+        none = np.zeros((0, d), dtype=int)
         grid = np.array(self.shape)
         span = (T - 1) / 2 * step * math.sqrt(d)  # a tile's grid points lie within this of its centre
         inner = _inner(T, d)
-        # a cleared centre is blocked itself: within the rays' longest return and two radii of the origin
-        far = scan.top + 2 * scan.radius
-        lo = np.maximum(span_lo, np.floor((scan.origin[:d] - far) / step).astype(int))
-        hi = np.minimum(span_hi, np.floor((scan.origin[:d] + far) / step).astype(int) + 1)
-        if np.any(hi <= lo):
-            return
         tlo, thi = lo // T, -(-hi // T)
         a, nt = tlo * T, thi - tlo
         window = tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))
@@ -206,16 +228,16 @@ class Region:
             held = sub.reshape(tuple(x for n in nt for x in (int(n), T))).any(axis=tuple(range(1, 2 * d, 2)))
             tiles = np.argwhere(held)
             if not len(tiles):
-                return
+                return none
             tiles = tiles[scan.maybe((tiles + tlo) * T * step + T / 2 * step, span)]
             if not len(tiles):
-                return
+                return none
             pts = (tiles[:, None, :] * T + inner[None, :, :]).reshape(-1, d)  # within `sub`
             pts = pts[sub[tuple(pts.T)]]
         # the region's points there, blocked themselves: the centres that may be cleared
         pts = pts[scan.blocked((pts + a + 0.5) * step)]
         if not len(pts):
-            return
+            return none
         ball = _ball_offsets(d, step, reach)
         # most fail on the ball's rim: first its farthest point away from the origin, then those along the axes
         # and the diagonals (necessary conditions, so the same centres survive)
@@ -227,7 +249,7 @@ class Region:
             keep = ok.all(axis=1)
             pts, rel = pts[keep], rel[keep]
             if not len(pts):
-                return
+                return none
         # every grid point within `reach` of them: the tiles around theirs, tested where `maybe` allows
         m = math.ceil(reach / step + 1e-9)
         mt = -(-m // T)
@@ -250,13 +272,7 @@ class Region:
         chunk = max(1, 2_000_000 // len(offs))
         for i in range(0, len(pts), chunk):
             cleared[i: i + chunk] = fr[flat[i: i + chunk, None] + offs[None, :]].all(axis=1)
-        if not cleared.any():
-            return
-        gone = pts[cleared] + a
-        self.cells[tuple(gone.T)] = False
-        self._points = None
-        if np.any((gone == span_lo) | (gone == span_hi - 1)):  # the bounding box may shrink
-            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))
+        return pts[cleared] + a
 
     def reset(self, centre, radius: float) -> None:
         """A detection: the centre is within `radius` of `centre` (and still in the region): the grid points
@@ -273,8 +289,8 @@ class Region:
         old = self.cells[tuple(slice(int(x), int(y)) for x, y in zip(wlo, whi, strict=True))]
         kept = None
         if old.any():
-            near = _dilated(old, ball_off)[tuple(slice(int(x - w), int(y - w)) for x, y, w in zip(start, stop, wlo,
-                                                                                          strict=True))]
+            near = _dilated(old, ball_off, _native())
+            near = near[tuple(slice(int(x - w), int(y - w)) for x, y, w in zip(start, stop, wlo, strict=True))]
             kept = ball & near
         new = kept if kept is not None and kept.any() else ball
         if self.free is not None and (new & self.free[box]).any():  # (a fit wholly off the free space: kept)
@@ -296,8 +312,10 @@ class Region:
         if np.any(hi <= lo):  # no points before
             lo, hi = start, stop
         lo, hi = np.minimum(lo, start), np.maximum(hi, stop)
-        idx = np.argwhere(self.cells[tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))])
-        self._span = (idx.min(axis=0) + lo, idx.max(axis=0) + lo + 1) if len(idx) else (lo, lo)
+        sub = self.cells[tuple(slice(int(x), int(y)) for x, y in zip(lo, hi, strict=True))]
+        held = [np.flatnonzero(sub.any(axis=tuple(b for b in range(self.dims) if b != a))) for a in range(self.dims)]
+        self._span = ((np.array([h[0] for h in held]) + lo, np.array([h[-1] for h in held]) + lo + 1)
+                      if len(held[0]) else (lo, lo))
         self._points = None
 
     def _ball(self, centre: np.ndarray, radius: float) -> tuple[slice, ...]:
@@ -340,7 +358,7 @@ class Region:
             return
         ball = _ball_offsets(self.dims, self.step, radius)
         box, sub = self._box(radius + self.step)
-        grown = _dilated(sub, ball)
+        grown = _dilated(sub, ball, _native())
         self.cells[box] = grown if self.free is None else grown & self.free[box]
         if self.free is None:
             k = ball.max(axis=0)
@@ -376,9 +394,32 @@ def free_centres(static: np.ndarray, cell: float, step: float, clearance: float)
     return ~near
 
 
-def _dilated(sub: np.ndarray, ball: np.ndarray) -> np.ndarray:
+def _rows(ball: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`bp_dilate`'s rows of `ball`: the offsets (k, 2) along the first two axes (a leading 0 in 2D) and the
+    half-width along the last of each."""
+    return _rows_cached(np.ascontiguousarray(ball, dtype=np.int64).tobytes(), ball.shape[1])
+
+
+@functools.lru_cache(maxsize=64)
+def _rows_cached(data: bytes, d: int) -> tuple[np.ndarray, np.ndarray]:
+    padded = np.pad(np.frombuffer(data, dtype=np.int64).reshape(-1, d), ((0, 0), (3 - d, 0)))
+    keys, inverse = np.unique(padded[:, :2], axis=0, return_inverse=True)
+    widths = np.zeros(len(keys), dtype=np.int64)
+    np.maximum.at(widths, inverse.ravel(), np.abs(padded[:, 2]))
+    return np.ascontiguousarray(keys, dtype=np.int64), widths
+
+
+def _dilated(sub: np.ndarray, ball: np.ndarray, lib: ctypes.CDLL | None = None) -> np.ndarray:
     """`sub` dilated by the grid offsets `ball` (symmetric, as `_ball_offsets`), within `sub`'s box: the
-    dilations along the first axis (by each half-width the ball has), shifted along the others and joined."""
+    dilations along the first axis (by each half-width the ball has), shifted along the others and joined;
+    with `lib` (`_native`), `bp_dilate` widens the runs of each row along the last axis instead."""
+    if lib is not None:
+        keys, widths = _rows(ball)
+        out = np.zeros(sub.shape, dtype=bool)
+        shape = (1,) * (3 - sub.ndim) + sub.shape
+        lib.bp_dilate(*shape, np.ascontiguousarray(sub).ctypes.data, len(widths), keys.ctypes.data,
+                      widths.ctypes.data, out.ctypes.data)
+        return out
     widths: dict[tuple[int, ...], int] = {}
     for o in ball:
         key = tuple(int(x) for x in o[1:])
@@ -416,11 +457,12 @@ class Scan:
     def __init__(self, origin, units, lines, n_az: int, ranges, radius: float, half: float, noise: float):
         self.origin, self.units, self.lines, self.n_az = origin, units, lines, n_az
         self.ranges, self.radius, self.half, self.noise = ranges, radius, half, noise
-        limit = np.asarray(ranges, dtype=np.float64) - (_NOISE_SIGMAS * noise + _ROUNDING)
-        limit = np.where(np.isfinite(limit), limit, -np.inf).reshape(-1, n_az)  # (lines, azimuths)
+        raw = np.asarray(ranges, dtype=np.float64) - (_NOISE_SIGMAS * noise + _ROUNDING)
+        limit = np.where(np.isfinite(raw), raw, -np.inf).reshape(-1, n_az)  # (lines, azimuths)
         self.any = bool(np.isfinite(limit).any()) and radius > half
-        self._limit = limit
+        self._raw, self._limit = raw, limit
         self._table: np.ndarray | None = None  # built on the first `maybe`
+        self._native: tuple | None = None  # `regions.c`'s arguments, on the first native clear
         self._tops = limit.max(axis=1)
         self.top = float(self._tops.max())  # the longest return's limit (m; -inf: none)
 
@@ -438,6 +480,24 @@ class Scan:
                 table[k, :, 2 * n - w:] = table[k - 1, :, 2 * n - w:]  # (windows past the end: never read)
             self._table = table
         return self._table
+
+    def native(self, lib: ctypes.CDLL) -> tuple:
+        """`bp_clear`'s arguments from the scan: the integers (dims, azimuths, lines, bins) and the pointers to
+        the origin, the rays' units, the lines' elevations, the limits (`blocked_cells`'s, inf where no
+        return) and, per pseudo-azimuth bin (`_bin_rays`), the square of the longest limit plus two radii
+        among the rays a point in the bin may test (-1: none)."""
+        if self._native is None:
+            d = len(self.units[0])
+            rays = _bin_rays(self.n_az)
+            reach2 = np.empty(len(rays))
+            top = self._limit[0] if len(self._limit) == 1 else self._limit.max(axis=0)
+            lib.bp_reach2(len(rays), rays.shape[1], rays.ctypes.data, np.ascontiguousarray(top).ctypes.data,
+                          self.radius, reach2.ctypes.data)
+            arrays = (np.ascontiguousarray(self.origin[:d], dtype=np.float64),
+                      np.ascontiguousarray(self.units, dtype=np.float64),
+                      np.ascontiguousarray(self.lines, dtype=np.float64), np.ascontiguousarray(self._raw), reach2)
+            self._native = (d, self.n_az, len(self.lines), len(reach2), arrays, [x.ctypes.data for x in arrays])
+        return self._native
 
     def blocked(self, points: np.ndarray) -> np.ndarray:
         return blocked_cells(points, self.origin, self.units, self.lines, self.n_az, self.ranges, self.radius,
@@ -510,3 +570,112 @@ def blocked_cells(points: np.ndarray, origin: np.ndarray, units: np.ndarray, lin
     limit = (ranges - (_NOISE_SIGMAS * noise + _ROUNDING))[ray]  # inf where no return: tests nothing
     hit = (along - half > radius) & (perp < radius) & (entry < limit) & np.isfinite(limit)
     return hit.any(axis=1)
+
+
+@functools.lru_cache(maxsize=8)
+def _bin_rays(n_az: int) -> np.ndarray:
+    """Per bin of `regions.c`'s pseudo-azimuth (the diamond angle p in [0, 4), `_BINS` bins a ray), the
+    azimuths (bins, k) a point in it may test: those within two of the bin's bearings (one for the rays
+    `blocked_cells` tests beside the nearest, one for rounding)."""
+    bins = _BINS * n_az
+    p = np.arange(bins + 1) * (4 / bins)
+    x = np.where(p <= 2, 1 - p, p - 3)  # the direction at each bin's edge
+    y = np.where(p <= 1, p, np.where(p <= 3, 2 - p, p - 4))
+    bearing = np.arctan2(y, x) % (2 * math.pi)
+    bearing[-1] = 2 * math.pi
+    width = 2 * math.pi / n_az
+    first = np.floor(bearing[:-1] / width).astype(np.int64) - 2
+    last = np.ceil(bearing[1:] / width).astype(np.int64) + 2
+    rays = first[:, None] + np.arange(int((last - first).max()) + 1)[None, :]
+    return np.minimum(rays, last[:, None]) % n_az
+
+
+@functools.lru_cache(maxsize=64)
+def _ball_padded(d: int, step: float, reach: float) -> np.ndarray:
+    """`_ball_offsets`, the farthest first, over 3 axes (a leading 0 in 2D), contiguous: `bp_clear`'s ball."""
+    ball = _ball_offsets_cached(d, step, reach)
+    ball = ball[np.argsort(-(ball * ball).sum(axis=1), kind="stable")]
+    return np.ascontiguousarray(np.pad(ball, ((0, 0), (3 - d, 0))), dtype=np.int64)
+
+
+def _cleared_native(lib: ctypes.CDLL, cells: np.ndarray, step: float, scan: Scan, reach: float, lo: np.ndarray,
+                    hi: np.ndarray) -> np.ndarray:
+    """`Region._cleared` by `bp_clear`: the grid indices (n, d) of the centres of `cells` in the window [lo, hi)
+    that `scan` clears (the undecided ones tested with `blocked_cells`)."""
+    d = cells.ndim
+    dims, n_az, n_lines, n_bins, _, ptrs = scan.native(lib)
+    ball = _ball_padded(d, step, math.ceil(reach * 1e9) / 1e9)
+    pad = 3 - d
+    m = np.abs(ball).max(axis=0)
+    geo = np.array([1] * pad + list(cells.shape) + [0] * pad + list(lo) + [1] * pad + list(hi) + list(m) + [0],
+                   dtype=np.int64)  # the grid's shape, the window's corners, the ball's extent; how many undecided
+    size = np.prod(geo[6:9] - geo[3:6])
+    memo = np.zeros(int(np.prod(geo[6:9] - geo[3:6] + 2 * m)), dtype=np.uint8)
+    out = np.empty(2 * int(size), dtype=np.int64)
+    n = lib.bp_clear(dims, n_az, n_lines, n_bins, *ptrs, scan.radius, scan.half, 2 * math.pi / n_az, _TIE, step,
+                     cells.ctypes.data, geo.ctypes.data, ball.ctypes.data, len(ball), memo.ctypes.data,
+                     out.ctypes.data)
+    gone = np.stack(np.unravel_index(out[:n], cells.shape), axis=1)
+    if geo[12]:
+        pts = np.stack(np.unravel_index(out[size: size + geo[12]], cells.shape), axis=1)
+        g = pts[:, None, :] + ball[None, :, pad:]
+        ok = np.all((g >= 0) & (g < np.array(cells.shape)), axis=2)
+        ok[ok] = scan.blocked((g[ok] + 0.5) * step)
+        gone = np.concatenate([gone, pts[ok.all(axis=1)]])
+    return gone
+
+
+_SOURCE = Path(__file__).with_name("regions.c")
+
+
+def _open(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    lib.bp_clear.argtypes = ([ctypes.c_int64] * 4 + [ctypes.c_void_p] * 5 + [ctypes.c_double] * 5
+                             + [ctypes.c_void_p] * 3 + [ctypes.c_int64] + [ctypes.c_void_p] * 2)
+    lib.bp_clear.restype = ctypes.c_int64
+    lib.bp_reach2.argtypes = [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 2 + [ctypes.c_double, ctypes.c_void_p]
+    lib.bp_reach2.restype = None
+    lib.bp_dilate.argtypes = [ctypes.c_int64] * 3 + [ctypes.c_void_p, ctypes.c_int64] + [ctypes.c_void_p] * 3
+    lib.bp_dilate.restype = None
+    return lib
+
+
+@functools.cache
+def _native() -> ctypes.CDLL | None:
+    """`regions.c`, built on first use (`bpverify.native`), if it clears and dilates test regions exactly as
+    the arrays do; else None (the arrays)."""
+    tag = hashlib.sha256(_SOURCE.read_bytes() + sys.platform.encode()).hexdigest()[:16]
+    lib = built(f"regions-{tag}.so", lambda path: compile_c(_SOURCE, path, ["-std=gnu99", "-ffp-contract=off"]),
+                _open)
+    return lib if lib is not None and _agrees(lib) else None
+
+
+def _agrees(lib: ctypes.CDLL) -> bool:
+    """Whether `lib` clears and dilates random regions under test scans as the arrays do."""
+    from .sensors import Lidar
+
+    rng = np.random.default_rng(0)
+    for dims in (2, 3):
+        occ = np.zeros((6, 6) if dims == 2 else (6, 6, 3), dtype=bool)
+        occ[4, 1:5] = True
+        lidar = Lidar(180, 5.0, 0.01, 0.2, elevations=(0.0,) if dims == 2 else tuple(np.linspace(-0.6, 0.6, 13)))
+        step = 1.0 / (25 if dims == 2 else 20)
+        for _ in range(4 - dims):
+            origin = np.array([2.5, 2.5, 1.5]) + rng.uniform(-0.4, 0.4, 3)
+            ranges = lidar.scan(origin, occ, 1.0, np.array([[4.0, 2.0, 1.6]]), np.array([0.12]), rng)
+            units = lidar.directions[:, :dims] / np.linalg.norm(lidar.directions[:, :dims], axis=1)[:, None]
+            lines = np.arcsin(np.clip(lidar.directions[:: lidar.n_rays, 2], -1.0, 1.0))
+            centre = np.append(rng.uniform(1.5, 3.0, 2), 1.5)[:dims]
+            reg = Region(occ.shape, step, centre, rng.uniform(0.2, 0.3) / (dims - 1))
+            scan = Scan(origin, units, lines, lidar.n_rays, ranges, 0.12, reg.half, 0.01)
+            lo, hi = reg._span
+            reach = reg.half * rng.uniform(1.5, 4.0)
+            want = reg._cleared(scan, reach, lo, hi)
+            got = _cleared_native(lib, reg.cells, step, scan, reach, lo, hi)
+            if len(want) != len(got) or (len(want) and (np.unique(want, axis=0) != np.unique(got, axis=0)).any()):
+                return False
+            ball = _ball_offsets(dims, step, reach)
+            sub = reg._box(reach + step)[1]
+            if not np.array_equal(_dilated(sub, ball), _dilated(sub, ball, lib)):
+                return False
+    return True
