@@ -2,12 +2,13 @@
 the obstacles through the lidar (dropout, noise, occlusion) against flights on the ground truth."""
 
 import math
+import shutil
 
 import numpy as np
 import pytest
 from helpers import ROOT, SMALL_NAV_MODEL
 
-from bpverify.runtime import perception
+from bpverify.runtime import perception, regions
 from bpverify.runtime.mission import MissionConfig, fly, load_mission
 from bpverify.runtime.perception import ObstacleTracker, line_fit_error
 from bpverify.runtime.sensors import Lidar
@@ -188,14 +189,21 @@ def _reference_clear(cells, step, half, slack, allowance, scan):
     return cells & ~(gap > reach)
 
 
+@pytest.mark.parametrize("native", [True, False])
 @pytest.mark.parametrize("dims", [2, 3])
-def test_a_regions_clear_and_growth_are_the_distance_transforms(dims):
-    """`Region.clear` (tiles the scan may reach, the blocked candidates' balls) removes exactly the centres the
-    distance transform over the whole grid does, and `Region.grow`'s dilation (shifts along the ball's rows)
-    sets exactly the cells within the dilation radius of a point, for random regions and scans."""
+def test_a_regions_clear_and_growth_are_the_distance_transforms(dims, native, monkeypatch):
+    """`Region.clear` (`regions.c`, or the arrays: tiles the scan may reach, the blocked candidates' balls)
+    removes exactly the centres the distance transform over the whole grid does, and `Region.grow`'s dilation
+    (runs widened along rows, or shifts along the ball's rows) sets exactly the cells within the dilation
+    radius of a point, for random regions and scans."""
     from scipy import ndimage
 
     from bpverify.runtime.regions import Region
+
+    if native:
+        _compiled_regions()
+    else:
+        monkeypatch.setattr(regions, "_native", lambda: None)
 
     rng = np.random.default_rng(10 + dims)
     cleared = 0
@@ -219,6 +227,70 @@ def test_a_regions_clear_and_growth_are_the_distance_transforms(dims):
         assert reg.slack == reg.half
         assert (reg.cells == (ndimage.distance_transform_edt(~want, sampling=step) <= radius)).all()
     assert cleared > 0
+
+
+def _compiled_regions():
+    lib = regions._native()
+    if lib is None:
+        assert not shutil.which("cc") and not shutil.which("gcc"), "regions.c did not build or disagrees on load"
+        pytest.skip("no C compiler: the arrays clear and dilate")
+    return lib
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_the_compiled_clear_rules_out_no_blocked_point(dims):
+    """`regions.c`'s cheap tests (the longest reach per pseudo-azimuth bin, for a point and for a row's
+    segment) drop only points `blocked_cells` refuses: with every cell a centre and a ball of one point, the
+    centres it clears are exactly the blocked grid points of the window."""
+    lib = _compiled_regions()
+    rng = np.random.default_rng(40 + dims)
+    for trial in range(3):
+        occ, scan, step = _world_and_scan(dims, rng, noise=0.01 * (trial % 2), dropout=0.2 * (trial % 2))
+        shape = (250, 250) if dims == 2 else (80, 80, 60)
+        at = np.floor(scan.origin[:dims] / step).astype(int)
+        lo = [0] * dims if dims == 2 else np.maximum(at - 25, 0).tolist()
+        hi = list(shape) if dims == 2 else np.minimum(at + 25, shape).tolist()
+        idx = np.argwhere(np.ones(tuple(b - a for a, b in zip(lo, hi, strict=True)), dtype=bool)) + lo
+        want = np.ravel_multi_index(tuple(idx[scan.blocked((idx + 0.5) * step)].T), shape)
+        got = regions._cleared_native(lib, np.ones(shape, dtype=bool), step, scan, step / 4, lo, hi)
+        assert len(want) > 1000
+        assert np.array_equal(np.sort(got), want)
+
+
+@pytest.mark.parametrize("tie", [regions._TIE, 0.2, 0.5])
+@pytest.mark.parametrize("dims", [2, 3])
+def test_the_compiled_clear_is_the_arrays_bit_for_bit(dims, tie, monkeypatch):
+    """`regions.c` clears the centres the arrays (`Region._cleared`) do, on random regions and scans; a point
+    whose bearing or elevation is within `_TIE` of a tie is left to `blocked_cells`, and with wider ties
+    (0.5: every point that passes the cheap test) the outcome is the same."""
+    from bpverify.runtime.regions import Region
+
+    lib = _compiled_regions()
+    monkeypatch.setattr(regions, "_TIE", tie)
+    rng = np.random.default_rng(50 + dims)
+    cleared = 0
+    for trial in range(6 if dims == 2 else 3):
+        occ, scan, step = _world_and_scan(dims, rng, noise=0.01 * (trial % 2), dropout=0.2 * (trial % 2))
+        extent = np.array(occ.shape, dtype=np.float64) if dims == 2 else np.array([4.0, 4.0, 3.0])
+        radius = rng.uniform(0.3, 1.0) if dims == 2 else rng.uniform(0.2, 0.5)
+        reg = Region(extent, step, np.append(rng.uniform(1.5, 3.5, 2), 1.5)[:dims], radius)
+        reg.grow(rng.uniform(0.0, 0.1))
+        reach = reg.slack + float(rng.choice([0.0, 0.05])) + reg.half
+        lo, hi = (x.tolist() for x in reg._span)
+        want = np.sort(reg._cleared(scan, reach, lo, hi))
+        assert np.array_equal(np.sort(regions._cleared_native(lib, reg.cells, step, scan, reach, lo, hi)), want)
+        cleared += len(want)
+    assert cleared > 0
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_the_compiled_dilation_is_the_arrays(dims):
+    lib = _compiled_regions()
+    rng = np.random.default_rng(60 + dims)
+    for _ in range(30):
+        sub = rng.random(tuple(rng.integers(1, 40 if dims == 2 else 15, dims))) < rng.uniform(0.0, 0.3)
+        ball = regions._ball_offsets(dims, 0.04, rng.uniform(0.0, 0.3))
+        assert np.array_equal(regions._dilated(sub, ball, lib), regions._dilated(sub, ball))
 
 
 @pytest.mark.parametrize("dims", [2, 3])

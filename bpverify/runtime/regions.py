@@ -147,13 +147,15 @@ class Region:
         """Whether the ball of `radius` around `centre` meets the region."""
         q = np.asarray(centre, dtype=np.float64)[: self.dims]
         r = self.slack + radius + 1e-9
-        lo = np.maximum(np.floor((q - r) / self.step).astype(int), self._span[0])
-        hi = np.minimum(np.floor((q + r) / self.step).astype(int) + 1, self._span[1])
-        if np.any(hi <= lo):
+        lo = [max(math.floor((x - r) / self.step), int(a)) for x, a in zip(q.tolist(), self._span[0], strict=True)]
+        hi = [min(math.floor((x + r) / self.step) + 1, int(b)) for x, b in zip(q.tolist(), self._span[1], strict=True)]
+        if any(b <= a for a, b in zip(lo, hi, strict=True)):
             return False
-        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
-        idx = np.argwhere(self.cells[box])
-        return len(idx) > 0 and float(np.min(np.linalg.norm((idx + lo + 0.5) * self.step - q, axis=1))) <= r
+        sub = self.cells[tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))]
+        if not sub.any():
+            return False
+        gap = np.linalg.norm((np.argwhere(sub) + np.array(lo) + 0.5) * self.step - q, axis=1)
+        return float(np.min(gap)) <= r
 
     def bound(self, near=None, within: float = math.inf) -> tuple[np.ndarray, float]:
         """A ball (centre, radius) holding the region; with `near`, only its part within `within` of `near`
@@ -185,32 +187,34 @@ class Region:
         (a cleared centre is blocked itself); `regions.c` tests them one by one (`_native`), else `_cleared`
         does with arrays."""
         span_lo, span_hi = self._span
-        if np.any(span_hi <= span_lo) or not scan.any:
+        if not scan.any or np.any(span_hi <= span_lo):
             return
         reach = self.slack + allowance + self.half
-        far = scan.top + 2 * scan.radius
-        lo = np.maximum(span_lo, np.floor((scan.origin[: self.dims] - far) / self.step).astype(int))
-        hi = np.minimum(span_hi, np.floor((scan.origin[: self.dims] + far) / self.step).astype(int) + 1)
-        if np.any(hi <= lo):
+        far, o = scan.top + 2 * scan.radius, scan.origin.tolist()
+        lo = [max(int(a), math.floor((o[k] - far) / self.step)) for k, a in enumerate(span_lo)]
+        hi = [min(int(b), math.floor((o[k] + far) / self.step) + 1) for k, b in enumerate(span_hi)]
+        if any(b <= a for a, b in zip(lo, hi, strict=True)):
             return
         lib = _native()
-        gone = self._cleared(scan, reach, lo, hi) if lib is None else _cleared_native(lib, self.cells, self.step,
+        flat = self._cleared(scan, reach, lo, hi) if lib is None else _cleared_native(lib, self.cells, self.step,
                                                                                          scan, reach, lo, hi)
-        if not len(gone):
+        if not len(flat):
             return
-        self.cells[tuple(gone.T)] = False
+        gone = np.unravel_index(flat, self.shape)
+        self.cells[gone] = False
         self._points = None
-        if np.any((gone == span_lo) | (gone == span_hi - 1)):  # the bounding box may shrink
-            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))
+        if any(np.any((g == a) | (g == b - 1)) for g, a, b in zip(gone, span_lo, span_hi, strict=True)):
+            self._changed(tuple(slice(int(x), int(y)) for x, y in zip(span_lo, span_hi, strict=True)))  # may shrink
 
-    def _cleared(self, scan: Scan, reach: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """The grid indices (n, d) of the centres in the window [lo, hi) that `scan` clears, with arrays: tiles
+    def _cleared(self, scan: Scan, reach: float, lo: list[int], hi: list[int]) -> np.ndarray:
+        """The flat indices of the centres in the window [lo, hi) that `scan` clears, with arrays: tiles
         of `_TILES` cells that hold points and that `Scan.maybe` does not rule out give the candidates, the
         candidates that are blocked themselves the centres to test, and only the tiles around those are tested
         for the balls of `reach`. The outcome is the same as testing every grid point near the region
         (`Scan.maybe` only drops what `blocked` would refuse)."""
         T, d, step = _TILES[self.dims], self.dims, self.step
-        none = np.zeros((0, d), dtype=int)
+        lo, hi = np.array(lo), np.array(hi)
+        none = np.zeros(0, dtype=np.int64)
         grid = np.array(self.shape)
         span = (T - 1) / 2 * step * math.sqrt(d)  # a tile's grid points lie within this of its centre
         inner = _inner(T, d)
@@ -272,7 +276,7 @@ class Region:
         chunk = max(1, 2_000_000 // len(offs))
         for i in range(0, len(pts), chunk):
             cleared[i: i + chunk] = fr[flat[i: i + chunk, None] + offs[None, :]].all(axis=1)
-        return pts[cleared] + a
+        return np.ravel_multi_index(tuple((pts[cleared] + a).T), self.shape)
 
     def reset(self, centre, radius: float) -> None:
         """A detection: the centre is within `radius` of `centre` (and still in the region): the grid points
@@ -463,6 +467,7 @@ class Scan:
         self._raw, self._limit = raw, limit
         self._table: np.ndarray | None = None  # built on the first `maybe`
         self._native: tuple | None = None  # `regions.c`'s arguments, on the first native clear
+        self._keep: tuple = ()  # the arrays they point to
         self._tops = limit.max(axis=1)
         self.top = float(self._tops.max())  # the longest return's limit (m; -inf: none)
 
@@ -496,7 +501,8 @@ class Scan:
             arrays = (np.ascontiguousarray(self.origin[:d], dtype=np.float64),
                       np.ascontiguousarray(self.units, dtype=np.float64),
                       np.ascontiguousarray(self.lines, dtype=np.float64), np.ascontiguousarray(self._raw), reach2)
-            self._native = (d, self.n_az, len(self.lines), len(reach2), arrays, [x.ctypes.data for x in arrays])
+            self._keep = arrays
+            self._native = (d, self.n_az, len(self.lines), len(reach2), [x.ctypes.data for x in arrays])
         return self._native
 
     def blocked(self, points: np.ndarray) -> np.ndarray:
@@ -591,38 +597,38 @@ def _bin_rays(n_az: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _ball_padded(d: int, step: float, reach: float) -> np.ndarray:
-    """`_ball_offsets`, the farthest first, over 3 axes (a leading 0 in 2D), contiguous: `bp_clear`'s ball."""
+def _ball_padded(d: int, step: float, reach: float) -> tuple[np.ndarray, list[int]]:
+    """`_ball_offsets`, the farthest first, over 3 axes (a leading 0 in 2D), contiguous: `bp_clear`'s ball; and
+    its extent per axis."""
     ball = _ball_offsets_cached(d, step, reach)
     ball = ball[np.argsort(-(ball * ball).sum(axis=1), kind="stable")]
-    return np.ascontiguousarray(np.pad(ball, ((0, 0), (3 - d, 0))), dtype=np.int64)
+    ball = np.ascontiguousarray(np.pad(ball, ((0, 0), (3 - d, 0))), dtype=np.int64)
+    return ball, np.abs(ball).max(axis=0).tolist()
 
 
-def _cleared_native(lib: ctypes.CDLL, cells: np.ndarray, step: float, scan: Scan, reach: float, lo: np.ndarray,
-                    hi: np.ndarray) -> np.ndarray:
-    """`Region._cleared` by `bp_clear`: the grid indices (n, d) of the centres of `cells` in the window [lo, hi)
-    that `scan` clears (the undecided ones tested with `blocked_cells`)."""
-    d = cells.ndim
-    dims, n_az, n_lines, n_bins, _, ptrs = scan.native(lib)
-    ball = _ball_padded(d, step, math.ceil(reach * 1e9) / 1e9)
-    pad = 3 - d
-    m = np.abs(ball).max(axis=0)
-    geo = np.array([1] * pad + list(cells.shape) + [0] * pad + list(lo) + [1] * pad + list(hi) + list(m) + [0],
-                   dtype=np.int64)  # the grid's shape, the window's corners, the ball's extent; how many undecided
-    size = np.prod(geo[6:9] - geo[3:6])
-    memo = np.zeros(int(np.prod(geo[6:9] - geo[3:6] + 2 * m)), dtype=np.uint8)
-    out = np.empty(2 * int(size), dtype=np.int64)
+def _cleared_native(lib: ctypes.CDLL, cells: np.ndarray, step: float, scan: Scan, reach: float, lo: list[int],
+                    hi: list[int]) -> np.ndarray:
+    """`Region._cleared` by `bp_clear`: the flat indices of the centres of `cells` in the window [lo, hi) that
+    `scan` clears (the undecided ones tested with `blocked_cells`)."""
+    d, pad = cells.ndim, 3 - cells.ndim
+    dims, n_az, n_lines, n_bins, ptrs = scan.native(lib)
+    ball, m = _ball_padded(d, step, math.ceil(reach * 1e9) / 1e9)
+    lo3, hi3 = [0] * pad + lo, [1] * pad + hi
+    # the grid's shape, the window's corners, the ball's extent; (out) how many undecided
+    geo = np.array([1] * pad + list(cells.shape) + lo3 + hi3 + m + [0], dtype=np.int64)
+    size = math.prod(b - a for a, b in zip(lo3, hi3, strict=True))
+    memo = np.zeros(math.prod(b - a + 2 * e for a, b, e in zip(lo3, hi3, m, strict=True)), dtype=np.uint8)
+    out = np.empty(2 * size, dtype=np.int64)
     n = lib.bp_clear(dims, n_az, n_lines, n_bins, *ptrs, scan.radius, scan.half, 2 * math.pi / n_az, _TIE, step,
                      cells.ctypes.data, geo.ctypes.data, ball.ctypes.data, len(ball), memo.ctypes.data,
                      out.ctypes.data)
-    gone = np.stack(np.unravel_index(out[:n], cells.shape), axis=1)
-    if geo[12]:
-        pts = np.stack(np.unravel_index(out[size: size + geo[12]], cells.shape), axis=1)
-        g = pts[:, None, :] + ball[None, :, pad:]
-        ok = np.all((g >= 0) & (g < np.array(cells.shape)), axis=2)
-        ok[ok] = scan.blocked((g[ok] + 0.5) * step)
-        gone = np.concatenate([gone, pts[ok.all(axis=1)]])
-    return gone
+    if not geo[12]:
+        return out[:n]
+    pts = np.stack(np.unravel_index(out[size: size + geo[12]], cells.shape), axis=1)
+    g = pts[:, None, :] + ball[None, :, pad:]
+    ok = np.all((g >= 0) & (g < np.array(cells.shape)), axis=2)
+    ok[ok] = scan.blocked((g[ok] + 0.5) * step)
+    return np.concatenate([out[:n], np.ravel_multi_index(tuple(pts[ok.all(axis=1)].T), cells.shape)])
 
 
 _SOURCE = Path(__file__).with_name("regions.c")
@@ -668,11 +674,16 @@ def _agrees(lib: ctypes.CDLL) -> bool:
             centre = np.append(rng.uniform(1.5, 3.0, 2), 1.5)[:dims]
             reg = Region(occ.shape, step, centre, rng.uniform(0.2, 0.3) / (dims - 1))
             scan = Scan(origin, units, lines, lidar.n_rays, ranges, 0.12, reg.half, 0.01)
-            lo, hi = reg._span
+            if dims == 2:  # a ball of one point: every blocked point of a full window cleared
+                idx = np.argwhere(np.ones((100, 100), dtype=bool)) + 25
+                want = np.ravel_multi_index(tuple(idx[scan.blocked((idx + 0.5) * step)].T), reg.shape)
+                got = _cleared_native(lib, np.ones(reg.shape, dtype=bool), step, scan, step / 4, [25, 25], [125, 125])
+                if not np.array_equal(np.sort(got), want):
+                    return False
+            lo, hi = (x.tolist() for x in reg._span)
             reach = reg.half * rng.uniform(1.5, 4.0)
             want = reg._cleared(scan, reach, lo, hi)
-            got = _cleared_native(lib, reg.cells, step, scan, reach, lo, hi)
-            if len(want) != len(got) or (len(want) and (np.unique(want, axis=0) != np.unique(got, axis=0)).any()):
+            if not np.array_equal(np.sort(want), np.sort(_cleared_native(lib, reg.cells, step, scan, reach, lo, hi))):
                 return False
             ball = _ball_offsets(dims, step, reach)
             sub = reg._box(reach + step)[1]
