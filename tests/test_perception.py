@@ -284,6 +284,28 @@ def test_the_compiled_clear_is_the_arrays_bit_for_bit(dims, tie, monkeypatch):
 
 
 @pytest.mark.parametrize("dims", [2, 3])
+def test_meets_is_the_nearest_point_within_the_slack_and_radius(dims):
+    """`Region.meets` (a set cell under the centre first, then the points in the ball's box) against the
+    distance to every point of the region."""
+    from bpverify.runtime.regions import Region
+
+    rng = np.random.default_rng(70 + dims)
+    step = 1.0 / (25 if dims == 2 else 20)
+    answers = set()
+    for _ in range(4):
+        reg = Region([4.0] * dims, step, rng.uniform(1.0, 3.0, dims), rng.uniform(0.1, 0.6))
+        reg.grow(rng.uniform(0.0, 0.1))
+        for _ in range(200):
+            p = reg.points()
+            q = p[rng.integers(len(p))] + rng.normal(0.0, 0.15, dims)  # near the region's edge as well
+            radius = float(rng.choice([0.0, rng.uniform(0.0, 0.2)]))
+            want = float(np.linalg.norm(reg.points() - q, axis=1).min()) <= reg.slack + radius + 1e-9
+            assert reg.meets(q, radius) == want
+            answers.add(want)
+    assert answers == {True, False}
+
+
+@pytest.mark.parametrize("dims", [2, 3])
 def test_the_compiled_dilation_is_the_arrays(dims):
     lib = _compiled_regions()
     rng = np.random.default_rng(60 + dims)

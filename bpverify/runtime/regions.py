@@ -147,6 +147,10 @@ class Region:
         """Whether the ball of `radius` around `centre` meets the region."""
         q = np.asarray(centre, dtype=np.float64)[: self.dims]
         r = self.slack + radius + 1e-9
+        # the point of q's cell is within h <= slack of q, so within r: when it is set, the ball meets the region
+        at = [math.floor(x / self.step) for x in q.tolist()]
+        if all(0 <= a < n for a, n in zip(at, self.shape, strict=True)) and self.cells[tuple(at)]:
+            return True
         lo = [max(math.floor((x - r) / self.step), int(a)) for x, a in zip(q.tolist(), self._span[0], strict=True)]
         hi = [min(math.floor((x + r) / self.step) + 1, int(b)) for x, b in zip(q.tolist(), self._span[1], strict=True)]
         if any(b <= a for a, b in zip(lo, hi, strict=True)):
