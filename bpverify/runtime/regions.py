@@ -22,6 +22,16 @@ have their whole ball tested. The dilation is the union of the points shifted al
 the region's box; `reset` reads the old points on the new ball's window only. Each gives the same cells as
 the distance transform over the whole grid that defines it (tests/test_perception.py checks both).
 
+`regions.c` (built on first use, like `sensors`' cast, and used only if it clears and dilates test regions
+exactly as the arrays do) does the same in loops: `bp_clear` visits the region's points within the longest
+return, one by one, and tests a point's ball only once the point is blocked, stopping at the first free
+grid point of the ball (each grid point tested once per clear); `bp_dilate` widens the runs of set cells of
+each row. Its `blocked` is `blocked_cells`'s arithmetic, and leaves to numpy the points whose bearing or
+elevation is within `_TIE` of a tie (atan2 may differ by ulps between libraries). Before it, a necessary
+test per point and per segment of a row (a blocked point is within ``limit + 2 (radius - h)`` of the origin
+for one of the rays it tests): the longest such reach per bin of a pseudo-azimuth, once per scan
+(`Scan.native`) for all regions.
+
 The world's box bounds it, and the map's static cells: a body never overlaps one (the obstacles fly at
 their level through free space, as the simulator's routes, roams and deviations do), so the points within
 the body's radius of a static cell, less h, are never in a region (`free_centres`; each dilation and reset
