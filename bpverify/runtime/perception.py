@@ -101,12 +101,19 @@ class ObstacleTracker:
         self.speeds = [float(v) for v in speeds]
         self.noise, self.allowance = float(noise), float(allowance)
         self.tracks = [Track(np.asarray(s, dtype=np.float64).copy(), 0.0, 0.0) for s in starts]
-        # a ray with no return: nothing within the lidar's range when it loses no return (dropout 0), else
-        # nothing known (a lost return and an empty ray look the same)
-        self.silent = float(lidar.max_range) if lidar.dropout == 0 else None
         extent = np.array(known.shape) * self.cell
         step = self.cell / (25 if self.dims == 2 else 20)
         self.regions = [Region(extent, step, s, 0.0) for s in starts]
+        # a ray with no return: nothing within the lidar's range when it loses no return (dropout 0), else
+        # nothing known (a lost return and an empty ray look the same); counted only as far as a centre's ball
+        # (of at least h, wider than the w = radius - h that `blocked_cells` grants around a ray) could be
+        # certified at all: where half the gap between neighbouring rays, in azimuth and between the closest
+        # scan lines, is below w; twice that, for margin
+        self.silent = None
+        if lidar.dropout == 0:
+            w = self.radius - self.regions[0].half if self.regions else 0.0
+            gap = max([2 * math.pi / self.n_az] + ([float(np.diff(self.lines).min())] if len(self.lines) > 1 else []))
+            self.silent = min(float(lidar.max_range), 2 * w / math.sin(gap / 2)) if w > 0 else None
         clearance = self.radius - self.regions[0].half if self.regions else 0.0
         if 0 < clearance < self.cell:  # no centre where the body would overlap the map's static cells
             free = np.ones(self.regions[0].shape, dtype=bool)
