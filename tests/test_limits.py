@@ -65,7 +65,9 @@ def files(tmp_path):
                                                 ("loop_compile.py", "compiling", ())])
 def test_max_seconds_covers_loading(files, startup, name, doing, lines):
     code, res, err, wall = cli(files, files / name, files / "good.py", "--max-seconds", "1")
-    assert code == 2 and wall < 2.5 + startup, (wall, err)
+    # the limit and a second past it, the good model's check and Python's start: all slower on a loaded
+    # machine by about what the start is (3.13 s against 2.5 + 0.61 in a clean-clone CI run at load 3)
+    assert code == 2 and wall < 2.5 + 1.5 * startup, (wall, err)
     assert "Traceback" not in err
     bad, good = res
     wheres = [f"{files / name}:{line}" for line in lines] or [str(files / name)]  # the loop's line

@@ -719,7 +719,6 @@ class _Flight:
         self.logic = 0.0  # CPU seconds in the navigation logic
         self.alarm: Alarm | None = None
         self.notices: list[tuple[float, str, str]] = []
-        self.shielded = 0  # UAV actions taken instead of the strategy's choice (`_shield`)
         self.collision: dict | None = None
         self.min_clearance = math.inf
         self.top_speed = self.top_accel = 0.0  # the true vehicle's, over every sample
@@ -1019,34 +1018,32 @@ class _Flight:
             threat = self._move_threat(ev) if movement else None
             if movement and threat is None:
                 if first is not None:
-                    self.shielded += 1
-                    self.notices.append((self.port.time, "shield", f"{ev} instead of {first[0]}: {first[1]}"))
+                    self.notices.append((self.port.time, "shield", f"{ev} instead of {first[0]}: {first[2]}"))
                 return e
             if first is None:
-                first = (ev, threat)
+                first = (ev, *threat)
             if not self.modelled:  # the conventional navigator's choice is its own: no other is proved safe
                 break
             skipped |= 1 << e
             e = self.engine.choose(self.state, skipped)
-        ev, threat = first
-        self._raise("obstacle-track", threat, f"obstacle {threat.split()[1]} follows its modelled route at its "
-                                              f"world's speed", str(ev))
+        ev, k, why = first
+        self._raise("obstacle-track", why, f"obstacle {k} follows its modelled route at its world's speed", str(ev))
         return None
 
-    def _move_threat(self, ev: Event) -> str | None:
-        """Why a centre the lidar leaves possible outside an obstacle's modelled cells could meet the move (or
-        hover) `ev` if it started now (within the move, its braking and the descent after it); None if none
-        could."""
+    def _move_threat(self, ev: Event) -> tuple[int, str] | None:
+        """Which obstacle, and why, a centre the lidar leaves possible outside its modelled cells could meet
+        the move (or hover) `ev` if it started now (within the move, its braking and the descent after it);
+        None if none could."""
         move = (self.cell, tuple(ev.data[-1]))
         t = self.port.time
         for tr in self.tracks:
             excess, seen, gap = self._threat(tr, t, move, self.period + self.brake)
             if excess > 0:
                 at = f"({', '.join(f'{x:.2f}' for x in seen[0][:self.world.dims])})"
-                return (f"obstacle {tr.k} may be at {at} (the lidar leaves it possible there), outside the cells "
-                        f"the model lets it sweep, {gap:.2f} m from the move {ev} about to start: within the "
-                        f"fail-safe's {self._horizon(self.period + self.brake):.1f} s it could reach "
-                        f"{excess:.2f} m into it")
+                return tr.k, (f"obstacle {tr.k} may be at {at} (the lidar leaves it possible there), outside the "
+                              f"cells the model lets it sweep, {gap:.2f} m from the move {ev} about to start: "
+                              f"within the fail-safe's {self._horizon(self.period + self.brake):.1f} s it could "
+                              f"reach {excess:.2f} m into it")
         return None
 
     def _horizon(self, ahead: float | None = None) -> float:
