@@ -99,27 +99,10 @@ def pair():
         x = v
     return get, put
 ''',
-    "nonlocal-deleted-and-rebound": '''
-def pair():
-    x = (0,)
-    def get():
-        return x
-    def put(v):
-        nonlocal x
-        del x
-        x = v
-    return get, put
-''',
-    "never-rebound": '''
-def pair():
-    x = (0,)
-    def get():
-        return x
-    def put(v):
-        return v
-    return get, put
-''',
 }
+_SIBLING = CLOSURES["nonlocal-sibling"]
+CLOSURES["nonlocal-deleted-and-rebound"] = _SIBLING.replace("nonlocal x\n", "nonlocal x\n        del x\n")
+CLOSURES["never-rebound"] = _SIBLING.replace("nonlocal x\n        x = v", "return v")
 CLOSURE_BODY = '''
 
 @bthread
