@@ -13,7 +13,8 @@ with the hull's half-width as the error bound.
 Each obstacle has a `Region` (`bpverify.runtime.regions`): where its centre may be given everything the
 lidar saw and did not see. Every scan grows it by the obstacle's speed times the time since the last, then
 clears the centres the scan's rays crossed without a return short of them (a ray with no return counts as
-one at the lidar's range when the lidar loses no return, its dropout 0; with dropout it says nothing); a
+one as far as a ball can be certified between rays, up to the lidar's range, when the lidar loses no return,
+its dropout 0; with dropout it says nothing); a
 fit is the obstacle's only when its ball (error bound plus the estimate's allowance) meets that obstacle's
 region and no other's (so a body is never taken for another: each true centre is in its own region), and
 then the region shrinks to the ball. What the model must hear and what the monitor must check are decided
@@ -116,10 +117,10 @@ class ObstacleTracker:
             self.silent = min(float(lidar.max_range), 2 * w / math.sin(gap / 2)) if w > 0 else None
         clearance = self.radius - self.regions[0].half if self.regions else 0.0
         if 0 < clearance < self.cell:  # no centre where the body would overlap the map's static cells
-            free = np.ones(self.regions[0].shape, dtype=bool)
+            free = np.ones(self.regions[0].shape, dtype=bool)  # (the grid may pass the map by a rounding)
             on_map = free_centres(known, self.cell, step, clearance)
-            free[tuple(slice(0, min(a, b)) for a, b in zip(free.shape, on_map.shape, strict=True))] = \
-                on_map[tuple(slice(0, min(a, b)) for a, b in zip(free.shape, on_map.shape, strict=True))]
+            common = tuple(slice(0, min(a, b)) for a, b in zip(free.shape, on_map.shape, strict=True))
+            free[common] = on_map[common]
             for reg in self.regions:
                 reg.free = free
         self.scans = 0
@@ -161,8 +162,8 @@ class ObstacleTracker:
             reg.grow(self.speeds[k] * max(0.0, t - self.last))
         self.last = t
 
-        free = ranges if self.silent is None else np.where(np.isinf(ranges), self.silent, ranges)
-        scan = Scan(est, self.units, self.lines, self.n_az, free, self.radius, self.regions[0].half, self.noise)
+        seen = ranges if self.silent is None else np.where(np.isinf(ranges), self.silent, ranges)
+        scan = Scan(est, self.units, self.lines, self.n_az, seen, self.radius, self.regions[0].half, self.noise)
         for reg in self.regions:
             reg.clear(scan, self.allowance)
         ok = np.isfinite(ranges) & (ranges > 0)
