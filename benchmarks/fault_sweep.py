@@ -75,12 +75,13 @@ def vehicle(name: str, model: str, airframe: str, reference: str = "continuous")
 
 
 def missions(seeds: int, model: str = "point", airframe: str = "hummingbird", step: int = 1,
-             reference: str = "continuous", coverage: list[str] | None = None) -> list[tuple[str, str, dict]]:
+             reference: str = "continuous", coverage: list[str] | None = None,
+             models: list[str] = MODELS) -> list[tuple[str, str, dict]]:
     """(model, fault class, MissionConfig keywords) of every mission of the sweep, flying `reference`;
     `coverage` gets a line per model saying when its deviations happen against its calm flight's take-off and
-    landing."""
+    landing; `models`, the shipped models flown."""
     out = []
-    for name in MODELS:
+    for name in models:
         mission = load_mission(ROOT / "models" / f"{name}.py")
         base = vehicle(name, model, airframe, reference)
         calm = fly(mission, MissionConfig(seed=0, **base))
@@ -211,11 +212,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="the reference the point mass flies (default continuous)")
     ap.add_argument("--faults", nargs="+", choices=FAULTS, default=FAULTS,
                     help="the fault classes to fly (default all)")
+    ap.add_argument("--models", nargs="+", choices=MODELS, default=MODELS, help="the models to fly (default all)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     coverage: list[str] = []
     jobs = [j for j in missions(args.seeds, args.vehicle, args.airframe, args.deviation_step, args.reference,
-                                coverage) if j[1] in args.faults]
+                                coverage, args.models) if j[1] in args.faults]
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         rows = []
         for n, row in enumerate(pool.imap_unordered(_fly, jobs, chunksize=8 if args.vehicle == "point" else 1), 1):

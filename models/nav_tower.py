@@ -17,5 +17,8 @@ WORLD = Path(__file__).resolve().parent.parent / "nav_bthreads" / "worlds" / "to
 
 
 def model(obstacles: bool = True, safety: bool = True, avoidance: bool = True) -> BProgram:
-    options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance)
+    # 0.35 m reserved for a 0.12 m body: the 1.5 m cells leave room for the lidar's error under 0.1 m GPS noise
+    # (0.19 m in 3D; the default 0.25 m made the preflight refuse lidar perception under the fault sweep's calm
+    # faults), and a period's 0.4 m of flight plus twice that radius still fits a cell
+    options = NavOptions(obstacles=obstacles, safety=safety, avoidance=avoidance, body_radius=0.35)
     return navigation_program(load_world(WORLD), options, name="nav-tower")

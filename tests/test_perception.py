@@ -461,3 +461,11 @@ def test_the_shield_takes_another_action_the_model_enables_when_the_lidar_threat
         enabled = {names[e] for e in range(len(names)) if engine.enabled(tuple(before)) >> e & 1}
         assert taken in enabled and refused in enabled and taken != refused
         assert taken.startswith(("move(", "hover("))  # never a landing: that is the fail-safe's, clear of reach
+
+
+def test_nav_tower_flies_on_the_lidar_under_the_calm_faults():
+    """0.1 m GPS noise, 30 % dropout, 2 m/s gusts: nav_tower reserves 0.35 m for a body, room for the 3D
+    lidar's error, so the preflight lets it fly, and it reaches the goal with sound regions."""
+    tower = load_mission(ROOT / "models" / "nav_tower.py", {})
+    r = fly(tower, MissionConfig(perception="lidar", **FAULTS))
+    assert r.outcome == "reached_goal" and r.collision is None and r.perception["unsound"] == 0
