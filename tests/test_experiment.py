@@ -150,6 +150,27 @@ def test_cli_writes_the_report_and_exits_by_the_bp_arm(tmp_path, capsys):
     md = (out / "report.md").read_text()
     assert "## Table 1: feasibility" in md and "## Table 2" in md and "| reached the goal | 1/1" in md
     assert json.loads((out / "experiment.json").read_text())["arms"] == report["arms"]
+    assert report["perception"] == "truth" and "truth perception" in md  # the default: an idealised perception
+
+
+def test_cli_flies_both_arms_on_the_lidar_when_asked(tmp_path, capsys, monkeypatch):
+    """`--perception lidar` reaches every arm's flights (the configuration `run_experiment` is given) and the
+    report says so."""
+    import bpverify.runtime.commands as commands
+
+    seen = []
+    real = commands.run_experiment
+
+    def spy(model, runs, seed, jobs, config, *args, **kwargs):
+        seen.append(config.perception)
+        return real(model, runs, seed, jobs, config, *args, **kwargs)
+
+    monkeypatch.setattr(commands, "run_experiment", spy)
+    code = main(["experiment", str(CROSSING), "--runs", "1", "--jobs", "1", "--perception", "lidar",
+                 "--format", "json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and seen == ["lidar"] and report["perception"] == "lidar"
+    assert report["arms"][0]["runs"] == 1 and report["arms"][0]["collisions"] == 0
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -367,7 +367,7 @@ def experiment_command(args: argparse.Namespace) -> int:
         bp = next(a for a in summary["arms"] if a["name"] == "bp")
         summary["arms"].append({**bp, "name": "nav+obstacles"})
     report = {"version": __version__, "model": str(args.model), "runs": args.runs, "seed": args.seed,
-              "faults": args.faults, "jobs": args.jobs, "engine": args.engine,
+              "faults": args.faults, "perception": args.perception, "jobs": args.jobs, "engine": args.engine,
               "seconds": round(time.perf_counter() - wall, 3), "scenarios": scenario_summary(rows), **summary}
     if out is not None:
         (out / "experiment.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")

@@ -26,7 +26,8 @@ def _share(k: int, n: int, ci: list | tuple | None) -> str:
 
 def format_text(report: dict) -> str:
     """The arms side by side, one line each, then the tests."""
-    lines = [f"{report['model']}: {report['runs']} scenarios (seed {report['seed']}), {report['faults']} faults; "
+    lines = [f"{report['model']}: {report['runs']} scenarios (seed {report['seed']}), {report['faults']} faults, "
+             f"{report['perception']} perception; "
              f"{report['scenarios']['verified']} of {report['runs']} verified before the bp arm flew",
              f"{'arm':<22}{'goal':>14}{'landed':>7}{'coll.':>6}{'fail-safe':>10}{'timeout':>8}{'unverif.':>9}"
              f"{'nav time (s)':>15}{'odometry (m)':>14}{'path ratio':>11}"]
@@ -50,7 +51,8 @@ def format_markdown(report: dict, command: str) -> str:
     """The report: how it was made, Table 1 when flown, Table 2 (the arms), the tests, the scenarios."""
     arms = {a["name"]: a for a in report["arms"]}
     s = report["scenarios"]
-    out = [f"# Experiment: {report['runs']} scenarios, {report['faults']} faults", "",
+    out = [f"# Experiment: {report['runs']} scenarios, {report['faults']} faults, {report['perception']} perception",
+           "",
            f"Made with `{command}` (bpverify {report['version']}), {report['seconds']:.0f} s on "
            f"{report['jobs']} {report['engine']} worker(s).", "",
            f"Scenarios: {s['count']} ({', '.join(f'{v} {k}' for k, v in sorted(s['sources'].items()))}; "
