@@ -17,7 +17,7 @@ import numpy as np
 
 from bpverify.errors import InvalidArgument
 
-__all__ = ["MovingObstacle", "boxes_gap", "cells_gap", "obstacle_arrays", "settled_cell"]
+__all__ = ["MovingObstacle", "along", "arcs", "boxes_gap", "cells_gap", "obstacle_arrays", "settled_cell"]
 
 
 def _number(name: str, value: float, positive: bool = True) -> float:
@@ -138,8 +138,7 @@ class MovingObstacle:
         legs.append(self._centre(_cell("towards", towards, self.dims)))
         pace = self.speed if speed is None else _number("speed", speed)
         points = np.array([self._on_route(self._arc_at(start))] + legs)
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-        self._deviation = (start, points, arc, pace)
+        self._deviation = (start, points, arcs(points), pace)
 
     def position(self, t: float) -> np.ndarray:
         """Centre of the obstacle at time `t` (s): shape (3,)."""
@@ -147,11 +146,7 @@ class MovingObstacle:
         if self._deviation is None or t < self._deviation[0]:
             return self._on_route(self._arc_at(t))
         t0, points, arc, pace = self._deviation
-        s = min(pace * (t - t0), float(arc[-1]))
-        i = min(int(np.searchsorted(arc, s, side="right")) - 1, len(points) - 2)
-        if arc[i + 1] == arc[i]:
-            return points[i + 1].copy()
-        return points[i] + (points[i + 1] - points[i]) * ((s - arc[i]) / (arc[i + 1] - arc[i]))
+        return along(points, arc, pace * (t - t0))
 
     def _node_zones(self) -> tuple[np.ndarray, np.ndarray]:
         """Arc interval [lo, hi) in which each node of one lap is the obstacle's cell."""
@@ -241,6 +236,24 @@ def cells_gap(corner: Sequence[int], point: Sequence[float], cell_size: float, s
     p = np.asarray(point, dtype=np.float64)[:len(corner)]
     gap = np.maximum(np.maximum(lo - p, p - (lo + span * cell_size)), 0.0)
     return math.sqrt(float(gap @ gap))
+
+
+def arcs(points: np.ndarray) -> np.ndarray:
+    """The arc length (m) at each of the polyline's `points` (n, 3), from the first."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def along(points: np.ndarray, arc: np.ndarray, s: float) -> np.ndarray:
+    """The point `s` metres along the polyline `points` (its `arcs`), the last once past its end: shape (3,).
+
+    >>> along(np.array([[0.0, 0, 0], [1, 0, 0], [1, 2, 0]]), np.array([0.0, 1, 3]), 2.0).tolist()
+    [1.0, 1.0, 0.0]
+    """
+    s = min(s, float(arc[-1]))
+    i = min(int(np.searchsorted(arc, s, side="right")) - 1, len(points) - 2)
+    if arc[i + 1] == arc[i]:
+        return points[i + 1].copy()
+    return points[i] + (points[i + 1] - points[i]) * ((s - arc[i]) / (arc[i + 1] - arc[i]))
 
 
 def boxes_gap(lo: Sequence[int], hi: Sequence[int], points: np.ndarray, cell_size: float) -> np.ndarray:

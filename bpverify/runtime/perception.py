@@ -105,6 +105,7 @@ class ObstacleTracker:
         extent = np.array(known.shape) * self.cell
         step = self.cell / (25 if self.dims == 2 else 20)
         self.regions = [Region(extent, step, s, 0.0) for s in starts]
+        w = self.radius - self.regions[0].half if self.regions else 0.0  # how far off a ray `blocked_cells` reaches
         # a ray with no return: nothing within the lidar's range when it loses no return (dropout 0), else
         # nothing known (a lost return and an empty ray look the same); counted only as far as a centre's ball
         # (of at least h, wider than the w = radius - h that `blocked_cells` grants around a ray) could be
@@ -112,13 +113,11 @@ class ObstacleTracker:
         # scan lines, is below w; twice that, for margin
         self.silent = None
         if lidar.dropout == 0:
-            w = self.radius - self.regions[0].half if self.regions else 0.0
             gap = max([2 * math.pi / self.n_az] + ([float(np.diff(self.lines).min())] if len(self.lines) > 1 else []))
             self.silent = min(float(lidar.max_range), 2 * w / math.sin(gap / 2)) if w > 0 else None
-        clearance = self.radius - self.regions[0].half if self.regions else 0.0
-        if 0 < clearance < self.cell:  # no centre where the body would overlap the map's static cells
+        if 0 < w < self.cell:  # no centre where the body would overlap the map's static cells
             free = np.ones(self.regions[0].shape, dtype=bool)  # (the grid may pass the map by a rounding)
-            on_map = free_centres(known, self.cell, step, clearance)
+            on_map = free_centres(known, self.cell, step, w)
             common = tuple(slice(0, min(a, b)) for a, b in zip(free.shape, on_map.shape, strict=True))
             free[common] = on_map[common]
             for reg in self.regions:

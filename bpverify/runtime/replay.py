@@ -33,6 +33,7 @@ from ..models import compile_model, load_model, parse_params
 from ..program import CompiledProgram
 from .engine import Engine, State, bits
 from .mission import Mission, MissionConfig, MissionResult, UnsafeParameters, _Flight, format_preflight, preflight
+from .obstacles import along, arcs
 from .world import UAV_ACTIONS, fmt_cell
 
 __all__ = ["ReplayError", "add_command", "fly_trace", "replay_command", "trace_text"]
@@ -91,23 +92,18 @@ class _Driven:
 
     def __init__(self, body):
         self.body, self.radius, self.speed = body, body.radius, body.speed
-        self.legs: list[tuple[float, np.ndarray]] = []  # (start, the points it flies through)
+        self.legs: list[tuple[float, np.ndarray, np.ndarray]] = []  # (start, the points it flies through, arcs)
 
     def deviate(self, t: float, towards: Sequence[int], via: Sequence[Sequence[int]] = ()) -> None:
-        self.legs.append((t, np.array([self.position(t)] + [self.body._centre(c) for c in (*via, towards)])))
+        points = np.array([self.position(t)] + [self.body._centre(c) for c in (*via, towards)])
+        self.legs.append((t, points, arcs(points)))
 
     def position(self, t: float) -> np.ndarray:
         leg = next((g for g in reversed(self.legs) if g[0] <= t), None)
         if leg is None:
             return self.body.position(t)
-        t0, points = leg
-        s = self.speed * (t - t0)
-        for a, b in zip(points, points[1:], strict=False):
-            d = float(np.linalg.norm(b - a))
-            if s <= d:
-                return a + (b - a) * (s / d)
-            s -= d
-        return points[-1].copy()
+        t0, points, arc = leg
+        return along(points, arc, self.speed * (t - t0))
 
 
 class _TraceFlight(_Flight):
